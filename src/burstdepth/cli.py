@@ -1,0 +1,159 @@
+"""The ``burstdepth`` command line: parses, calls the pipeline, writes outputs.
+
+Every error a user can provoke is printed on one line with a non-zero exit.
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from . import __version__
+from .errors import BurstDepthError
+from .evaluation import motion_errors
+from .io import cameras_json, load_burst, load_intrinsics, write_json
+from .pipeline import MotionResult, PipelineConfig, structure_from_small_motion
+from .stages.bundle_adjust import BundleAdjustConfig
+from .stages.track import TrackConfig
+from .types import Burst
+
+EXIT_ERROR = 1
+
+
+def _say(quiet: bool, message: str) -> None:
+    if not quiet:
+        print(message, file=sys.stderr, flush=True)
+
+
+def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
+    return PipelineConfig(
+        track=TrackConfig(equalization=args.equalization),
+        bundle_adjust=BundleAdjustConfig(rotation_model=args.rotation_model),
+    )
+
+
+def _write_motion(out: Path, burst: Burst, result: MotionResult) -> None:
+    """Write cameras.json, reconstruction.npz and timings.json into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    result.reconstruction.save(out / "reconstruction.npz")
+    write_json(out / "timings.json", {"seconds": result.timings_s})
+    write_json(out / "cameras.json", cameras_json(burst, result.reconstruction))
+
+
+def _summary(result: MotionResult) -> str:
+    rec = result.reconstruction
+    stages = ", ".join(f"{name} {seconds:.2f} s" for name, seconds in result.timings_s.items())
+    return f"{rec.n_points} sparse points, reprojection RMS {rec.reprojection_rms_px:.3f} px ({stages})"
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.intrinsics is None:
+        raise BurstDepthError("intrinsics are required for now: --intrinsics K.json with fx, fy, cx, cy in pixels")
+    K = load_intrinsics(args.intrinsics)
+    _say(args.quiet, "reading frames ...")
+    burst = load_burst(args.frames, K, reference=args.reference)
+    _say(args.quiet, f"{burst.n_frames} frames of {burst.size[0]}x{burst.size[1]}, reference {burst.files[burst.reference]}")
+    _say(args.quiet, "tracking features and adjusting the cameras ...")
+    result = structure_from_small_motion(burst, _pipeline_config(args))
+    _write_motion(args.out, burst, result)
+    _say(args.quiet, _summary(result))
+    _say(args.quiet, f"wrote {args.out / 'cameras.json'}")
+    return 0
+
+
+def _synth(args: argparse.Namespace) -> int:
+    from .synth import generate_burst
+
+    start = time.perf_counter()
+    burst = generate_burst(
+        seed=args.seed,
+        n_frames=args.frames,
+        width=args.width,
+        height=args.height,
+        sigma=args.sigma,
+        bracketed=not args.constant_exposure,
+    )
+    burst.save(args.out)
+    kind = "constant exposure" if args.constant_exposure else "bracketed"
+    _say(args.quiet, f"wrote a {kind} burst of {args.frames} frames (sigma {args.sigma}) to {args.out} "
+         f"in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from .synth import generate_burst, project_reference_points
+
+    _say(False, "burstdepth demo: the depth stages are not built yet; this demo runs structure from small motion "
+         "(tracking + bundle adjustment) on a generated bracketed burst and checks it against the ground truth.")
+    synthetic = generate_burst(seed=0, n_frames=28, width=640, height=480, sigma=0.02, bracketed=True)
+    burst_dir = args.out / "burst"
+    synthetic.save(burst_dir)
+    burst = load_burst([burst_dir / "frames"], synthetic.K)
+    result = structure_from_small_motion(burst, PipelineConfig())
+    _write_motion(args.out, burst, result)
+    rec = result.reconstruction
+    points, _ = project_reference_points(synthetic, rec.reference_xy)
+    errors = motion_errors(rec, synthetic.cam_from_world_R, synthetic.cam_from_world_t, 1.0 / points[:, 2])
+    summary = errors.summary()
+    print(_summary(result))
+    print(
+        f"against the ground truth: rotation error {summary['rotation_median_deg']:.4f} deg, "
+        f"translation direction error {summary['translation_direction_median_deg']:.2f} deg, "
+        f"sparse inverse-depth error {summary['inverse_depth_median_rel_pct']:.2f} % (medians)"
+    )
+    print(f"burst in {burst_dir}, cameras in {args.out / 'cameras.json'}")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="burstdepth", description="Depth, camera motion and better photographs from a hand-held burst.")
+    parser.add_argument("--version", action="version", version=f"burstdepth {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    run = commands.add_parser("run", help="camera motion and sparse structure of a burst")
+    run.add_argument("frames", nargs="+", type=Path, help="a folder of images (sorted by name) or image files")
+    run.add_argument("--out", type=Path, required=True, help="output folder")
+    run.add_argument("--intrinsics", type=Path, help="JSON file with fx, fy, cx, cy in pixels")
+    run.add_argument("--reference", type=int, default=0, help="index of the reference frame (default: 0, the first)")
+    run.add_argument("--rotation-model", choices=("exact", "first_order"), default="exact",
+                     help="exact exponential map (default) or the paper's first-order model")
+    run.add_argument("--equalization", choices=("global", "clahe"), default="global",
+                     help="histogram equalisation of the tracking copies (default: global, as the paper)")
+    run.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    run.set_defaults(handler=_run)
+
+    synth = commands.add_parser("synth", help="write a generated burst with exact ground truth")
+    synth.add_argument("out", type=Path, help="output folder")
+    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--sigma", type=float, default=0.02, help="signal-dependent noise level (default 0.02)")
+    synth.add_argument("--constant-exposure", action="store_true", help="no exposure bracketing")
+    synth.add_argument("--frames", type=int, default=28)
+    synth.add_argument("--width", type=int, default=640)
+    synth.add_argument("--height", type=int, default=480)
+    synth.add_argument("--quiet", action="store_true")
+    synth.set_defaults(handler=_synth)
+
+    demo = commands.add_parser("demo", help="run on an embedded generated burst and check against its ground truth")
+    demo.add_argument("--out", type=Path, default=Path("burstdepth-demo"), help="output folder (default: ./burstdepth-demo)")
+    demo.set_defaults(handler=_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except BurstDepthError as error:
+        print(f"burstdepth: error: {error}", file=sys.stderr)
+        return EXIT_ERROR
+    except OSError as error:  # a folder that cannot be written, a full disk
+        print(f"burstdepth: error: {error}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("burstdepth: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

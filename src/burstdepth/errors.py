@@ -1,0 +1,19 @@
+"""Errors raised for bad input and for estimations that cannot succeed.
+
+Every error a user can provoke derives from :class:`BurstDepthError`; the CLI
+prints its message on one line and exits non-zero, never with a traceback.
+"""
+
+
+class BurstDepthError(Exception):
+    """Base class of the errors burstdepth reports to its user."""
+
+
+class BurstInputError(BurstDepthError, ValueError):
+    """The input cannot be used: missing or unreadable files, bad intrinsics,
+    too few frames, frames of different sizes."""
+
+
+class ReconstructionError(BurstDepthError, RuntimeError):
+    """The burst was read, but the geometry cannot be estimated from it:
+    no texture to track, no camera motion, a degenerate bundle adjustment."""

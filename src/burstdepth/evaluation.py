@@ -1,0 +1,62 @@
+"""Errors of a reconstruction against ground truth, after aligning the unknown scale.
+
+Used by the demo, the tests and the benchmarks alike.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry.rotation import rotation_angle
+from .types import Reconstruction
+
+
+@dataclass(frozen=True)
+class MotionErrors:
+    """Per-frame and per-point errors; reference frame excluded.
+
+    Attributes:
+        rotation_deg: (F - 1,) angle of R_true^T R_estimated, degrees.
+        translation_direction_deg: (F - 1,) angle between true and estimated t, degrees.
+        inverse_depth_relative: (P,) |s w - w_true| / w_true, s the median ratio w_true / w.
+    """
+
+    rotation_deg: np.ndarray
+    translation_direction_deg: np.ndarray
+    inverse_depth_relative: np.ndarray
+
+    def summary(self) -> dict[str, float]:
+        """Medians of the three errors (degrees, degrees, percent)."""
+        return {
+            "rotation_median_deg": float(np.median(self.rotation_deg)),
+            "translation_direction_median_deg": float(np.median(self.translation_direction_deg)),
+            "inverse_depth_median_rel_pct": float(100.0 * np.median(self.inverse_depth_relative)),
+        }
+
+
+def motion_errors(
+    reconstruction: Reconstruction,
+    true_R: np.ndarray,
+    true_t: np.ndarray,
+    true_inverse_depth: np.ndarray,
+) -> MotionErrors:
+    """Compare a reconstruction with the truth.
+
+    Args:
+        reconstruction: the estimate (world = its reference camera).
+        true_R: (F, 3, 3) true cam_from_world rotations, with world = the same reference camera.
+        true_t: (F, 3) true cam_from_world translations.
+        true_inverse_depth: (P,) true inverse depths of the reconstruction's points.
+    """
+    others = np.arange(true_R.shape[0]) != reconstruction.reference
+    R_error = np.einsum("fji,fjk->fik", true_R[others], reconstruction.cam_from_world_R[others])
+    t_true, t_estimated = true_t[others], reconstruction.cam_from_world_t[others]
+    cosine = np.sum(t_true * t_estimated, axis=1) / (
+        np.linalg.norm(t_true, axis=1) * np.linalg.norm(t_estimated, axis=1)
+    )
+    scale = np.median(true_inverse_depth / reconstruction.inverse_depth)
+    return MotionErrors(
+        rotation_deg=np.degrees(rotation_angle(R_error)),
+        translation_direction_deg=np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))),
+        inverse_depth_relative=np.abs(scale * reconstruction.inverse_depth - true_inverse_depth) / true_inverse_depth,
+    )

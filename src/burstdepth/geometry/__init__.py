@@ -1,0 +1,1 @@
+"""Pure maths: rotations, pinhole cameras. No I/O."""

@@ -1,0 +1,156 @@
+"""Reading bursts and intrinsics, writing results.
+
+Images are read with OpenCV, which applies EXIF orientation; intrinsics refer
+to the images as oriented on screen.
+"""
+
+import json
+import os
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from .errors import BurstInputError
+from .geometry.camera import intrinsics_matrix
+from .types import Burst, Reconstruction
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+MIN_FRAMES = 3
+_INTRINSICS_KEYS = ("fx", "fy", "cx", "cy")
+
+
+def list_frame_files(frames: Sequence[str | Path]) -> list[Path]:
+    """The frame files a user named: one folder (its images, sorted by name) or files.
+
+    Raises:
+        BurstInputError: a path does not exist, or the folder holds no images.
+    """
+    paths = [Path(p) for p in frames]
+    if not paths:
+        raise BurstInputError("no frames given")
+    if len(paths) == 1 and paths[0].is_dir():
+        folder = paths[0]
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+        if not files:
+            raise BurstInputError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in folder {folder}")
+        return files
+    for p in paths:
+        if p.is_dir():
+            raise BurstInputError(f"{p} is a folder: give either one folder or a list of image files")
+        if not p.exists():
+            raise BurstInputError(f"frame file not found: {p}")
+    return paths
+
+
+def read_image(path: Path) -> tuple[np.ndarray, int]:
+    """One image as float32 RGB in [0, 1] and its bit depth (8 or 16).
+
+    Grey images are expanded to three channels; alpha is dropped.
+
+    Raises:
+        BurstInputError: the file cannot be decoded as an 8- or 16-bit image.
+    """
+    image = cv2.imread(os.fspath(path), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)
+    if image is None:
+        raise BurstInputError(f"cannot read {path} as an image (PNG, JPEG or TIFF)")
+    if image.dtype == np.uint8:
+        bit_depth, scale = 8, 1.0 / 255.0
+    elif image.dtype == np.uint16:
+        bit_depth, scale = 16, 1.0 / 65535.0
+    else:
+        raise BurstInputError(f"{path}: unsupported pixel type {image.dtype} (8- or 16-bit images only)")
+    rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return rgb.astype(np.float32) * np.float32(scale), bit_depth
+
+
+def load_intrinsics(path: str | Path) -> np.ndarray:
+    """The (3, 3) calibration matrix from a JSON file ``{"fx", "fy", "cx", "cy"}``, pixels.
+
+    Other keys are ignored.
+
+    Raises:
+        BurstInputError: the file is missing, not JSON, or lacks a key.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise BurstInputError(f"intrinsics file not found: {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BurstInputError(f"cannot read intrinsics file {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise BurstInputError(f"intrinsics file {path} must hold a JSON object with keys fx, fy, cx, cy")
+    missing = [key for key in _INTRINSICS_KEYS if key not in data]
+    if missing:
+        raise BurstInputError(f"intrinsics file {path} lacks {', '.join(missing)} (needs fx, fy, cx, cy)")
+    try:
+        fx, fy, cx, cy = (float(data[key]) for key in _INTRINSICS_KEYS)
+    except (TypeError, ValueError):
+        raise BurstInputError(f"intrinsics file {path}: fx, fy, cx, cy must be numbers") from None
+    if not (np.isfinite([fx, fy, cx, cy]).all() and fx > 0 and fy > 0):
+        raise BurstInputError(f"intrinsics file {path}: focal lengths must be positive and all values finite")
+    return intrinsics_matrix(fx, fy, cx, cy)
+
+
+def load_burst(frames: Sequence[str | Path], K: np.ndarray, reference: int = 0) -> Burst:
+    """Read a burst: one folder of images (sorted by file name) or a list of image files.
+
+    Args:
+        frames: a folder, or image files in capture order.
+        K: (3, 3) calibration matrix of the images, pixels.
+        reference: index of the reference frame in that order.
+
+    Raises:
+        BurstInputError: too few frames, unreadable files, frames of different sizes
+            or bit depths, a reference index out of range.
+    """
+    files = list_frame_files(frames)
+    if len(files) < MIN_FRAMES:
+        raise BurstInputError(f"a burst needs at least {MIN_FRAMES} frames, got {len(files)}")
+    if not -len(files) <= reference < len(files):
+        raise BurstInputError(f"reference frame {reference} is out of range: the burst has {len(files)} frames")
+    images, bit_depths = zip(*(read_image(p) for p in files))
+    first_shape = images[0].shape
+    for path, image in zip(files, images):
+        if image.shape != first_shape:
+            raise BurstInputError(
+                f"frames differ in size: {files[0].name} is {first_shape[1]}x{first_shape[0]}, "
+                f"{path.name} is {image.shape[1]}x{image.shape[0]}"
+            )
+    if len(set(bit_depths)) > 1:
+        raise BurstInputError("frames mix 8-bit and 16-bit files")
+    return Burst(
+        images=np.stack(images),
+        K=np.asarray(K, dtype=np.float64),
+        files=tuple(p.name for p in files),
+        reference=reference % len(files),
+        bit_depth=bit_depths[0],
+    )
+
+
+def cameras_json(burst: Burst, reconstruction: Reconstruction) -> dict:
+    """The content of ``cameras.json``: frames in input order, ``R``, ``t`` = cam_from_world."""
+    width, height = burst.size
+    return {
+        "width": width,
+        "height": height,
+        "K": burst.K.tolist(),
+        "reference": burst.reference,
+        "frames": [
+            {"file": name, "R": R.tolist(), "t": t.tolist()}
+            for name, R, t in zip(burst.files, reconstruction.cam_from_world_R, reconstruction.cam_from_world_t)
+        ],
+        "sparse": {
+            "points": reconstruction.n_points,
+            "reprojection_rms_px": reconstruction.reprojection_rms_px,
+        },
+    }
+
+
+def write_json(path: Path, content: dict) -> None:
+    """Write JSON atomically: a reader never sees a half-written file."""
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps(content, indent=2))
+    partial.replace(path)

@@ -1,0 +1,1 @@
+"""Pipeline stages, each a function from one artifact to the next."""

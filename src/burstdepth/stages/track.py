@@ -1,0 +1,183 @@
+"""Feature tracking: Harris corners on the reference, pyramidal KLT to every frame.
+
+Tracking runs on histogram-equalised 8-bit grey copies of the frames, so that
+frames of different exposures look alike (the paper, Sec. 2.1); the copies are
+used for nothing else.
+
+**Beyond** the paper: a window-size consistency check. A KLT window that
+straddles a depth edge sees two motions and follows a blend of them, which
+looks like a rigid point at a wrong depth, and the bundle adjustment cannot
+reject it. Such a track moves when the window shrinks; a track on one surface
+does not (up to noise). Tracks whose median disagreement between the two window
+sizes is well above the burst's typical disagreement are dropped.
+"""
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from ..errors import ReconstructionError
+from ..types import Burst, Tracks
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    equalization: Literal["global", "clahe"] = "global"  # histogram equalisation of the tracking copies
+    max_corners: int = 4000  # Harris corners detected on the reference
+    detection_blur_px: float = 1.5  # Gaussian sigma applied before detection, so that noise makes no corners
+    corner_quality: float = 0.0005  # relative to the strongest corner response
+    min_corner_distance_px: float = 4.0
+    border_px: int = 8  # no corners this close to the image border
+    window_px: int = 21  # KLT window side
+    pyramid_levels: int = 3  # KLT pyramid levels above the full resolution
+    max_klt_iterations: int = 30
+    klt_epsilon_px: float = 0.01  # KLT stops when an update is smaller than this
+    max_forward_backward_px: float = 0.5  # forward-backward disagreement allowed
+    consistency_window_px: int = 11  # second, smaller KLT window of the consistency check (0: no check)
+    max_window_disagreement: float = 2.0  # drop tracks above this many times the median disagreement ...
+    min_window_disagreement_px: float = 0.1  # ... or above this, whichever is larger
+    min_visible_fraction: float = 0.6  # keep tracks followed into at least this share of frames
+    min_tracks: int = 50  # fewer surviving tracks: the burst has too little texture
+    min_tracks_per_frame: int = 15  # fewer in any frame: that frame cannot be posed
+    threads: int = 2  # frames tracked concurrently (OpenCV releases the GIL)
+
+
+def tracking_copy(image: np.ndarray, equalization: str) -> np.ndarray:
+    """The 8-bit, histogram-equalised grey image that tracking uses.
+
+    Args:
+        image: (H, W, 3) float32 RGB in [0, 1].
+        equalization: "global" (cv2.equalizeHist, as the paper) or "clahe".
+
+    Returns:
+        (H, W) uint8.
+    """
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    grey_u8 = np.clip(grey * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    if equalization == "global":
+        return cv2.equalizeHist(grey_u8)
+    if equalization == "clahe":
+        return cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8)).apply(grey_u8)
+    raise ValueError(f"unknown equalization {equalization!r}: use 'global' or 'clahe'")
+
+
+def detect_corners(grey: np.ndarray, config: TrackConfig) -> np.ndarray:
+    """Harris corners of the reference, (P, 2) float32 pixel positions.
+
+    Detected on a blurred copy: at high ISO, noise alone makes Harris corners
+    that cannot be tracked. (Any position is a valid track start; tracking
+    itself uses the unblurred frames.)
+    """
+    height, width = grey.shape
+    if config.detection_blur_px > 0:
+        grey = cv2.GaussianBlur(grey, (0, 0), config.detection_blur_px)
+    mask = np.zeros_like(grey)
+    b = config.border_px
+    mask[b : height - b, b : width - b] = 255
+    corners = cv2.goodFeaturesToTrack(
+        grey,
+        maxCorners=config.max_corners,
+        qualityLevel=config.corner_quality,
+        minDistance=config.min_corner_distance_px,
+        mask=mask,
+        useHarrisDetector=True,
+        k=0.04,
+    )
+    if corners is None:
+        return np.zeros((0, 2), np.float32)
+    return corners.reshape(-1, 2)
+
+
+def track(burst: Burst, config: TrackConfig = TrackConfig()) -> Tracks:
+    """Follow reference corners into every frame, with a forward-backward check.
+
+    Each frame is tracked from the reference directly (no chaining, so no
+    drift); motion in a hand-held burst is small.
+
+    Raises:
+        ReconstructionError: too few corners or surviving tracks (no texture), or
+            a frame in which too few tracks survive (saturated, black, blurred).
+    """
+    greys = [tracking_copy(image, config.equalization) for image in burst.images]
+    ref = burst.reference
+    corners = detect_corners(greys[ref], config)
+    if len(corners) < config.min_tracks:
+        raise ReconstructionError(
+            f"only {len(corners)} corners found in the reference frame {burst.files[ref]}: "
+            f"the scene has too little texture to track (need {config.min_tracks})"
+        )
+
+    start = corners.reshape(-1, 1, 2)
+    height, width = greys[ref].shape
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, config.max_klt_iterations, config.klt_epsilon_px)
+
+    def klt(source: np.ndarray, target: np.ndarray, points: np.ndarray, window_px: int, guess=None):
+        """Pyramidal KLT: (P, 2) positions in ``target`` and (P,) success flags."""
+        flags = 0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW
+        found, ok, _ = cv2.calcOpticalFlowPyrLK(
+            source, target, points, guess, winSize=(window_px, window_px),
+            maxLevel=config.pyramid_levels, criteria=criteria, flags=flags,
+        )
+        return found.reshape(-1, 2), ok.ravel() == 1
+
+    def follow(frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (P, 2), success (P,), and disagreement with the small window (P,) px."""
+        forward, ok_forward = klt(greys[ref], greys[frame], start, config.window_px)
+        backward, ok_backward = klt(greys[frame], greys[ref], forward.reshape(-1, 1, 2), config.window_px, start.copy())
+        round_trip_px = np.linalg.norm(backward - corners, axis=1)
+        inside = (forward[:, 0] >= 0) & (forward[:, 0] <= width - 1) & (forward[:, 1] >= 0) & (forward[:, 1] <= height - 1)
+        ok = ok_forward & ok_backward & (round_trip_px < config.max_forward_backward_px) & inside
+        disagreement_px = np.full(len(corners), np.nan)
+        if config.consistency_window_px:
+            small, ok_small = klt(greys[ref], greys[frame], start, config.consistency_window_px,
+                                  forward.reshape(-1, 1, 2).copy())
+            both = ok & ok_small
+            disagreement_px[both] = np.linalg.norm(small[both] - forward[both], axis=1)
+        return forward, ok, disagreement_px
+
+    others = [i for i in range(burst.n_frames) if i != ref]
+    with ThreadPoolExecutor(max_workers=config.threads) as pool:
+        results = dict(zip(others, pool.map(follow, others)))
+
+    n_frames, n_corners = burst.n_frames, len(corners)
+    xy = np.full((n_frames, n_corners, 2), np.nan)
+    visible = np.zeros((n_frames, n_corners), bool)
+    disagreement_px = np.full((n_frames, n_corners), np.nan)
+    xy[ref], visible[ref] = corners, True
+    for frame, (positions, ok, disagreement) in results.items():
+        xy[frame, ok] = positions[ok]
+        visible[frame] = ok
+        disagreement_px[frame] = disagreement
+
+    keep = visible.sum(axis=0) >= max(2, config.min_visible_fraction * n_frames)
+    if config.consistency_window_px and keep.any():
+        track_disagreement_px = _nan_median(disagreement_px[:, keep])
+        threshold_px = max(config.min_window_disagreement_px,
+                           config.max_window_disagreement * float(np.nanmedian(track_disagreement_px)))
+        keep[keep] = track_disagreement_px <= threshold_px
+    if keep.sum() < config.min_tracks:
+        raise ReconstructionError(
+            f"only {keep.sum()} of {n_corners} features could be tracked through the burst "
+            f"(need {config.min_tracks}): too little texture, too much blur, or frames of a different scene"
+        )
+    per_frame = visible[:, keep].sum(axis=1)
+    weakest = int(np.argmin(per_frame))
+    if per_frame[weakest] < config.min_tracks_per_frame:
+        raise ReconstructionError(
+            f"frame {burst.files[weakest]}: only {per_frame[weakest]} features could be tracked into it "
+            f"(need {config.min_tracks_per_frame}); is it saturated, black or of another scene? remove it"
+        )
+    return Tracks(xy=xy[:, keep], visible=visible[:, keep], reference=ref)
+
+
+def _nan_median(values: np.ndarray) -> np.ndarray:
+    """Median over axis 0 ignoring NaN; +inf for columns that are all NaN. (F, P) -> (P,)."""
+    counts = np.sum(~np.isnan(values), axis=0)
+    filled = np.where(np.isnan(values), np.inf, values)
+    ordered = np.sort(filled, axis=0)
+    lower = ordered[np.maximum((counts - 1) // 2, 0), np.arange(values.shape[1])]
+    upper = ordered[np.maximum(counts // 2, 0), np.arange(values.shape[1])]
+    return np.where(counts > 0, 0.5 * (lower + upper), np.inf)

@@ -1,0 +1,126 @@
+"""The artifacts passed from stage to stage.
+
+Letters used in shapes throughout: F frames, P points (tracks), H, W, C.
+Poses are ``cam_from_world``: ``X_cam = R @ X_world + t``; world is the
+reference camera frame.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Burst:
+    """A burst of frames of one scene and the camera's intrinsics.
+
+    Attributes:
+        images: (F, H, W, 3) float32 RGB in [0, 1], gamma-encoded as stored in the files.
+        K: (3, 3) float64 calibration matrix, pixels.
+        files: F file names (no folder), in input order.
+        reference: index of the reference frame.
+        bit_depth: 8 or 16, the bit depth of the input files.
+    """
+
+    images: np.ndarray
+    K: np.ndarray
+    files: tuple[str, ...]
+    reference: int = 0
+    bit_depth: int = 8
+
+    @property
+    def n_frames(self) -> int:
+        return self.images.shape[0]
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return self.images.shape[2], self.images.shape[1]
+
+
+@dataclass(frozen=True)
+class Tracks:
+    """Feature tracks from the reference frame to every frame.
+
+    Attributes:
+        xy: (F, P, 2) float64 pixel positions of each track in each frame; NaN where lost.
+            Row ``reference`` holds the detected corners themselves.
+        visible: (F, P) bool, True where the track was followed into that frame.
+        reference: index of the reference frame.
+    """
+
+    xy: np.ndarray
+    visible: np.ndarray
+    reference: int
+
+    @property
+    def n_points(self) -> int:
+        return self.xy.shape[1]
+
+    def save(self, path: str | Path) -> None:
+        np.savez_compressed(path, xy=self.xy, visible=self.visible, reference=self.reference)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Tracks":
+        with np.load(path) as data:
+            return cls(data["xy"], data["visible"], int(data["reference"]))
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """Camera motion and sparse structure from the bundle adjustment.
+
+    Gauge: the reference camera is the identity and the median sparse depth is 1.
+
+    Attributes:
+        cam_from_world_R: (F, 3, 3) float64 rotations.
+        cam_from_world_t: (F, 3) float64 translations, in the gauge's unit of length.
+        track_indices: (P,) int64 index of each kept track in the :class:`Tracks` it came from.
+        reference_xy: (P, 2) float64 reference-frame pixel positions of the kept tracks.
+        inverse_depth: (P,) float64 inverse z-depths of those tracks in the reference frame.
+        inliers: (F, P) bool observations the final solve used (reference row all True).
+        reprojection_rms_px: RMS of the inlier reprojection errors in the non-reference
+            frames, pixels (the 2-D error norm).
+        reference: index of the reference frame.
+    """
+
+    cam_from_world_R: np.ndarray
+    cam_from_world_t: np.ndarray
+    track_indices: np.ndarray
+    reference_xy: np.ndarray
+    inverse_depth: np.ndarray
+    inliers: np.ndarray
+    reprojection_rms_px: float
+    reference: int
+
+    @property
+    def n_points(self) -> int:
+        return self.inverse_depth.shape[0]
+
+    def save(self, path: str | Path) -> None:
+        np.savez_compressed(
+            path,
+            cam_from_world_R=self.cam_from_world_R,
+            cam_from_world_t=self.cam_from_world_t,
+            track_indices=self.track_indices,
+            reference_xy=self.reference_xy,
+            inverse_depth=self.inverse_depth,
+            inliers=self.inliers,
+            reprojection_rms_px=self.reprojection_rms_px,
+            reference=self.reference,
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Reconstruction":
+        with np.load(path) as data:
+            return cls(
+                data["cam_from_world_R"],
+                data["cam_from_world_t"],
+                data["track_indices"],
+                data["reference_xy"],
+                data["inverse_depth"],
+                data["inliers"],
+                float(data["reprojection_rms_px"]),
+                int(data["reference"]),
+            )

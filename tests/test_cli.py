@@ -1,0 +1,153 @@
+"""The command line, end to end, on generated bursts and on bad input."""
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from burstdepth.cli import main
+from burstdepth.geometry.rotation import rotation_angle
+
+
+@pytest.fixture(scope="module")
+def burst_dir(tmp_path_factory, bracketed_burst):
+    folder = tmp_path_factory.mktemp("burst")
+    bracketed_burst.save(folder)
+    return folder
+
+
+def _copy_frames(burst_dir, tmp_path, count=None):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for path in sorted((burst_dir / "frames").iterdir())[:count]:
+        shutil.copy(path, frames / path.name)
+    return frames
+
+
+def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst, tmp_path):
+    out = tmp_path / "out"
+    completed = subprocess.run(
+        [sys.executable, "-m", "burstdepth", "run", str(burst_dir / "frames"),
+         "--intrinsics", str(burst_dir / "intrinsics.json"), "--out", str(out), "--reference", "0"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert completed.returncode == 0, completed.stderr
+    cameras = json.loads((out / "cameras.json").read_text())
+    assert (cameras["width"], cameras["height"], cameras["reference"]) == (320, 240, 0)
+    assert np.allclose(cameras["K"], bracketed_burst.K)
+    assert [frame["file"] for frame in cameras["frames"]] == [f"{i:03d}.png" for i in range(12)]
+    R = np.array([frame["R"] for frame in cameras["frames"]])
+    t = np.array([frame["t"] for frame in cameras["frames"]])
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-9)
+    assert np.degrees(rotation_angle(np.einsum("fji,fjk->fik", bracketed_burst.cam_from_world_R, R))).max() < 0.05
+    cosine = np.sum(t[1:] * bracketed_burst.cam_from_world_t[1:], axis=1) / (
+        np.linalg.norm(t[1:], axis=1) * np.linalg.norm(bracketed_burst.cam_from_world_t[1:], axis=1))
+    assert np.median(np.degrees(np.arccos(np.clip(cosine, -1, 1)))) < 5.0
+    assert cameras["sparse"]["points"] > 100 and cameras["sparse"]["reprojection_rms_px"] < 0.3
+    assert set(json.loads((out / "timings.json").read_text())["seconds"]) == {"track", "bundle_adjust"}
+
+
+def test_another_reference_frame(burst_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(burst_dir / "frames"), "--intrinsics", str(burst_dir / "intrinsics.json"),
+                 "--out", str(out), "--reference", "4", "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+    cameras = json.loads((out / "cameras.json").read_text())
+    assert cameras["reference"] == 4
+    assert np.array_equal(cameras["frames"][4]["R"], np.eye(3))
+    assert not np.allclose(cameras["frames"][0]["R"], np.eye(3))
+
+
+def _bad_flat(frames):
+    for path in frames.iterdir():
+        cv2.imwrite(str(path), np.full((240, 320, 3), 128, np.uint8))
+
+
+def _bad_static(frames):
+    first = cv2.imread(str(frames / "000.png"))
+    for path in frames.iterdir():
+        cv2.imwrite(str(path), first)
+
+
+def _bad_size(frames):
+    cv2.imwrite(str(frames / "003.png"), np.zeros((100, 100, 3), np.uint8))
+
+
+def _bad_file(frames):
+    (frames / "005.png").write_text("not an image")
+
+
+def _bad_saturated(frames):
+    cv2.imwrite(str(frames / "006.png"), np.full((240, 320, 3), 255, np.uint8))
+
+
+@pytest.mark.parametrize(
+    "spoil, count, message",
+    [
+        (None, 2, "at least 3 frames"),
+        (_bad_size, None, "differ in size"),
+        (_bad_file, None, "cannot read .*005.png"),
+        (_bad_flat, None, "too little texture"),
+        (_bad_static, None, "barely moved"),
+        (_bad_saturated, None, "006.png"),
+    ],
+)
+def test_bad_bursts_fail_in_one_line_and_write_nothing(burst_dir, tmp_path, capsys, spoil, count, message):
+    frames = _copy_frames(burst_dir, tmp_path, count)
+    if spoil:
+        spoil(frames)
+    out = tmp_path / "out"
+    code = main(["run", str(frames), "--intrinsics", str(burst_dir / "intrinsics.json"), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1
+    assert err[-1].startswith("burstdepth: error:") and "Traceback" not in "\n".join(err)
+    assert re.search(message, err[-1]), err[-1]
+    assert not (out / "cameras.json").exists()
+
+
+@pytest.mark.parametrize(
+    "intrinsics, message",
+    [
+        (None, "intrinsics are required"),
+        ("missing.json", "not found"),
+        ('{"fx": 300, "fy": 300}', "lacks cx, cy"),
+    ],
+)
+def test_bad_intrinsics_fail_in_one_line(burst_dir, tmp_path, capsys, intrinsics, message):
+    args = ["run", str(burst_dir / "frames"), "--out", str(tmp_path / "out")]
+    if intrinsics == "missing.json":
+        args += ["--intrinsics", str(tmp_path / "missing.json")]
+    elif intrinsics is not None:
+        (tmp_path / "K.json").write_text(intrinsics)
+        args += ["--intrinsics", str(tmp_path / "K.json")]
+    assert main(args) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("burstdepth: error:") and message in err and "\n" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_synth_writes_a_burst_with_ground_truth(tmp_path):
+    out = tmp_path / "synthetic"
+    assert main(["synth", str(out), "--seed", "2", "--frames", "4", "--width", "96", "--height", "64",
+                 "--sigma", "0.05", "--constant-exposure", "--quiet"]) == 0
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["000.png", "001.png", "002.png", "003.png"]
+    intrinsics = json.loads((out / "intrinsics.json").read_text())
+    assert intrinsics["width"] == 96 and {"fx", "fy", "cx", "cy"} <= set(intrinsics)
+    truth = json.loads((out / "ground_truth.json").read_text())
+    assert truth["sigma"] == 0.05 and not truth["bracketed"]
+    with np.load(out / "ground_truth.npz") as data:
+        assert data["depth"].shape == (64, 96) and data["cam_from_world_R"].shape == (4, 3, 3)
+
+
+def test_demo_runs_and_reports_errors_against_the_truth(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
+    captured = capsys.readouterr()
+    assert "depth stages are not built yet" in captured.err
+    assert "against the ground truth: rotation error" in captured.out
+    cameras = json.loads((tmp_path / "demo" / "cameras.json").read_text())
+    assert len(cameras["frames"]) == 28 and cameras["sparse"]["points"] >= 500
