@@ -5,6 +5,8 @@ import pytest
 
 from burstdepth.errors import ReconstructionError
 from burstdepth.evaluation import motion_errors
+from burstdepth.geometry.camera import pixel_rays, project
+from burstdepth.geometry.rotation import so3_exp
 from burstdepth.stages import bundle_adjust as ba
 from burstdepth.stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
 from burstdepth.synth import project_reference_points, reference_point_visibility
@@ -54,8 +56,7 @@ def test_noisy_tracks_with_outliers(true_tracks, bracketed_burst):
     result is as good as on the outlier-free tracks."""
     tracks, true_w = true_tracks
     rng = np.random.default_rng(1)
-    noisy = tracks.xy + rng.normal(0.0, 0.1, tracks.xy.shape)
-    noisy[0] = tracks.xy[0]
+    noisy = tracks.xy + rng.normal(0.0, 0.1, tracks.xy.shape)  # the reference positions are noisy too
     corrupted = rng.random(noisy.shape[:2]) < 0.05
     corrupted[0] = False
     with_outliers = noisy.copy()
@@ -67,10 +68,25 @@ def test_noisy_tracks_with_outliers(true_tracks, bracketed_burst):
 
     assert not (robust_fit.inliers & corrupted[:, robust_fit.track_indices]).any()
     assert robust_fit.reprojection_rms_px < 0.15
-    assert robust["rotation_median_deg"] < 0.01
-    assert robust["translation_direction_median_deg"] < 2.5
-    assert robust["inverse_depth_median_rel_pct"] < 8.0  # 320x240: half the parallax of VGA
+    # 320x240 and 12 frames: a quarter of the parallax samples of a VGA burst of 28
+    assert robust["rotation_median_deg"] < 0.02
+    assert robust["translation_direction_median_deg"] < 6.0
+    assert robust["inverse_depth_median_rel_pct"] < 10.0
     assert robust["inverse_depth_median_rel_pct"] < 1.2 * clean["inverse_depth_median_rel_pct"]
+
+
+def test_refining_the_reference_pixels_absorbs_reference_noise(true_tracks, bracketed_burst):
+    tracks, _ = true_tracks
+    noisy = tracks.xy + np.random.default_rng(5).normal(0.0, 0.1, tracks.xy.shape)
+
+    def inverse_depth_error_pct(refine):
+        fit = bundle_adjust(dataclasses.replace(tracks, xy=noisy), bracketed_burst.K,
+                            BundleAdjustConfig(refine_reference=refine))
+        points, _ = project_reference_points(bracketed_burst, fit.reference_xy)
+        errors = motion_errors(fit, bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, 1.0 / points[:, 2])
+        return errors.summary()["inverse_depth_median_rel_pct"]
+
+    assert inverse_depth_error_pct(True) < 0.7 * inverse_depth_error_pct(False)
 
 
 def test_first_order_model_leaves_a_model_error(true_tracks, bracketed_burst):
@@ -81,31 +97,36 @@ def test_first_order_model_leaves_a_model_error(true_tracks, bracketed_burst):
     assert errors.rotation_deg.max() < 0.01
 
 
-def test_schur_step_solves_the_full_damped_system(true_tracks, bracketed_burst):
+@pytest.mark.parametrize("refine_reference", [False, True])
+def test_schur_step_solves_the_full_damped_system(true_tracks, bracketed_burst, refine_reference):
     tracks, _ = true_tracks
     rng = np.random.default_rng(2)
-    problem = ba._Problem(bracketed_burst.K, ba.pixel_rays(bracketed_burst.K, tracks.xy[0]), tracks.xy[1:], "exact")
-    n_frames, n_points = tracks.xy.shape[0] - 1, tracks.n_points
-    state = ba._State(rng.normal(0, 1e-3, (n_frames, 3)), rng.normal(0, 1e-2, (n_frames, 3)),
-                      rng.uniform(0.3, 1.0, n_points))
+    problem = ba._Problem(bracketed_burst.K, tracks.xy, 0, "exact", refine_reference)
+    n_frames, n_points, n_params = tracks.xy.shape[0], tracks.n_points, problem.n_point_params
+    rotations, translations = rng.normal(0, 1e-3, (n_frames, 3)), rng.normal(0, 1e-2, (n_frames, 3))
+    rotations[0] = translations[0] = 0.0
+    state = ba._State(rotations, translations, rng.uniform(0.3, 1.0, n_points), rng.normal(0, 0.1, (n_points, 2)))
     residuals = ba._residuals(problem, state)
-    H_cc, H_cp, H_pp, g_c, g_p = blocks = ba._normal_equations(problem, state, residuals, np.ones((n_frames, n_points)))
+    blocks = ba._normal_equations(problem, state, residuals, np.ones((n_frames, n_points)))
+    H_cc, H_cp, H_pp, g_c, g_p = blocks
     damping = 1e-3
     camera_step, point_step = ba._damped_step(blocks, damping)
 
-    n_camera = 6 * n_frames
-    H = np.zeros((n_camera + n_points, n_camera + n_points))
-    for f in range(n_frames):
+    n_camera, n_point = 6 * (n_frames - 1), n_params * n_points
+    H = np.zeros((n_camera + n_point, n_camera + n_point))
+    for f in range(n_frames - 1):
         H[6 * f : 6 * f + 6, 6 * f : 6 * f + 6] = H_cc[f]
-    H[:n_camera, n_camera:] = H_cp.reshape(n_camera, n_points)
+    for p in range(n_points):
+        block = slice(n_camera + n_params * p, n_camera + n_params * p + n_params)
+        H[block, block] = H_pp[p]
+    H[:n_camera, n_camera:] = H_cp.reshape(n_camera, n_point)
     H[n_camera:, :n_camera] = H[:n_camera, n_camera:].T
-    H[n_camera:, n_camera:] = np.diag(H_pp)
     diagonal = np.diag(H).copy()
     camera_floor = 1e-9 + 1e-6 * diagonal[:n_camera].mean()
-    point_floor = 1e-9 + 1e-6 * H_pp.mean()
+    point_floor = np.tile(1e-9 + 1e-6 * diagonal[n_camera:].reshape(n_points, n_params).mean(axis=0), n_points)
     damped = H + damping * np.diag(np.r_[diagonal[:n_camera] + camera_floor, diagonal[n_camera:] + point_floor])
-    full_step = np.linalg.solve(damped, np.r_[g_c.ravel(), g_p])
-    np.testing.assert_allclose(np.r_[camera_step.ravel(), point_step], full_step, rtol=1e-6, atol=1e-12)
+    full_step = np.linalg.solve(damped, np.r_[g_c.ravel(), g_p.ravel()])
+    np.testing.assert_allclose(np.r_[camera_step.ravel(), point_step.ravel()], full_step, rtol=1e-6, atol=1e-12)
 
 
 def test_a_burst_without_motion_is_refused(true_tracks, bracketed_burst):
@@ -119,9 +140,9 @@ def test_a_burst_without_motion_is_refused(true_tracks, bracketed_burst):
 def test_a_pure_rotation_is_refused(true_tracks, bracketed_burst):
     tracks, _ = true_tracks
     K = bracketed_burst.K
-    rays = ba.pixel_rays(K, tracks.xy[0])
-    R = ba.so3_exp(np.linspace(0, 1, tracks.xy.shape[0])[:, None] * np.array([0.004, -0.006, 0.002]))
-    rotated = ba._project(K, np.einsum("fij,pj->fpi", R, rays))
+    rays = pixel_rays(K, tracks.xy[0])
+    R = so3_exp(np.linspace(0, 1, tracks.xy.shape[0])[:, None] * np.array([0.004, -0.006, 0.002]))
+    rotated = project(K, np.einsum("fij,pj->fpi", R, rays))
     with pytest.raises(ReconstructionError, match="barely moved"):
         bundle_adjust(dataclasses.replace(tracks, xy=rotated), K)
 

@@ -106,6 +106,21 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from .nets import TrainConfig, train
+
+    defaults = TrainConfig()
+    config = TrainConfig(
+        pretrain_steps=defaults.pretrain_steps if args.pretrain_steps is None else args.pretrain_steps,
+        finetune_steps=defaults.finetune_steps if args.finetune_steps is None else args.finetune_steps,
+        seed=args.seed,
+        threads=args.threads,
+    )
+    weights = train(config, args.out, resume=not args.restart, progress=not args.quiet)
+    _say(args.quiet, f"trained weights in {weights}; to ship them, copy the file to burstdepth/nets/weights/")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="burstdepth", description="Depth, camera motion and better photographs from a hand-held burst.")
     parser.add_argument("--version", action="version", version=f"burstdepth {__version__}")
@@ -133,6 +148,17 @@ def _parser() -> argparse.ArgumentParser:
     synth.add_argument("--height", type=int, default=480)
     synth.add_argument("--quiet", action="store_true")
     synth.set_defaults(handler=_synth)
+
+    train = commands.add_parser("train", help="train the residual-flow network on generated data (resumable)")
+    train.add_argument("--out", type=Path, default=Path("residual_flow_train"),
+                       help="folder for checkpoints, the log and the weights (default: ./residual_flow_train)")
+    train.add_argument("--pretrain-steps", type=int, help="pre-training steps (default: the TrainConfig default)")
+    train.add_argument("--finetune-steps", type=int, help="fine-tuning steps (default: the TrainConfig default)")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--threads", type=int, default=2, help="CPU threads (use 1 on a busy machine)")
+    train.add_argument("--restart", action="store_true", help="ignore checkpoints in --out and start over")
+    train.add_argument("--quiet", action="store_true")
+    train.set_defaults(handler=_train)
 
     demo = commands.add_parser("demo", help="run on an embedded generated burst and check against its ground truth")
     demo.add_argument("--out", type=Path, default=Path("burstdepth-demo"), help="output folder (default: ./burstdepth-demo)")

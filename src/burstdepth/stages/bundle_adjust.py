@@ -7,10 +7,18 @@ its world point ``X_j = x_j / w_j``, so in frame i it projects to
 
     u_ij = pi(K (R_i x_j + w_j t_i))        (scale-free: multiplied through by w_j)
 
+**Beyond** the paper: optionally (the default) the reference pixel of each track
+is refined too, by a 2-D offset ``d_j`` with ``x_j = K^-1 [u_j + d_j, 1]``, and
+the reference position becomes one observation among the others. KLT matches
+every frame against the reference patch, so the reference's noise shifts a
+track by nearly the same amount in every frame; with a fixed reference pixel
+that shift can only be explained by a wrong depth or motion.
+
 Levenberg-Marquardt minimises the robust (Huber) reprojection error. The point
-block of the normal equations is diagonal, so each step solves the small dense
-Schur complement over the camera parameters (6 per frame) and back-substitutes
-the inverse depths. Rounds of outlier rejection follow the robust solve.
+block of the normal equations is block-diagonal (1x1, or 3x3 with the offsets),
+so each step solves the small dense Schur complement over the camera
+parameters (6 per frame) and back-substitutes the points. Rounds of outlier
+rejection follow the robust solve.
 
 Initialisation as the paper: rotations and translations zero, one constant
 depth for every point. Gauge: the reference camera is the identity (not a
@@ -32,9 +40,10 @@ from ..types import Reconstruction, Tracks
 @dataclass(frozen=True)
 class BundleAdjustConfig:
     rotation_model: Literal["exact", "first_order"] = "exact"  # exp map, or the paper's I + [r]x
+    refine_reference: bool = True  # refine each track's reference pixel (beyond the paper), or keep it fixed
     initial_depth: float = 1.0  # the constant depth every point starts at (gauge units)
     max_iterations: int = 60  # Levenberg-Marquardt iterations per round
-    relative_tolerance: float = 1e-9  # stop when an accepted step lowers the cost less than this
+    relative_tolerance: float = 1e-6  # stop when an accepted step lowers the cost less than this
     huber_px: float = 1.0  # the robust loss is quadratic below, linear above this error
     outlier_rounds: int = 2  # reject outliers and re-solve this many times
     outlier_sigmas: float = 3.0  # reject errors above this many robust standard deviations ...
@@ -50,19 +59,25 @@ _EXACT_FIT_COST = 1e-24  # per observation (px^2): an exact fit, as on noise-fre
 
 @dataclass
 class _Problem:
-    """The fixed data of one solve; F' = F - 1 non-reference frames."""
+    """The fixed data of one solve over all F frames (the reference's pose stays the identity)."""
 
     K: np.ndarray  # (3, 3)
-    rays: np.ndarray  # (P, 3) reference rays x_j, z = 1
-    observed: np.ndarray  # (F', P, 2) pixels, 0 where not observed
+    observed: np.ndarray  # (F, P, 2) pixels, 0 where not observed; the reference row is the detected corners
+    reference: int
     rotation_model: str
+    refine_reference: bool
+
+    @property
+    def n_point_params(self) -> int:
+        return 3 if self.refine_reference else 1  # inverse depth (+ reference pixel offset)
 
 
 @dataclass(frozen=True)
 class _State:
-    rotation_vectors: np.ndarray  # (F', 3) radians
-    translations: np.ndarray  # (F', 3)
+    rotation_vectors: np.ndarray  # (F, 3) radians; the reference's stays zero
+    translations: np.ndarray  # (F, 3); the reference's stays zero
     inverse_depths: np.ndarray  # (P,)
+    reference_offsets: np.ndarray  # (P, 2) pixels added to the detected reference positions
 
 
 def rotation_matrices(rotation_vectors: np.ndarray, model: str) -> np.ndarray:
@@ -74,12 +89,17 @@ def rotation_matrices(rotation_vectors: np.ndarray, model: str) -> np.ndarray:
     raise ValueError(f"unknown rotation model {model!r}: use 'exact' or 'first_order'")
 
 
-def _camera_points(problem: _Problem, state: _State) -> tuple[np.ndarray, np.ndarray]:
-    """Rotated rays R_i x_j (F', P, 3) and camera-frame points R_i x_j + w_j t_i (F', P, 3)."""
+def _rays(problem: _Problem, state: _State) -> np.ndarray:
+    """(P, 3) reference rays x_j, z = 1."""
+    return pixel_rays(problem.K, problem.observed[problem.reference] + state.reference_offsets)
+
+
+def _camera_points(problem: _Problem, state: _State):
+    """Rotations (F, 3, 3), rotated rays R_i x_j (F, P, 3), camera-frame points R_i x_j + w_j t_i (F, P, 3)."""
     R = rotation_matrices(state.rotation_vectors, problem.rotation_model)
-    rotated = np.einsum("fij,pj->fpi", R, problem.rays)
+    rotated = _rays(problem, state) @ R.transpose(0, 2, 1)  # R_i x_j for every frame, (F, P, 3)
     points = rotated + state.inverse_depths[None, :, None] * state.translations[:, None, :]
-    return rotated, points
+    return R, rotated, points
 
 
 def _project(K: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -90,8 +110,8 @@ def _project(K: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def _residuals(problem: _Problem, state: _State) -> np.ndarray:
-    """Observed minus predicted pixels, (F', P, 2)."""
-    _, points = _camera_points(problem, state)
+    """Observed minus predicted pixels, (F, P, 2); the reference row is minus the offsets."""
+    _, _, points = _camera_points(problem, state)
     return problem.observed - _project(problem.K, points)
 
 
@@ -109,11 +129,15 @@ def _robust_cost(residuals: np.ndarray, mask: np.ndarray, delta: float) -> float
 
 
 def _normal_equations(problem: _Problem, state: _State, residuals: np.ndarray, weights: np.ndarray):
-    """Blocks of J^T W J and J^T W e. Returns H_cc (F', 6, 6), H_cp (F', 6, P), H_pp (P,), g_c (F', 6), g_p (P,)."""
+    """Blocks of J^T W J and J^T W e over the non-reference cameras (F' = F - 1) and the points.
+
+    Returns H_cc (F', 6, 6), H_cp (F', 6, P, n), H_pp (P, n, n), g_c (F', 6), g_p (P, n),
+    n = 1 (inverse depth) or 3 (inverse depth, reference offset x, y).
+    """
     K = problem.K
-    rotated, points = _camera_points(problem, state)
+    R, rotated, points = _camera_points(problem, state)
     z = points[..., 2]
-    d_pixel_d_point = np.zeros(points.shape[:2] + (2, 3))  # (F', P, 2, 3)
+    d_pixel_d_point = np.zeros(points.shape[:2] + (2, 3))  # (F, P, 2, 3)
     d_pixel_d_point[..., 0, 0] = K[0, 0] / z
     d_pixel_d_point[..., 0, 2] = -K[0, 0] * points[..., 0] / z**2
     d_pixel_d_point[..., 1, 1] = K[1, 1] / z
@@ -121,60 +145,80 @@ def _normal_equations(problem: _Problem, state: _State, residuals: np.ndarray, w
 
     if problem.rotation_model == "exact":
         # left perturbation: exp(delta) R x  ->  d/d delta = -[R x]_x
-        d_point_d_rotation = -skew(rotated)  # (F', P, 3, 3)
+        d_point_d_rotation = -skew(rotated)  # (F, P, 3, 3)
     else:
         # first order: (I + [r + delta]_x) x  ->  d/d delta = -[x]_x
-        d_point_d_rotation = np.broadcast_to(-skew(problem.rays)[None], rotated.shape + (3,))
+        d_point_d_rotation = np.broadcast_to(-skew(_rays(problem, state))[None], rotated.shape + (3,))
     w = state.inverse_depths[None, :, None, None]
     d_point_d_camera = np.concatenate(
         [d_point_d_rotation, np.broadcast_to(w * np.eye(3), d_point_d_rotation.shape)], axis=-1
-    )  # (F', P, 3, 6)
-    J_camera = d_pixel_d_point @ d_point_d_camera  # (F', P, 2, 6)
-    J_point = np.einsum("fpkj,fj->fpk", d_pixel_d_point, state.translations)  # (F', P, 2)
+    )  # (F, P, 3, 6)
+    d_point_d_params = [state.translations[:, None, :, None]]  # d/dw: t_i, (F, 1, 3, 1)
+    if problem.refine_reference:
+        d_ray_d_offset = np.zeros((3, 2))
+        d_ray_d_offset[0, 0], d_ray_d_offset[1, 1] = 1.0 / K[0, 0], 1.0 / K[1, 1]
+        d_point_d_params.append((R @ d_ray_d_offset)[:, None])  # (F, 1, 3, 2)
+    d_point_d_point = np.concatenate(
+        [np.broadcast_to(d, points.shape[:2] + d.shape[2:]) for d in d_point_d_params], axis=-1
+    )  # (F, P, 3, n)
 
-    weighted_camera = J_camera * weights[..., None, None]
-    weighted_point = J_point * weights[..., None]
+    others = np.arange(len(points)) != problem.reference
+    J_camera = (d_pixel_d_point @ d_point_d_camera)[others]  # (F', P, 2, 6)
+    J_point = d_pixel_d_point @ d_point_d_point  # (F, P, 2, n)
+    weighted_camera = J_camera * weights[others][..., None, None]
+    weighted_point = J_point * weights[..., None, None]
+    # Explicit sums over the two pixel coordinates: numpy's einsum and batched small matmuls are far slower.
     n_frames = J_camera.shape[0]
-    H_cc = np.matmul(
-        weighted_camera.reshape(n_frames, -1, 6).transpose(0, 2, 1), J_camera.reshape(n_frames, -1, 6)
-    )  # batched matmul over frames: far faster than einsum
-    H_cp = np.einsum("fpki,fpk->fip", weighted_camera, J_point)
-    H_pp = np.einsum("fpk,fpk->p", weighted_point, J_point)
-    g_c = np.einsum("fpki,fpk->fi", weighted_camera, residuals)
-    g_p = np.einsum("fpk,fpk->p", weighted_point, residuals)
+    camera_rows = weighted_camera.reshape(n_frames, -1, 6).transpose(0, 2, 1)  # (F', 6, 2P)
+    H_cc = camera_rows @ J_camera.reshape(n_frames, -1, 6)  # large per-frame products: BLAS
+    g_c = np.sum(weighted_camera * residuals[others][..., None], axis=(1, 2))
+    J_point_others = J_point[others]
+    H_cp = sum(weighted_camera[:, :, k, :, None] * J_point_others[:, :, k, None, :] for k in range(2))  # (F', P, 6, n)
+    H_pp = sum(weighted_point[:, :, k, :, None] * J_point[:, :, k, None, :] for k in range(2)).sum(axis=0)
+    g_p = np.sum(weighted_point * residuals[..., None], axis=(0, 2))
+    H_cp = H_cp.transpose(0, 2, 1, 3)  # (F', 6, P, n)
     return H_cc, H_cp, H_pp, g_c, g_p
 
 
 def _damped_step(blocks, damping: float) -> tuple[np.ndarray, np.ndarray]:
     """Solve the damped normal equations through the Schur complement.
 
-    Returns the camera step (F', 6) and the inverse-depth step (P,).
+    Returns the camera step (F', 6) and the point step (P, n).
     """
     H_cc, H_cp, H_pp, g_c, g_p = blocks
-    n_frames = H_cc.shape[0]
+    n_frames, n_points, n_params = H_cc.shape[0], H_pp.shape[0], H_pp.shape[1]
     camera_diag = np.einsum("fii->fi", H_cc)
     camera_floor = 1e-9 + 1e-6 * camera_diag.mean()
     H_cc_damped = H_cc + damping * (camera_diag + camera_floor)[..., None] * np.eye(6)
     # With zero translations the inverse depths have no gradient at all: the floor keeps the block invertible.
-    H_pp_damped = H_pp + damping * (H_pp + 1e-9 + 1e-6 * H_pp.mean())
+    point_diag = np.einsum("pii->pi", H_pp)
+    point_floor = 1e-9 + 1e-6 * point_diag.mean(axis=0)
+    H_pp_damped = H_pp + damping * (point_diag + point_floor)[..., None] * np.eye(n_params)
+    H_pp_inverse = np.linalg.inv(H_pp_damped)  # (P, n, n)
 
-    H_cp_flat = H_cp.reshape(6 * n_frames, -1)
-    schur = -(H_cp_flat / H_pp_damped) @ H_cp_flat.T
+    H_cp_flat = H_cp.reshape(6 * n_frames, n_points, n_params)
+    scaled = np.sum(H_cp_flat[..., None] * H_pp_inverse[None], axis=2).reshape(6 * n_frames, -1)  # H_cp H_pp^-1
+    schur = -scaled @ H_cp_flat.reshape(6 * n_frames, -1).T
     for f in range(n_frames):
         schur[6 * f : 6 * f + 6, 6 * f : 6 * f + 6] += H_cc_damped[f]
-    rhs = g_c.ravel() - H_cp_flat @ (g_p / H_pp_damped)
+    rhs = g_c.ravel() - scaled @ g_p.ravel()
     camera_step = np.linalg.solve(schur, rhs)
-    point_step = (g_p - H_cp_flat.T @ camera_step) / H_pp_damped
+    point_rhs = g_p - np.tensordot(camera_step, H_cp_flat, axes=1)
+    point_step = np.sum(H_pp_inverse * point_rhs[:, None, :], axis=2)
     return camera_step.reshape(n_frames, 6), point_step
 
 
-def _apply_step(state: _State, camera_step: np.ndarray, point_step: np.ndarray, model: str) -> _State:
-    rotation_step, translation_step = camera_step[:, :3], camera_step[:, 3:]
-    if model == "exact":
-        rotation_vectors = so3_log(so3_exp(rotation_step) @ so3_exp(state.rotation_vectors))
+def _apply_step(problem: _Problem, state: _State, camera_step: np.ndarray, point_step: np.ndarray) -> _State:
+    others = np.arange(len(state.rotation_vectors)) != problem.reference
+    rotation_vectors = state.rotation_vectors.copy()
+    if problem.rotation_model == "exact":
+        rotation_vectors[others] = so3_log(so3_exp(camera_step[:, :3]) @ so3_exp(state.rotation_vectors[others]))
     else:
-        rotation_vectors = state.rotation_vectors + rotation_step
-    return _State(rotation_vectors, state.translations + translation_step, state.inverse_depths + point_step)
+        rotation_vectors[others] += camera_step[:, :3]
+    translations = state.translations.copy()
+    translations[others] += camera_step[:, 3:]
+    offsets = state.reference_offsets + point_step[:, 1:] if problem.refine_reference else state.reference_offsets
+    return _State(rotation_vectors, translations, state.inverse_depths + point_step[:, 0], offsets)
 
 
 def _fix_scale(state: _State, alive: np.ndarray) -> _State:
@@ -182,11 +226,12 @@ def _fix_scale(state: _State, alive: np.ndarray) -> _State:
     scale = np.median(state.inverse_depths[alive])
     if not np.isfinite(scale) or scale <= 0:
         return state
-    return _State(state.rotation_vectors, state.translations * scale, state.inverse_depths / scale)
+    return _State(state.rotation_vectors, state.translations * scale, state.inverse_depths / scale,
+                  state.reference_offsets)
 
 
 def _levenberg_marquardt(problem: _Problem, state: _State, mask: np.ndarray, config: BundleAdjustConfig) -> _State:
-    """Minimise the Huber reprojection cost over the observations in ``mask`` (F', P)."""
+    """Minimise the Huber reprojection cost over the observations in ``mask`` (F, P)."""
     alive = mask.any(axis=0)
     residuals = _residuals(problem, state)
     cost = _robust_cost(residuals, mask, config.huber_px)
@@ -200,7 +245,7 @@ def _levenberg_marquardt(problem: _Problem, state: _State, mask: np.ndarray, con
             except np.linalg.LinAlgError:
                 damping *= 10.0
                 continue
-            candidate = _fix_scale(_apply_step(state, camera_step, point_step, problem.rotation_model), alive)
+            candidate = _fix_scale(_apply_step(problem, state, camera_step, point_step), alive)
             candidate_residuals = _residuals(problem, candidate)
             candidate_cost = _robust_cost(candidate_residuals, mask, config.huber_px)
             if np.isfinite(candidate_cost) and candidate_cost < cost:
@@ -234,18 +279,21 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
     """
     n_frames = tracks.xy.shape[0]
     ref = tracks.reference
-    others = np.array([f for f in range(n_frames) if f != ref])
+    others = np.arange(n_frames) != ref
     problem = _Problem(
         K=np.asarray(K, np.float64),
-        rays=pixel_rays(K, tracks.xy[ref]),
-        observed=np.nan_to_num(tracks.xy[others]),
+        observed=np.nan_to_num(tracks.xy),
+        reference=ref,
         rotation_model=config.rotation_model,
+        refine_reference=config.refine_reference,
     )
-    mask = tracks.visible[others].copy()
+    mask = tracks.visible.copy()
+    mask[ref] = True
     state = _State(
-        rotation_vectors=np.zeros((len(others), 3)),
-        translations=np.zeros((len(others), 3)),
+        rotation_vectors=np.zeros((n_frames, 3)),
+        translations=np.zeros((n_frames, 3)),
         inverse_depths=np.full(tracks.n_points, 1.0 / config.initial_depth),
+        reference_offsets=np.zeros((tracks.n_points, 2)),
     )
 
     for round_index in range(config.outlier_rounds + 1):
@@ -253,11 +301,11 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
         error_px = np.linalg.norm(_residuals(problem, state), axis=-1)
         if round_index == config.outlier_rounds:
             break
-        robust_sigma = 1.4826 * np.median(error_px[mask]) / np.sqrt(2.0)  # per-axis sigma from the 2-D norm
+        robust_sigma = 1.4826 * np.median(error_px[others][mask[others]]) / np.sqrt(2.0)  # per axis, from 2-D norms
         threshold = max(config.min_outlier_threshold_px, config.outlier_sigmas * robust_sigma * np.sqrt(2.0))
-        mask &= error_px < threshold
+        mask[others] &= error_px[others] < threshold
         mask &= (state.inverse_depths > 0)[None, :]  # points behind the reference camera
-        mask &= (mask.sum(axis=0) >= config.min_observations)[None, :]
+        mask &= (mask[others].sum(axis=0) >= config.min_observations)[None, :]
         if mask.any(axis=0).sum() < config.min_points:
             break
 
@@ -269,7 +317,7 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
         )
     mask = mask[:, keep]
     error_px = error_px[:, keep]
-    reprojection_rms_px = float(np.sqrt(np.mean(error_px[mask] ** 2)))
+    reprojection_rms_px = float(np.sqrt(np.mean(error_px[others][mask[others]] ** 2)))
     if reprojection_rms_px > config.max_reprojection_rms_px:
         raise ReconstructionError(
             f"bundle adjustment did not fit the tracks (reprojection RMS {reprojection_rms_px:.2f} px): "
@@ -281,9 +329,10 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
     median_depth = np.median(1.0 / inverse_depths)
     inverse_depths = inverse_depths * median_depth
     translations = state.translations / median_depth
+    reference_xy = tracks.xy[ref, keep] + state.reference_offsets[keep]
 
-    R_others = rotation_matrices(state.rotation_vectors, "exact")  # first-order vectors reported as the rotation they approximate
-    rotated = np.einsum("fij,pj->fpi", rotation_matrices(state.rotation_vectors, config.rotation_model), problem.rays[keep])
+    rays = pixel_rays(problem.K, reference_xy)
+    rotated = np.einsum("fij,pj->fpi", rotation_matrices(state.rotation_vectors, config.rotation_model), rays)
     moved = rotated + inverse_depths[None, :, None] * translations[:, None, :]
     parallax_px = np.linalg.norm(_project(problem.K, moved) - _project(problem.K, rotated), axis=-1)
     largest_parallax_px = float(np.max(np.median(parallax_px, axis=1)))
@@ -293,19 +342,14 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
             "depth cannot be seen from this burst; hand-held motion is needed, a tripod or a pure rotation gives none"
         )
 
-    cam_from_world_R = np.tile(np.eye(3), (n_frames, 1, 1))
-    cam_from_world_t = np.zeros((n_frames, 3))
-    cam_from_world_R[others] = R_others
-    cam_from_world_t[others] = translations
-    inliers = np.ones((n_frames, int(keep.sum())), bool)
-    inliers[others] = mask
     return Reconstruction(
-        cam_from_world_R=cam_from_world_R,
-        cam_from_world_t=cam_from_world_t,
+        # first-order rotation vectors are reported as the rotations they approximate
+        cam_from_world_R=rotation_matrices(state.rotation_vectors, "exact"),
+        cam_from_world_t=translations,
         track_indices=np.flatnonzero(keep),
-        reference_xy=tracks.xy[ref, keep],
+        reference_xy=reference_xy,
         inverse_depth=inverse_depths,
-        inliers=inliers,
+        inliers=mask,
         reprojection_rms_px=reprojection_rms_px,
         reference=ref,
     )

@@ -1,0 +1,179 @@
+"""Structure from small motion on generated bursts: accuracy against ground truth, and speed.
+
+For each burst (28 frames, 640x480): track once, then bundle-adjust with the
+exact rotation model and with the paper's first-order model. Errors are
+measured after aligning the unknown scale (see burstdepth.evaluation); the
+translation direction is scale-free. Times are wall-clock medians of
+``--repeats`` runs on this machine (tracking images already in memory).
+
+    python benchmarks/bench_sfsm.py            # writes docs/sfsm.md and docs/sfsm_results.json
+"""
+
+import argparse
+import json
+import os
+import platform
+import time
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+from burstdepth.evaluation import motion_errors
+from burstdepth.geometry.camera import project
+from burstdepth.stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
+from burstdepth.stages.track import track
+from burstdepth.synth import generate_burst, project_reference_points
+
+DOCS = Path(__file__).resolve().parent.parent / "docs"
+# (seed, sigma, bracketed): bracketed at sigma 0.02 and 0.05, constant exposure at 0.02.
+BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for seed in (3, 4, 5)] + [
+    (seed, 0.02, False) for seed in (6, 7, 8)
+]
+TARGETS = {"rms_px": 0.3, "rotation_deg": 0.02, "translation_deg": 3.0, "inverse_depth_pct": 3.0, "tracks": 500, "time_s": 1.0}
+
+
+def _median_time(function, repeats: int):
+    """(result of the last call, median wall seconds)."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = function()
+        times.append(time.perf_counter() - start)
+    return result, float(np.median(times))
+
+
+def _true_parallax_px(synthetic, points: np.ndarray) -> float:
+    """The largest per-frame median parallax of the tracked points under the true motion, pixels.
+
+    Parallax: the image motion due to translation alone, |pi(R X + t) - pi(R X)|.
+    """
+    rotated = np.einsum("fij,pj->fpi", synthetic.cam_from_world_R, points)
+    moved = rotated + synthetic.cam_from_world_t[:, None]
+    parallax = np.linalg.norm(project(synthetic.K, moved) - project(synthetic.K, rotated), axis=-1)
+    return float(np.max(np.median(parallax, axis=1)))
+
+
+def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> dict:
+    synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
+    burst = synthetic.to_burst()
+    tracks, track_s = _median_time(lambda: track(burst), repeats)
+    points, _ = project_reference_points(synthetic, tracks.xy[tracks.reference])
+    row = {
+        "seed": seed, "sigma": sigma, "bracketed": bracketed, "tracks": tracks.n_points, "track_s": track_s,
+        "baseline_mm": 1000.0 * float(np.linalg.norm(synthetic.camera_centres, axis=1).max()),
+        "parallax_px": _true_parallax_px(synthetic, points),
+    }
+    for model in ("exact", "first_order"):
+        config = BundleAdjustConfig(rotation_model=model)
+        reconstruction, ba_s = _median_time(lambda: bundle_adjust(tracks, burst.K, config), repeats)
+        # the truth along each point's (refined) reference ray
+        true_points, _ = project_reference_points(synthetic, reconstruction.reference_xy)
+        errors = motion_errors(
+            reconstruction, synthetic.cam_from_world_R, synthetic.cam_from_world_t, 1.0 / true_points[:, 2]
+        ).summary()
+        row[model] = {
+            "points": reconstruction.n_points,
+            "rms_px": reconstruction.reprojection_rms_px,
+            "rotation_deg": errors["rotation_median_deg"],
+            "translation_deg": errors["translation_direction_median_deg"],
+            "inverse_depth_pct": errors["inverse_depth_median_rel_pct"],
+            "bundle_adjust_s": ba_s,
+        }
+    return row
+
+
+def _kind(row: dict) -> str:
+    return f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
+
+
+def write_report(rows: list[dict], command: str) -> str:
+    lines = [
+        "# Structure from small motion: accuracy and speed",
+        "",
+        f"Generated bursts of 28 frames at 640x480 (`burstdepth.synth`), {date.today().isoformat()}, "
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores. Reproduce with `{command}`.",
+        "",
+        "Errors are medians over the frames (rotation: angle of R_true^T R; translation: angle between the "
+        "true and estimated t) and over the sparse points (inverse depth: |s w - w_true| / w_true with s the "
+        "median ratio), against the generator's exact ground truth. Times are wall-clock medians of repeated "
+        "runs; frames already decoded in memory. *Baseline*: the largest distance of a camera centre from the "
+        "reference's; *parallax*: the largest per-frame median image motion of the tracked points due to "
+        "translation alone (true motion) — the signal that depth and translation are measured from.",
+        "",
+        f"Targets: reprojection RMS ≤ {TARGETS['rms_px']} px, rotation ≤ {TARGETS['rotation_deg']}°, "
+        f"translation direction ≤ {TARGETS['translation_deg']}°, inverse depth ≤ {TARGETS['inverse_depth_pct']} %, "
+        f"≥ {TARGETS['tracks']} tracks, tracking + bundle adjustment ≤ {TARGETS['time_s']} s.",
+        "",
+        "## Exact rotation model (the default)",
+        "",
+        "| burst | seed | baseline mm | parallax px | tracks | points | RMS px | rotation ° | translation ° | "
+        "inv. depth % | track s | BA s | total s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        e = row["exact"]
+        lines.append(
+            f"| {_kind(row)} | {row['seed']} | {row['baseline_mm']:.1f} | {row['parallax_px']:.2f} | "
+            f"{row['tracks']} | {e['points']} | {e['rms_px']:.3f} | "
+            f"{e['rotation_deg']:.4f} | {e['translation_deg']:.2f} | {e['inverse_depth_pct']:.2f} | "
+            f"{row['track_s']:.3f} | {e['bundle_adjust_s']:.3f} | {row['track_s'] + e['bundle_adjust_s']:.3f} |"
+        )
+    lines += [
+        "",
+        "## The paper's first-order rotation model against the exact one (same tracks)",
+        "",
+        "| burst | seed | RMS px exact / first-order | rotation ° exact / first-order | "
+        "translation ° exact / first-order | inv. depth % exact / first-order |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        e, f = row["exact"], row["first_order"]
+        lines.append(
+            f"| {_kind(row)} | {row['seed']} | {e['rms_px']:.3f} / {f['rms_px']:.3f} | "
+            f"{e['rotation_deg']:.4f} / {f['rotation_deg']:.4f} | {e['translation_deg']:.2f} / {f['translation_deg']:.2f} | "
+            f"{e['inverse_depth_pct']:.2f} / {f['inverse_depth_pct']:.2f} |"
+        )
+
+    def worst(key, model="exact", reduce=max):
+        return reduce(row[model][key] for row in rows)
+
+    totals = [row["track_s"] + row["exact"]["bundle_adjust_s"] for row in rows]
+    lines += [
+        "",
+        "## Summary (exact model, over all bursts)",
+        "",
+        f"- worst reprojection RMS {worst('rms_px'):.3f} px; worst per-burst median rotation error "
+        f"{worst('rotation_deg'):.4f}°; worst translation-direction error {worst('translation_deg'):.2f}°; "
+        f"worst inverse-depth error {worst('inverse_depth_pct'):.2f} %",
+        f"- fewest tracks {min(row['tracks'] for row in rows)}; tracking + bundle adjustment median "
+        f"{np.median(totals):.3f} s, worst {max(totals):.3f} s "
+        f"(tracking median {np.median([r['track_s'] for r in rows]):.3f} s, "
+        f"bundle adjustment median {np.median([r['exact']['bundle_adjust_s'] for r in rows]):.3f} s)",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per stage (median reported)")
+    parser.add_argument("--quick", action="store_true", help="first burst of each kind only")
+    args = parser.parse_args()
+    bursts = [BURSTS[0], BURSTS[3], BURSTS[6]] if args.quick else BURSTS
+    rows = []
+    for seed, sigma, bracketed in bursts:
+        rows.append(measure(seed, sigma, bracketed, args.repeats))
+        e = rows[-1]["exact"]
+        print(f"{_kind(rows[-1])} seed {seed}: {rows[-1]['tracks']} tracks, RMS {e['rms_px']:.3f} px, "
+              f"rot {e['rotation_deg']:.4f}°, trans {e['translation_deg']:.2f}°, w {e['inverse_depth_pct']:.2f} %, "
+              f"{rows[-1]['track_s']:.2f} + {e['bundle_adjust_s']:.2f} s", flush=True)
+    command = "python benchmarks/bench_sfsm.py" + (" --quick" if args.quick else "")
+    DOCS.mkdir(exist_ok=True)
+    (DOCS / "sfsm_results.json").write_text(json.dumps(rows, indent=2))
+    (DOCS / "sfsm.md").write_text(write_report(rows, command))
+    print(f"wrote {DOCS / 'sfsm.md'}")
+
+
+if __name__ == "__main__":
+    main()
