@@ -20,12 +20,16 @@ from pathlib import Path
 import numpy as np
 
 from burstdepth.evaluation import motion_errors
-from burstdepth.geometry.camera import project
+from burstdepth.geometry.camera import intrinsics_matrix, project
+from burstdepth.geometry.rotation import rotation_angle
+from burstdepth.io import load_burst
 from burstdepth.stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
 from burstdepth.stages.track import track
 from burstdepth.synth import generate_burst, project_reference_points
 
-DOCS = Path(__file__).resolve().parent.parent / "docs"
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+KITCHEN = ROOT.parent / "shared" / "data" / "kitchen-7scenes"  # real Kinect frames with poses (optional)
 # (seed, sigma, bracketed): bracketed at sigma 0.02 and 0.05, constant exposure at 0.02.
 BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for seed in (3, 4, 5)] + [
     (seed, 0.02, False) for seed in (6, 7, 8)
@@ -83,11 +87,36 @@ def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> dict:
     return row
 
 
+def measure_kitchen(repeats: int) -> dict | None:
+    """SfSM on the 14 real kitchen frames against the 7-Scenes poses (camera-to-world files)."""
+    if not KITCHEN.is_dir():
+        return None
+    files = sorted(KITCHEN.glob("frame-*.color.jpg"))
+    burst = load_burst(files, intrinsics_matrix(585.0, 585.0, 320.0, 240.0))
+    tracks, track_s = _median_time(lambda: track(burst), repeats)
+    reconstruction, ba_s = _median_time(lambda: bundle_adjust(tracks, burst.K), repeats)
+    world_from_cam = [np.loadtxt(str(f).replace(".color.jpg", ".pose.txt")) for f in files]
+    cam_from_ref = np.stack([np.linalg.inv(pose) @ world_from_cam[0] for pose in world_from_cam])
+    R_true, t_true = cam_from_ref[:, :3, :3], cam_from_ref[:, :3, 3]
+    R_error = np.einsum("fji,fjk->fik", R_true[1:], reconstruction.cam_from_world_R[1:])
+    t_estimated = reconstruction.cam_from_world_t[1:]
+    cosine = np.sum(t_true[1:] * t_estimated, axis=1) / (
+        np.linalg.norm(t_true[1:], axis=1) * np.linalg.norm(t_estimated, axis=1))
+    return {
+        "frames": len(files), "tracks": tracks.n_points, "points": reconstruction.n_points,
+        "rms_px": reconstruction.reprojection_rms_px,
+        "true_rotation_deg": [float(a) for a in np.degrees(rotation_angle(R_true[1:]))],
+        "rotation_error_deg": [float(a) for a in np.degrees(rotation_angle(R_error))],
+        "translation_error_deg": [float(a) for a in np.degrees(np.arccos(np.clip(cosine, -1, 1)))],
+        "track_s": track_s, "bundle_adjust_s": ba_s,
+    }
+
+
 def _kind(row: dict) -> str:
     return f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
 
 
-def write_report(rows: list[dict], command: str) -> str:
+def write_report(rows: list[dict], kitchen: dict | None, command: str) -> str:
     lines = [
         "# Structure from small motion: accuracy and speed",
         "",
@@ -152,6 +181,22 @@ def write_report(rows: list[dict], command: str) -> str:
         f"bundle adjustment median {np.median([r['exact']['bundle_adjust_s'] for r in rows]):.3f} s)",
         "",
     ]
+    lines += ["## Real frames: 7-Scenes kitchen (14 frames, Kinect v1, 640x480, fx = fy = 585)", ""]
+    if kitchen is None:
+        lines += [f"Skipped: {KITCHEN} not found.", ""]
+    else:
+        lines += [
+            f"{kitchen['tracks']} tracks, {kitchen['points']} points, reprojection RMS {kitchen['rms_px']:.3f} px, "
+            f"{kitchen['track_s']:.2f} + {kitchen['bundle_adjust_s']:.2f} s. Against the dataset's poses "
+            "(KinectFusion, depth camera; the colour camera is a few centimetres away):",
+            "",
+            "| frame | true rotation ° | rotation error ° | translation direction error ° |",
+            "|---|---|---|---|",
+        ]
+        for i, (true, rot, trans) in enumerate(zip(kitchen["true_rotation_deg"], kitchen["rotation_error_deg"],
+                                                   kitchen["translation_error_deg"]), start=1):
+            lines.append(f"| {i} | {true:.2f} | {rot:.2f} | {trans:.1f} |")
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -168,10 +213,11 @@ def main() -> None:
         print(f"{_kind(rows[-1])} seed {seed}: {rows[-1]['tracks']} tracks, RMS {e['rms_px']:.3f} px, "
               f"rot {e['rotation_deg']:.4f}°, trans {e['translation_deg']:.2f}°, w {e['inverse_depth_pct']:.2f} %, "
               f"{rows[-1]['track_s']:.2f} + {e['bundle_adjust_s']:.2f} s", flush=True)
+    kitchen = measure_kitchen(args.repeats)
     command = "python benchmarks/bench_sfsm.py" + (" --quick" if args.quick else "")
     DOCS.mkdir(exist_ok=True)
-    (DOCS / "sfsm_results.json").write_text(json.dumps(rows, indent=2))
-    (DOCS / "sfsm.md").write_text(write_report(rows, command))
+    (DOCS / "sfsm_results.json").write_text(json.dumps({"synthetic": rows, "kitchen": kitchen}, indent=2))
+    (DOCS / "sfsm.md").write_text(write_report(rows, kitchen, command))
     print(f"wrote {DOCS / 'sfsm.md'}")
 
 

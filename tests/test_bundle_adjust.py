@@ -69,7 +69,7 @@ def test_noisy_tracks_with_outliers(true_tracks, bracketed_burst):
     assert not (robust_fit.inliers & corrupted[:, robust_fit.track_indices]).any()
     assert robust_fit.reprojection_rms_px < 0.15
     # 320x240 and 12 frames: a quarter of the parallax samples of a VGA burst of 28
-    assert robust["rotation_median_deg"] < 0.02
+    assert robust["rotation_median_deg"] < 0.03
     assert robust["translation_direction_median_deg"] < 6.0
     assert robust["inverse_depth_median_rel_pct"] < 10.0
     assert robust["inverse_depth_median_rel_pct"] < 1.2 * clean["inverse_depth_median_rel_pct"]

@@ -21,7 +21,12 @@ parameters (6 per frame) and back-substitutes the points. Rounds of outlier
 rejection follow the robust solve.
 
 Initialisation as the paper: rotations and translations zero, one constant
-depth for every point. Gauge: the reference camera is the identity (not a
+depth for every point. **Beyond**: small-motion bundle adjustment has more
+than one basin (a scene dominated by a plane admits two motions that explain
+its flow; on real kitchen frames the zero start lands in the worse one), so
+the paper's start competes with six others whose translations ramp along +-x,
++-y, +-z over the burst. Each start is solved briefly on a subset of the
+tracks; the full solve starts from the motion with the lowest cost. Gauge: the reference camera is the identity (not a
 variable) and the median sparse depth is 1 (re-imposed after every step; the
 residuals do not change under ``w -> w s, t -> t / s``).
 """
@@ -42,6 +47,10 @@ class BundleAdjustConfig:
     rotation_model: Literal["exact", "first_order"] = "exact"  # exp map, or the paper's I + [r]x
     refine_reference: bool = True  # refine each track's reference pixel (beyond the paper), or keep it fixed
     initial_depth: float = 1.0  # the constant depth every point starts at (gauge units)
+    multistart: bool = True  # also try the six ramped translation starts (beyond the paper)
+    multistart_points: int = 150  # tracks the competing starts are solved on
+    multistart_iterations: int = 15  # Levenberg-Marquardt iterations per start
+    multistart_translation: float = 0.02  # the ramps' final translation (gauge units: median depth 1)
     max_iterations: int = 60  # Levenberg-Marquardt iterations per round
     relative_tolerance: float = 1e-6  # stop when an accepted step lowers the cost less than this
     huber_px: float = 1.0  # the robust loss is quadratic below, linear above this error
@@ -222,9 +231,13 @@ def _apply_step(problem: _Problem, state: _State, camera_step: np.ndarray, point
 
 
 def _fix_scale(state: _State, alive: np.ndarray) -> _State:
-    """Re-impose median inverse depth 1 over the live points (same residuals)."""
+    """Re-impose median inverse depth 1 over the live points (same residuals).
+
+    A negative median flips the signs of w and t together, which leaves the
+    residuals unchanged too: the mirrored solution puts the points behind the camera.
+    """
     scale = np.median(state.inverse_depths[alive])
-    if not np.isfinite(scale) or scale <= 0:
+    if not np.isfinite(scale) or abs(scale) < 1e-12:
         return state
     return _State(state.rotation_vectors, state.translations * scale, state.inverse_depths / scale,
                   state.reference_offsets)
@@ -261,6 +274,44 @@ def _levenberg_marquardt(problem: _Problem, state: _State, mask: np.ndarray, con
     return state
 
 
+def _initial_states(problem: _Problem, n_points: int, config: BundleAdjustConfig) -> list[_State]:
+    """The paper's start (no motion) and, with ``multistart``, six starts whose translations
+    grow linearly over the burst along +-x, +-y, +-z; all with constant depth."""
+    n_frames = problem.observed.shape[0]
+    directions = [np.zeros(3)] + ([*np.eye(3), *-np.eye(3)] if config.multistart else [])
+    ramp = np.abs(np.arange(n_frames) - problem.reference) / max(n_frames - 1, 1)  # 0 at the reference
+    return [
+        _State(
+            rotation_vectors=np.zeros((n_frames, 3)),
+            translations=config.multistart_translation * ramp[:, None] * direction,
+            inverse_depths=np.full(n_points, 1.0 / config.initial_depth),
+            reference_offsets=np.zeros((n_points, 2)),
+        )
+        for direction in directions
+    ]
+
+
+def _best_start(problem: _Problem, mask: np.ndarray, config: BundleAdjustConfig) -> _State:
+    """The start whose brief solve on a subset of the tracks reaches the lowest cost, as a full-size state."""
+    n_points = problem.observed.shape[1]
+    starts = _initial_states(problem, n_points, config)
+    if len(starts) == 1:
+        return starts[0]
+    subset = np.linspace(0, n_points - 1, min(config.multistart_points, n_points)).astype(int)
+    sub_problem = _Problem(problem.K, problem.observed[:, subset], problem.reference, problem.rotation_model,
+                           problem.refine_reference)
+    sub_mask = mask[:, subset]
+    brief = BundleAdjustConfig(**{**config.__dict__, "max_iterations": config.multistart_iterations})
+    best_cost, best_motion = np.inf, starts[0]
+    for start in _initial_states(sub_problem, len(subset), config):
+        solved = _levenberg_marquardt(sub_problem, start, sub_mask, brief)
+        cost = _robust_cost(_residuals(sub_problem, solved), sub_mask, config.huber_px)
+        if cost < best_cost:
+            best_cost, best_motion = cost, solved
+    return _State(best_motion.rotation_vectors, best_motion.translations, starts[0].inverse_depths,
+                  starts[0].reference_offsets)
+
+
 def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = BundleAdjustConfig()) -> Reconstruction:
     """Camera motion and inverse depths of the tracks from zero motion and constant depth.
 
@@ -289,12 +340,7 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
     )
     mask = tracks.visible.copy()
     mask[ref] = True
-    state = _State(
-        rotation_vectors=np.zeros((n_frames, 3)),
-        translations=np.zeros((n_frames, 3)),
-        inverse_depths=np.full(tracks.n_points, 1.0 / config.initial_depth),
-        reference_offsets=np.zeros((tracks.n_points, 2)),
-    )
+    state = _best_start(problem, mask, config)
 
     for round_index in range(config.outlier_rounds + 1):
         state = _levenberg_marquardt(problem, state, mask, config)
