@@ -88,28 +88,32 @@ def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> dict:
 
 
 def measure_kitchen(repeats: int) -> dict | None:
-    """SfSM on the 14 real kitchen frames against the 7-Scenes poses (camera-to-world files)."""
+    """SfSM on the 14 real kitchen frames against the 7-Scenes poses (camera-to-world files),
+    with the default multi-start and with the paper's single zero-motion start."""
     if not KITCHEN.is_dir():
         return None
     files = sorted(KITCHEN.glob("frame-*.color.jpg"))
     burst = load_burst(files, intrinsics_matrix(585.0, 585.0, 320.0, 240.0))
     tracks, track_s = _median_time(lambda: track(burst), repeats)
-    reconstruction, ba_s = _median_time(lambda: bundle_adjust(tracks, burst.K), repeats)
     world_from_cam = [np.loadtxt(str(f).replace(".color.jpg", ".pose.txt")) for f in files]
     cam_from_ref = np.stack([np.linalg.inv(pose) @ world_from_cam[0] for pose in world_from_cam])
     R_true, t_true = cam_from_ref[:, :3, :3], cam_from_ref[:, :3, 3]
-    R_error = np.einsum("fji,fjk->fik", R_true[1:], reconstruction.cam_from_world_R[1:])
-    t_estimated = reconstruction.cam_from_world_t[1:]
-    cosine = np.sum(t_true[1:] * t_estimated, axis=1) / (
-        np.linalg.norm(t_true[1:], axis=1) * np.linalg.norm(t_estimated, axis=1))
-    return {
-        "frames": len(files), "tracks": tracks.n_points, "points": reconstruction.n_points,
-        "rms_px": reconstruction.reprojection_rms_px,
-        "true_rotation_deg": [float(a) for a in np.degrees(rotation_angle(R_true[1:]))],
-        "rotation_error_deg": [float(a) for a in np.degrees(rotation_angle(R_error))],
-        "translation_error_deg": [float(a) for a in np.degrees(np.arccos(np.clip(cosine, -1, 1)))],
-        "track_s": track_s, "bundle_adjust_s": ba_s,
-    }
+    result = {"frames": len(files), "tracks": tracks.n_points, "track_s": track_s,
+              "true_rotation_deg": [float(a) for a in np.degrees(rotation_angle(R_true[1:]))]}
+    for name, multistart in (("multistart", True), ("zero_start", False)):
+        config = BundleAdjustConfig(multistart=multistart)
+        reconstruction, ba_s = _median_time(lambda: bundle_adjust(tracks, burst.K, config), repeats)
+        R_error = np.einsum("fji,fjk->fik", R_true[1:], reconstruction.cam_from_world_R[1:])
+        t_estimated = reconstruction.cam_from_world_t[1:]
+        cosine = np.sum(t_true[1:] * t_estimated, axis=1) / (
+            np.linalg.norm(t_true[1:], axis=1) * np.linalg.norm(t_estimated, axis=1))
+        result[name] = {
+            "points": reconstruction.n_points, "rms_px": reconstruction.reprojection_rms_px,
+            "rotation_error_deg": [float(a) for a in np.degrees(rotation_angle(R_error))],
+            "translation_error_deg": [float(a) for a in np.degrees(np.arccos(np.clip(cosine, -1, 1)))],
+            "bundle_adjust_s": ba_s,
+        }
+    return result
 
 
 def _kind(row: dict) -> str:
@@ -185,17 +189,23 @@ def write_report(rows: list[dict], kitchen: dict | None, command: str) -> str:
     if kitchen is None:
         lines += [f"Skipped: {KITCHEN} not found.", ""]
     else:
+        multi, zero = kitchen["multistart"], kitchen["zero_start"]
         lines += [
-            f"{kitchen['tracks']} tracks, {kitchen['points']} points, reprojection RMS {kitchen['rms_px']:.3f} px, "
-            f"{kitchen['track_s']:.2f} + {kitchen['bundle_adjust_s']:.2f} s. Against the dataset's poses "
-            "(KinectFusion, depth camera; the colour camera is a few centimetres away):",
+            f"{kitchen['tracks']} tracks. Default (multi-start): {multi['points']} points, reprojection RMS "
+            f"{multi['rms_px']:.3f} px, {kitchen['track_s']:.2f} + {multi['bundle_adjust_s']:.2f} s. The paper's "
+            f"single zero-motion start: {zero['points']} points, RMS {zero['rms_px']:.3f} px. Errors against the "
+            "dataset's poses (KinectFusion, of the depth camera; the colour camera sits a few centimetres away, "
+            "and 585 px is the nominal focal length):",
             "",
-            "| frame | true rotation ° | rotation error ° | translation direction error ° |",
+            "| frame | true rotation ° | rotation error ° multi-start / zero start | "
+            "translation direction error ° multi-start / zero start |",
             "|---|---|---|---|",
         ]
-        for i, (true, rot, trans) in enumerate(zip(kitchen["true_rotation_deg"], kitchen["rotation_error_deg"],
-                                                   kitchen["translation_error_deg"]), start=1):
-            lines.append(f"| {i} | {true:.2f} | {rot:.2f} | {trans:.1f} |")
+        for i, true in enumerate(kitchen["true_rotation_deg"]):
+            lines.append(
+                f"| {i + 1} | {true:.2f} | {multi['rotation_error_deg'][i]:.2f} / {zero['rotation_error_deg'][i]:.2f} | "
+                f"{multi['translation_error_deg'][i]:.1f} / {zero['translation_error_deg'][i]:.1f} |"
+            )
         lines.append("")
     return "\n".join(lines)
 

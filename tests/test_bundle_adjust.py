@@ -153,3 +153,16 @@ def test_random_tracks_are_refused(true_tracks, bracketed_burst):
     xy[0] = tracks.xy[0]
     with pytest.raises(ReconstructionError):
         bundle_adjust(dataclasses.replace(tracks, xy=xy), bracketed_burst.K)
+
+
+def test_the_gauge_folds_the_mirrored_solution_back(true_tracks, bracketed_burst):
+    """(w, t) and (-w, -t) give the same residuals; the gauge keeps the one in front of the camera."""
+    tracks, true_w = true_tracks
+    problem = ba._Problem(bracketed_burst.K, tracks.xy, 0, "exact", True)
+    n_frames, n_points = tracks.xy.shape[0], tracks.n_points
+    rotations = ba.so3_log(bracketed_burst.cam_from_world_R)
+    mirrored = ba._State(rotations, -bracketed_burst.cam_from_world_t, -true_w, np.zeros((n_points, 2)))
+    folded = ba._fix_scale(mirrored, np.ones(n_points, bool))
+    assert np.median(folded.inverse_depths) == pytest.approx(1.0)
+    np.testing.assert_allclose(ba._residuals(problem, folded), ba._residuals(problem, mirrored), atol=1e-9)
+    assert np.abs(ba._residuals(problem, folded)).max() < 1e-6

@@ -48,9 +48,10 @@ class BundleAdjustConfig:
     refine_reference: bool = True  # refine each track's reference pixel (beyond the paper), or keep it fixed
     initial_depth: float = 1.0  # the constant depth every point starts at (gauge units)
     multistart: bool = True  # also try the six ramped translation starts (beyond the paper)
-    multistart_points: int = 150  # tracks the competing starts are solved on
-    multistart_iterations: int = 15  # Levenberg-Marquardt iterations per start
+    multistart_points: int = 100  # tracks the competing starts are solved on
+    multistart_iterations: int = 10  # Levenberg-Marquardt iterations per start
     multistart_translation: float = 0.02  # the ramps' final translation (gauge units: median depth 1)
+    multistart_margin: float = 0.1  # another start replaces the paper's only if its cost is this much lower
     max_iterations: int = 60  # Levenberg-Marquardt iterations per round
     relative_tolerance: float = 1e-6  # stop when an accepted step lowers the cost less than this
     huber_px: float = 1.0  # the robust loss is quadratic below, linear above this error
@@ -180,11 +181,11 @@ def _normal_equations(problem: _Problem, state: _State, residuals: np.ndarray, w
     n_frames = J_camera.shape[0]
     camera_rows = weighted_camera.reshape(n_frames, -1, 6).transpose(0, 2, 1)  # (F', 6, 2P)
     H_cc = camera_rows @ J_camera.reshape(n_frames, -1, 6)  # large per-frame products: BLAS
-    g_c = np.sum(weighted_camera * residuals[others][..., None], axis=(1, 2))
+    g_c = (camera_rows @ residuals[others].reshape(n_frames, -1, 1))[..., 0]
     J_point_others = J_point[others]
     H_cp = sum(weighted_camera[:, :, k, :, None] * J_point_others[:, :, k, None, :] for k in range(2))  # (F', P, 6, n)
     H_pp = sum(weighted_point[:, :, k, :, None] * J_point[:, :, k, None, :] for k in range(2)).sum(axis=0)
-    g_p = np.sum(weighted_point * residuals[..., None], axis=(0, 2))
+    g_p = sum(weighted_point[:, :, k] * residuals[:, :, k, None] for k in range(2)).sum(axis=0)
     H_cp = H_cp.transpose(0, 2, 1, 3)  # (F', 6, P, n)
     return H_cc, H_cp, H_pp, g_c, g_p
 
@@ -206,14 +207,15 @@ def _damped_step(blocks, damping: float) -> tuple[np.ndarray, np.ndarray]:
     H_pp_inverse = np.linalg.inv(H_pp_damped)  # (P, n, n)
 
     H_cp_flat = H_cp.reshape(6 * n_frames, n_points, n_params)
-    scaled = np.sum(H_cp_flat[..., None] * H_pp_inverse[None], axis=2).reshape(6 * n_frames, -1)  # H_cp H_pp^-1
+    scaled = sum(H_cp_flat[:, :, i, None] * H_pp_inverse[None, :, i, :] for i in range(n_params))  # H_cp H_pp^-1
+    scaled = scaled.reshape(6 * n_frames, -1)
     schur = -scaled @ H_cp_flat.reshape(6 * n_frames, -1).T
-    for f in range(n_frames):
-        schur[6 * f : 6 * f + 6, 6 * f : 6 * f + 6] += H_cc_damped[f]
+    frames = np.arange(n_frames)
+    schur.reshape(n_frames, 6, n_frames, 6)[frames, :, frames, :] += H_cc_damped  # the block diagonal
     rhs = g_c.ravel() - scaled @ g_p.ravel()
     camera_step = np.linalg.solve(schur, rhs)
     point_rhs = g_p - np.tensordot(camera_step, H_cp_flat, axes=1)
-    point_step = np.sum(H_pp_inverse * point_rhs[:, None, :], axis=2)
+    point_step = sum(H_pp_inverse[:, :, j] * point_rhs[:, j, None] for j in range(n_params))
     return camera_step.reshape(n_frames, 6), point_step
 
 
@@ -292,7 +294,8 @@ def _initial_states(problem: _Problem, n_points: int, config: BundleAdjustConfig
 
 
 def _best_start(problem: _Problem, mask: np.ndarray, config: BundleAdjustConfig) -> _State:
-    """The start whose brief solve on a subset of the tracks reaches the lowest cost, as a full-size state."""
+    """The start for the full solve: the paper's, unless another start's brief solve on a subset of the
+    tracks reaches a clearly lower cost (then that start's motion, with constant depth)."""
     n_points = problem.observed.shape[1]
     starts = _initial_states(problem, n_points, config)
     if len(starts) == 1:
@@ -302,13 +305,13 @@ def _best_start(problem: _Problem, mask: np.ndarray, config: BundleAdjustConfig)
                            problem.refine_reference)
     sub_mask = mask[:, subset]
     brief = BundleAdjustConfig(**{**config.__dict__, "max_iterations": config.multistart_iterations})
-    best_cost, best_motion = np.inf, starts[0]
-    for start in _initial_states(sub_problem, len(subset), config):
-        solved = _levenberg_marquardt(sub_problem, start, sub_mask, brief)
-        cost = _robust_cost(_residuals(sub_problem, solved), sub_mask, config.huber_px)
-        if cost < best_cost:
-            best_cost, best_motion = cost, solved
-    return _State(best_motion.rotation_vectors, best_motion.translations, starts[0].inverse_depths,
+    solved = [_levenberg_marquardt(sub_problem, start, sub_mask, brief)
+              for start in _initial_states(sub_problem, len(subset), config)]
+    costs = [_robust_cost(_residuals(sub_problem, state), sub_mask, config.huber_px) for state in solved]
+    best = int(np.argmin(costs))
+    if costs[best] > (1.0 - config.multistart_margin) * costs[0]:
+        return starts[0]  # no clearly better basin: the paper's start
+    return _State(solved[best].rotation_vectors, solved[best].translations, starts[0].inverse_depths,
                   starts[0].reference_offsets)
 
 
