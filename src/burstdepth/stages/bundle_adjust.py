@@ -48,8 +48,8 @@ class BundleAdjustConfig:
     refine_reference: bool = True  # refine each track's reference pixel (beyond the paper), or keep it fixed
     initial_depth: float = 1.0  # the constant depth every point starts at (gauge units)
     multistart: bool = True  # also try the six ramped translation starts (beyond the paper)
-    multistart_points: int = 100  # tracks the competing starts are solved on
-    multistart_iterations: int = 10  # Levenberg-Marquardt iterations per start
+    multistart_points: int = 80  # tracks the competing starts are solved on
+    multistart_iterations: int = 6  # Levenberg-Marquardt iterations per start
     multistart_translation: float = 0.02  # the ramps' final translation (gauge units: median depth 1)
     multistart_margin: float = 0.1  # another start replaces the paper's only if its cost is this much lower
     max_iterations: int = 60  # Levenberg-Marquardt iterations per round
