@@ -520,6 +520,12 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
 # --------------------------------------------------------------------------------------------- main
 
 
+def _shown(path: Path) -> str:
+    """A path as the report shows it: relative to the repository when inside it."""
+    resolved = path.resolve()
+    return str(resolved.relative_to(REPO)) if resolved.is_relative_to(REPO) else str(path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--weights-dir", type=Path, default=WEIGHTS_DIR,
@@ -575,9 +581,9 @@ def main() -> None:
         "date": date.today().isoformat(),
         "machine": _machine(args.threads),
         "weights": {
-            "final": {"path": str(args.weights_dir / FINAL_WEIGHTS), "stage": final_meta["stage"],
+            "final": {"path": _shown(args.weights_dir / FINAL_WEIGHTS), "stage": final_meta["stage"],
                       "steps": final_meta["steps"]},
-            "pretrained": {"path": str(args.weights_dir / PRETRAINED_WEIGHTS), "stage": pretrained_meta["stage"],
+            "pretrained": {"path": _shown(args.weights_dir / PRETRAINED_WEIGHTS), "stage": pretrained_meta["stage"],
                            "steps": pretrained_meta["steps"]},
         },
         "train_config": {key: value for key, value in train_config.items() if key != "data"},

@@ -73,10 +73,14 @@ def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> dict:
         reconstruction, ba_s = _median_time(lambda: bundle_adjust(tracks, burst.K, config), repeats)
         # the truth along each point's (refined) reference ray
         true_points, _ = project_reference_points(synthetic, reconstruction.reference_xy)
-        errors = motion_errors(
+        all_errors = motion_errors(
             reconstruction, synthetic.cam_from_world_R, synthetic.cam_from_world_t, 1.0 / true_points[:, 2]
-        ).summary()
+        )
+        errors = all_errors.summary()
         row[model] = {
+            "translation_deg_per_frame": all_errors.translation_direction_deg.tolist(),
+            "inverse_depth_pct_per_point": (100.0 * all_errors.inverse_depth_relative).tolist(),
+            "rotation_deg_per_frame": all_errors.rotation_deg.tolist(),
             "points": reconstruction.n_points,
             "rms_px": reconstruction.reprojection_rms_px,
             "rotation_deg": errors["rotation_median_deg"],
@@ -179,6 +183,10 @@ def write_report(rows: list[dict], kitchen: dict | None, command: str) -> str:
         f"- worst reprojection RMS {worst('rms_px'):.3f} px; worst per-burst median rotation error "
         f"{worst('rotation_deg'):.4f}°; worst translation-direction error {worst('translation_deg'):.2f}°; "
         f"worst inverse-depth error {worst('inverse_depth_pct'):.2f} %",
+        "- pooled over all bursts: median rotation error "
+        f"{np.median(np.concatenate([r['exact']['rotation_deg_per_frame'] for r in rows])):.4f}°, median "
+        f"translation-direction error {np.median(np.concatenate([r['exact']['translation_deg_per_frame'] for r in rows])):.2f}°, "
+        f"median inverse-depth error {np.median(np.concatenate([r['exact']['inverse_depth_pct_per_point'] for r in rows])):.2f} %",
         f"- fewest tracks {min(row['tracks'] for row in rows)}; tracking + bundle adjustment median "
         f"{np.median(totals):.3f} s, worst {max(totals):.3f} s "
         f"(tracking median {np.median([r['track_s'] for r in rows]):.3f} s, "

@@ -13,7 +13,6 @@ from burstdepth.nets import (
     FINETUNE,
     PAPER_PARAMETER_COUNT,
     PRETRAIN,
-    SHIPPED_WEIGHTS,
     DataConfig,
     PairGenerator,
     ResidualFlowNet,
@@ -27,6 +26,7 @@ from burstdepth.nets import (
     save_weights,
     stack_input,
     train,
+    validation_set,
     warp_bilinear,
 )
 from burstdepth.nets.model import bfloat16_is_fast
@@ -265,11 +265,16 @@ def test_weights_round_trip_and_bad_files(tmp_path):
     assert issubclass(WeightsError, BurstDepthError) and issubclass(WeightsError, RuntimeError)
 
 
-def test_load_default_is_trained_or_says_so():
-    if SHIPPED_WEIGHTS.is_file():
-        predictor = load_default()
-        assert not predictor.training
-        assert predictor(torch.rand(1, 8, 16, 16)).shape == (1, 2, 16, 16)
-    else:
-        with pytest.raises(WeightsError, match="missing"):
-            load_default()
+def test_shipped_weights_are_trained_and_help_on_bracketed_pairs():
+    predictor = load_default()
+    assert not predictor.training
+    batch = validation_set(DataConfig(), seed=4242, size=8, mode=FINETUNE)
+    images = [torch.from_numpy(a).permute(0, 3, 1, 2).contiguous()
+              for a in (batch.reference, batch.target, batch.initial_flow)]
+    residual = predictor(stack_input(*images)).permute(0, 2, 3, 1).numpy()
+    assert residual.dtype == np.float32 and residual.shape == batch.initial_flow.shape
+
+    def epe(flow):
+        return np.linalg.norm(flow - batch.flow, axis=-1).mean()
+
+    assert epe(batch.initial_flow + residual) < 0.85 * epe(batch.initial_flow)
