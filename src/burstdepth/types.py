@@ -77,7 +77,8 @@ class Reconstruction:
         cam_from_world_R: (F, 3, 3) float64 rotations.
         cam_from_world_t: (F, 3) float64 translations, in the gauge's unit of length.
         track_indices: (P,) int64 index of each kept track in the :class:`Tracks` it came from.
-        reference_xy: (P, 2) float64 reference-frame pixel positions of the kept tracks.
+        reference_xy: (P, 2) float64 reference-frame pixel positions of the kept tracks, as refined
+            by the bundle adjustment (the detected corners plus the estimated offsets).
         inverse_depth: (P,) float64 inverse z-depths of those tracks in the reference frame.
         inliers: (F, P) bool observations the final solve used (reference row all True).
         reprojection_rms_px: RMS of the inlier reprojection errors in the non-reference
