@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from burstdepth.evaluation import motion_errors
+from burstdepth.evaluation import motion_errors, pose_errors
 from burstdepth.geometry.camera import intrinsics_matrix, project
 from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.io import load_burst
@@ -107,14 +107,11 @@ def measure_kitchen(repeats: int) -> dict | None:
     for name, multistart in (("multistart", True), ("zero_start", False)):
         config = BundleAdjustConfig(multistart=multistart)
         reconstruction, ba_s = _median_time(lambda: bundle_adjust(tracks, burst.K, config), repeats)
-        R_error = np.einsum("fji,fjk->fik", R_true[1:], reconstruction.cam_from_world_R[1:])
-        t_estimated = reconstruction.cam_from_world_t[1:]
-        cosine = np.sum(t_true[1:] * t_estimated, axis=1) / (
-            np.linalg.norm(t_true[1:], axis=1) * np.linalg.norm(t_estimated, axis=1))
+        rotation_deg, translation_deg = pose_errors(reconstruction, R_true, t_true)
         result[name] = {
             "points": reconstruction.n_points, "rms_px": reconstruction.reprojection_rms_px,
-            "rotation_error_deg": [float(a) for a in np.degrees(rotation_angle(R_error))],
-            "translation_error_deg": [float(a) for a in np.degrees(np.arccos(np.clip(cosine, -1, 1)))],
+            "rotation_error_deg": rotation_deg.tolist(),
+            "translation_error_deg": translation_deg.tolist(),
             "bundle_adjust_s": ba_s,
         }
     return result

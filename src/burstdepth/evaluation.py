@@ -34,6 +34,23 @@ class MotionErrors:
         }
 
 
+def pose_errors(reconstruction: Reconstruction, true_R: np.ndarray, true_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation-direction errors of the non-reference frames, degrees, (F - 1,) each.
+
+    Args:
+        reconstruction: the estimate (world = its reference camera).
+        true_R: (F, 3, 3) true cam_from_world rotations, with world = the same reference camera.
+        true_t: (F, 3) true cam_from_world translations (any scale).
+    """
+    others = np.arange(true_R.shape[0]) != reconstruction.reference
+    R_error = np.einsum("fji,fjk->fik", true_R[others], reconstruction.cam_from_world_R[others])
+    t_true, t_estimated = true_t[others], reconstruction.cam_from_world_t[others]
+    cosine = np.sum(t_true * t_estimated, axis=1) / (
+        np.linalg.norm(t_true, axis=1) * np.linalg.norm(t_estimated, axis=1)
+    )
+    return np.degrees(rotation_angle(R_error)), np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
+
+
 def motion_errors(
     reconstruction: Reconstruction,
     true_R: np.ndarray,
@@ -48,15 +65,10 @@ def motion_errors(
         true_t: (F, 3) true cam_from_world translations.
         true_inverse_depth: (P,) true inverse depths of the reconstruction's points.
     """
-    others = np.arange(true_R.shape[0]) != reconstruction.reference
-    R_error = np.einsum("fji,fjk->fik", true_R[others], reconstruction.cam_from_world_R[others])
-    t_true, t_estimated = true_t[others], reconstruction.cam_from_world_t[others]
-    cosine = np.sum(t_true * t_estimated, axis=1) / (
-        np.linalg.norm(t_true, axis=1) * np.linalg.norm(t_estimated, axis=1)
-    )
+    rotation_deg, translation_direction_deg = pose_errors(reconstruction, true_R, true_t)
     scale = np.median(true_inverse_depth / reconstruction.inverse_depth)
     return MotionErrors(
-        rotation_deg=np.degrees(rotation_angle(R_error)),
-        translation_direction_deg=np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))),
+        rotation_deg=rotation_deg,
+        translation_direction_deg=translation_direction_deg,
         inverse_depth_relative=np.abs(scale * reconstruction.inverse_depth - true_inverse_depth) / true_inverse_depth,
     )

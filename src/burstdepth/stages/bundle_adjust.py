@@ -26,9 +26,11 @@ than one basin (a scene dominated by a plane admits two motions that explain
 its flow; on real kitchen frames the zero start lands in the worse one), so
 the paper's start competes with six others whose translations ramp along +-x,
 +-y, +-z over the burst. Each start is solved briefly on a subset of the
-tracks; the full solve starts from the motion with the lowest cost. Gauge: the reference camera is the identity (not a
-variable) and the median sparse depth is 1 (re-imposed after every step; the
-residuals do not change under ``w -> w s, t -> t / s``).
+tracks; the full solve starts from the motion with the lowest cost.
+
+Gauge: the reference camera is the identity (not a variable) and the median
+sparse depth is 1 (re-imposed after every step; the residuals do not change
+under ``w -> w s, t -> t / s``).
 """
 
 from dataclasses import dataclass
@@ -37,7 +39,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import ReconstructionError
-from ..geometry.camera import pixel_rays
+from ..geometry.camera import pixel_rays, project
 from ..geometry.rotation import first_order_rotation, skew, so3_exp, so3_log
 from ..types import Reconstruction, Tracks
 
@@ -112,17 +114,10 @@ def _camera_points(problem: _Problem, state: _State):
     return R, rotated, points
 
 
-def _project(K: np.ndarray, points: np.ndarray) -> np.ndarray:
-    return np.stack(
-        [K[0, 0] * points[..., 0] / points[..., 2] + K[0, 2], K[1, 1] * points[..., 1] / points[..., 2] + K[1, 2]],
-        axis=-1,
-    )
-
-
 def _residuals(problem: _Problem, state: _State) -> np.ndarray:
     """Observed minus predicted pixels, (F, P, 2); the reference row is minus the offsets."""
     _, _, points = _camera_points(problem, state)
-    return problem.observed - _project(problem.K, points)
+    return problem.observed - project(problem.K, points)
 
 
 def _huber(error_px: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
@@ -383,7 +378,7 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
     rays = pixel_rays(problem.K, reference_xy)
     rotated = np.einsum("fij,pj->fpi", rotation_matrices(state.rotation_vectors, config.rotation_model), rays)
     moved = rotated + inverse_depths[None, :, None] * translations[:, None, :]
-    parallax_px = np.linalg.norm(_project(problem.K, moved) - _project(problem.K, rotated), axis=-1)
+    parallax_px = np.linalg.norm(project(problem.K, moved) - project(problem.K, rotated), axis=-1)
     largest_parallax_px = float(np.max(np.median(parallax_px, axis=1)))
     if largest_parallax_px < config.min_parallax_px:
         raise ReconstructionError(
