@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from burstdepth.cli import main
+from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.rotation import rotation_angle
+from burstdepth.outputs import read_depth_png
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +35,8 @@ def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst
     out = tmp_path / "out"
     completed = subprocess.run(
         [sys.executable, "-m", "burstdepth", "run", str(burst_dir / "frames"),
-         "--intrinsics", str(burst_dir / "intrinsics.json"), "--out", str(out), "--reference", "0"],
+         "--intrinsics", str(burst_dir / "intrinsics.json"), "--out", str(out), "--reference", "0",
+         "--method", "propagation"],
         capture_output=True, text=True, timeout=300,
     )
     assert completed.returncode == 0, completed.stderr
@@ -49,7 +52,29 @@ def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst
         np.linalg.norm(t[1:], axis=1) * np.linalg.norm(bracketed_burst.cam_from_world_t[1:], axis=1))
     assert np.median(np.degrees(np.arccos(np.clip(cosine, -1, 1)))) < 5.0
     assert cameras["sparse"]["points"] > 100 and cameras["sparse"]["reprojection_rms_px"] < 0.3
-    assert set(json.loads((out / "timings.json").read_text())["seconds"]) == {"track", "bundle_adjust"}
+    timings = json.loads((out / "timings.json").read_text())
+    assert set(timings["seconds"]) == {"track", "bundle_adjust", "sample_depths", "propagate"}
+    assert timings["method"] == "propagation"
+
+    depth = np.load(out / "depth.npy")
+    assert depth.dtype == np.float32 and depth.shape == (240, 320)
+    errors = depth_errors(depth, bracketed_burst.depth)
+    assert errors.bad_pixel_rate < 0.25
+    median_sparse_depth = np.median(1.0 / np.load(out / "reconstruction.npz")["inverse_depth"])
+    assert median_sparse_depth == pytest.approx(1.0, abs=1e-6)  # the gauge of cameras.json
+    np.testing.assert_allclose(read_depth_png(out), depth, atol=json.loads((out / "depth.json").read_text())["scale"])
+    preview = cv2.imread(str(out / "depth_preview.png"))
+    assert preview.shape == (240, 320, 3) and preview.std() > 10
+
+
+def test_without_intrinsics_a_stated_field_of_view_is_assumed(burst_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(burst_dir / "frames"), "--out", str(out), "--method", "propagation", "--quiet"]) == 0
+    note = capsys.readouterr().err
+    assert "60 degree horizontal field of view" in note
+    cameras = json.loads((out / "cameras.json").read_text())
+    assert cameras["K"][0][0] == pytest.approx(160.0 / np.tan(np.radians(30.0)))
+    assert cameras["K"][0][2] == pytest.approx(159.5) and "60 degree" in cameras["intrinsics_source"]
 
 
 def test_another_reference_frame(burst_dir, tmp_path, capsys):
@@ -113,7 +138,6 @@ def test_bad_bursts_fail_in_one_line_and_write_nothing(burst_dir, tmp_path, caps
 @pytest.mark.parametrize(
     "intrinsics, message",
     [
-        (None, "intrinsics are required"),
         ("missing.json", "not found"),
         ('{"fx": 300, "fy": 300}', "lacks cx, cy"),
     ],
@@ -147,7 +171,9 @@ def test_synth_writes_a_burst_with_ground_truth(tmp_path):
 def test_demo_runs_and_reports_errors_against_the_truth(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
     captured = capsys.readouterr()
-    assert "depth stages are not built yet" in captured.err
     assert "against the ground truth: rotation error" in captured.out
+    assert re.search(r"depth \(\w+\): [\d.]+ % bad pixels", captured.out)
+    for name in ("depth.npy", "depth.png", "depth.json", "depth_preview.png", "timings.json"):
+        assert (tmp_path / "demo" / name).exists()
     cameras = json.loads((tmp_path / "demo" / "cameras.json").read_text())
     assert len(cameras["frames"]) == 28 and cameras["sparse"]["points"] >= 500

@@ -1,8 +1,23 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
 from burstdepth.errors import ReconstructionError
-from burstdepth.stages.init_depth import PropagationConfig, _splat, _system, propagate
+from burstdepth.evaluation import depth_errors
+from burstdepth.outputs import depth_from_inverse_depth
+from burstdepth.pipeline import structure_from_small_motion
+from burstdepth.stages.init_depth import (
+    InitialDepthConfig,
+    PropagationConfig,
+    _splat,
+    _system,
+    propagate,
+    sparse_points,
+    triangulate_samples,
+)
+from burstdepth.synth import project_reference_points
+from burstdepth.types import Reconstruction
 
 
 def _random_points(rng, n, width, height):
@@ -43,3 +58,40 @@ def test_the_coarse_to_fine_solution_solves_the_full_system():
 def test_no_points_is_an_error():
     with pytest.raises(ReconstructionError, match="no sparse points"):
         propagate(np.zeros((8, 8, 3), np.float32), np.zeros((0, 2)), np.zeros(0))
+
+
+@pytest.fixture(scope="module")
+def bracketed_motion(bracketed_burst):
+    burst = bracketed_burst.to_burst()
+    return burst, structure_from_small_motion(burst).reconstruction
+
+
+def test_grid_samples_triangulate_with_the_true_poses(bracketed_burst):
+    n = bracketed_burst.n_frames
+    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
+                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.05, 0)
+    samples = triangulate_samples(bracketed_burst.to_burst(), truth)
+    points, _ = project_reference_points(bracketed_burst, samples.xy)
+    relative_error = np.abs(samples.inverse_depth * points[:, 2] - 1.0)
+    assert len(samples.xy) > 300
+    assert np.median(relative_error) < 0.08
+    assert np.all(samples.rms_px <= 2.0 * 0.05)
+
+
+def test_grid_samples_make_the_propagated_depth_better(bracketed_burst, bracketed_motion):
+    burst, reconstruction = bracketed_motion
+    bad_pixel_rate = {}
+    for use_samples in (False, True):
+        config = InitialDepthConfig(use_samples=use_samples)
+        points, n_tracks = sparse_points(burst, reconstruction, config)
+        assert n_tracks == np.sum(reconstruction.inverse_depth > 0)
+        dense = propagate(burst.images[0], points.xy, points.inverse_depth, config.propagation)
+        bad_pixel_rate[use_samples] = depth_errors(depth_from_inverse_depth(dense), bracketed_burst.depth).bad_pixel_rate
+    assert bad_pixel_rate[True] < bad_pixel_rate[False] - 0.02
+    assert bad_pixel_rate[True] < 0.25
+
+
+def test_a_flat_frame_gives_no_samples(bracketed_motion):
+    burst, reconstruction = bracketed_motion
+    flat = dataclasses.replace(burst, images=np.full_like(burst.images, 0.5))
+    assert len(triangulate_samples(flat, reconstruction).xy) == 0

@@ -11,9 +11,10 @@ from typing import Sequence
 
 from . import __version__
 from .errors import BurstDepthError
-from .evaluation import motion_errors
+from .evaluation import depth_errors, motion_errors
 from .io import cameras_json, load_burst, load_intrinsics, write_json
-from .pipeline import MotionResult, PipelineConfig, structure_from_small_motion
+from .outputs import depth_from_inverse_depth, write_depth
+from .pipeline import METHODS, DepthResult, PipelineConfig, estimate_depth
 from .stages.bundle_adjust import BundleAdjustConfig
 from .stages.track import TrackConfig
 from .types import Burst
@@ -33,32 +34,37 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
     )
 
 
-def _write_motion(out: Path, burst: Burst, result: MotionResult) -> None:
-    """Write cameras.json, reconstruction.npz and timings.json into ``out``."""
+def _write_results(out: Path, burst: Burst, result: DepthResult) -> None:
+    """Write cameras.json, reconstruction.npz, the depth files and timings.json into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    result.reconstruction.save(out / "reconstruction.npz")
-    write_json(out / "timings.json", {"seconds": result.timings_s})
-    write_json(out / "cameras.json", cameras_json(burst, result.reconstruction))
+    result.motion.reconstruction.save(out / "reconstruction.npz")
+    write_depth(out, result.inverse_depth, result.confidence)
+    write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction))
+    write_json(out / "timings.json", {"seconds": result.timings_s, "method": result.method})
 
 
-def _summary(result: MotionResult) -> str:
-    rec = result.reconstruction
+def _summary(result: DepthResult) -> str:
+    rec = result.motion.reconstruction
     stages = ", ".join(f"{name} {seconds:.2f} s" for name, seconds in result.timings_s.items())
-    return f"{rec.n_points} sparse points, reprojection RMS {rec.reprojection_rms_px:.3f} px ({stages})"
+    return (f"{rec.n_points} tracks, reprojection RMS {rec.reprojection_rms_px:.3f} px, "
+            f"{len(result.initial.points.xy)} sparse depths; {stages}")
+
+
+def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool) -> DepthResult:
+    return estimate_depth(burst, config, method=method, progress=lambda stage: _say(quiet, f"{stage} ..."))
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.intrinsics is None:
-        raise BurstDepthError("intrinsics are required for now: --intrinsics K.json with fx, fy, cx, cy in pixels")
-    K = load_intrinsics(args.intrinsics)
+    K = None if args.intrinsics is None else load_intrinsics(args.intrinsics)
     _say(args.quiet, "reading frames ...")
     burst = load_burst(args.frames, K, reference=args.reference)
     _say(args.quiet, f"{burst.n_frames} frames of {burst.size[0]}x{burst.size[1]}, reference {burst.files[burst.reference]}")
-    _say(args.quiet, "tracking features and adjusting the cameras ...")
-    result = structure_from_small_motion(burst, _pipeline_config(args))
-    _write_motion(args.out, burst, result)
+    if K is None:
+        _say(False, f"note: {burst.intrinsics_source}")
+    result = _estimate(burst, _pipeline_config(args), args.method, args.quiet)
+    _write_results(args.out, burst, result)
     _say(args.quiet, _summary(result))
-    _say(args.quiet, f"wrote {args.out / 'cameras.json'}")
+    _say(args.quiet, f"wrote {args.out / 'depth.npy'}, {args.out / 'cameras.json'} and the previews in {args.out}")
     return 0
 
 
@@ -84,25 +90,27 @@ def _synth(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from .synth import generate_burst, project_reference_points
 
-    _say(False, "burstdepth demo: the depth stages are not built yet; this demo runs structure from small motion "
-         "(tracking + bundle adjustment) on a generated bracketed burst and checks it against the ground truth.")
+    _say(False, "burstdepth demo: a generated bracketed burst (28 frames, 640x480, noise sigma 0.02) with exact "
+         "ground truth; the full pipeline runs on it and is checked against the truth.")
     synthetic = generate_burst(seed=0, n_frames=28, width=640, height=480, sigma=0.02, bracketed=True)
     burst_dir = args.out / "burst"
     synthetic.save(burst_dir)
     burst = load_burst([burst_dir / "frames"], synthetic.K)
-    result = structure_from_small_motion(burst, PipelineConfig())
-    _write_motion(args.out, burst, result)
-    rec = result.reconstruction
+    result = _estimate(burst, PipelineConfig(), METHODS[0], quiet=False)
+    _write_results(args.out, burst, result)
+    rec = result.motion.reconstruction
     points, _ = project_reference_points(synthetic, rec.reference_xy)
-    errors = motion_errors(rec, synthetic.cam_from_world_R, synthetic.cam_from_world_t, 1.0 / points[:, 2])
-    summary = errors.summary()
+    motion = motion_errors(rec, synthetic.cam_from_world_R, synthetic.cam_from_world_t, 1.0 / points[:, 2]).summary()
+    depth = depth_errors(depth_from_inverse_depth(result.inverse_depth), synthetic.depth)
     print(_summary(result))
     print(
-        f"against the ground truth: rotation error {summary['rotation_median_deg']:.4f} deg, "
-        f"translation direction error {summary['translation_direction_median_deg']:.2f} deg, "
-        f"sparse inverse-depth error {summary['inverse_depth_median_rel_pct']:.2f} % (medians)"
+        f"against the ground truth: rotation error {motion['rotation_median_deg']:.4f} deg, "
+        f"translation direction error {motion['translation_direction_median_deg']:.2f} deg (medians); "
+        f"depth ({result.method}): {100 * depth.bad_pixel_rate:.1f} % bad pixels "
+        f"(error > 10 % of the maximum depth), RMSE {depth.rmse:.3f} (true depths {synthetic.depth.min():.2f} to "
+        f"{synthetic.depth.max():.2f})"
     )
-    print(f"burst in {burst_dir}, cameras in {args.out / 'cameras.json'}")
+    print(f"burst in {burst_dir}; depth.npy, depth_preview.png, cameras.json in {args.out}")
     return 0
 
 
@@ -126,10 +134,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"burstdepth {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
 
-    run = commands.add_parser("run", help="camera motion and sparse structure of a burst")
+    run = commands.add_parser("run", help="depth and camera motion of a burst")
     run.add_argument("frames", nargs="+", type=Path, help="a folder of images (sorted by name) or image files")
     run.add_argument("--out", type=Path, required=True, help="output folder")
-    run.add_argument("--intrinsics", type=Path, help="JSON file with fx, fy, cx, cy in pixels")
+    run.add_argument("--intrinsics", type=Path,
+                     help="JSON file with fx, fy, cx, cy in pixels (default: from EXIF, else a 60 degree field of view)")
+    run.add_argument("--method", choices=METHODS, default=METHODS[0],
+                     help="propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline)")
     run.add_argument("--reference", type=int, default=0, help="index of the reference frame (default: 0, the first)")
     run.add_argument("--rotation-model", choices=("exact", "first_order"), default="exact",
                      help="exact exponential map (default) or the paper's first-order model")

@@ -72,3 +72,49 @@ def motion_errors(
         translation_direction_deg=translation_direction_deg,
         inverse_depth_relative=np.abs(scale * reconstruction.inverse_depth - true_inverse_depth) / true_inverse_depth,
     )
+
+
+@dataclass(frozen=True)
+class DepthErrors:
+    """Dense depth errors after aligning the unknown scale (the paper's protocol).
+
+    Attributes:
+        bad_pixel_rate: share of pixels with |s z - z_true| > 10 % of the maximum true depth.
+        rmse: root-mean-square of s z - z_true over the pixels with a known estimate, units of the true depth.
+        scale: s, the median of z_true / z over the evaluated pixels.
+        evaluated: share of the pixels evaluated (known estimate and valid truth).
+    """
+
+    bad_pixel_rate: float
+    rmse: float
+    scale: float
+    evaluated: float
+
+
+def depth_errors(depth: np.ndarray, true_depth: np.ndarray, valid: np.ndarray | None = None) -> DepthErrors:
+    """Bad-pixel rate and RMSE of a depth map (H, W) against the truth (H, W), after median scale alignment.
+
+    Pixels where ``depth`` is 0 (unknown) count as bad; pixels where the truth
+    is not positive, or ``valid`` (H, W) bool is False, are not evaluated.
+
+    >>> truth = np.full((4, 4), 2.0); truth[0] = 4.0
+    >>> errors = depth_errors(truth / 3.0, truth)
+    >>> round(errors.scale, 6), errors.bad_pixel_rate, errors.rmse
+    (3.0, 0.0, 0.0)
+    """
+    evaluated = np.isfinite(true_depth) & (true_depth > 0)
+    if valid is not None:
+        evaluated &= valid
+    known = evaluated & np.isfinite(depth) & (depth > 0)
+    if not known.any():
+        return DepthErrors(1.0, float("inf"), float("nan"), float(evaluated.mean()))
+    scale = float(np.median(true_depth[known] / depth[known]))
+    error = np.where(known, scale * depth - true_depth, np.inf)[evaluated]
+    threshold = 0.1 * float(true_depth[evaluated].max())
+    finite = np.isfinite(error)
+    return DepthErrors(
+        bad_pixel_rate=float(np.mean(~finite | (np.abs(error) > threshold))),
+        rmse=float(np.sqrt(np.mean(error[finite] ** 2))),
+        scale=scale,
+        evaluated=float(evaluated.mean()),
+    )

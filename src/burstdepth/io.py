@@ -19,6 +19,8 @@ from .types import Burst, Reconstruction
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 MIN_FRAMES = 3
 _INTRINSICS_KEYS = ("fx", "fy", "cx", "cy")
+DEFAULT_HORIZONTAL_FOV_DEG = 60.0  # assumed when neither intrinsics nor EXIF focal length are given
+FILM_DIAGONAL_MM = 43.27  # the 35 mm equivalent focal length is defined on this diagonal
 
 
 def list_frame_files(frames: Sequence[str | Path]) -> list[Path]:
@@ -94,12 +96,48 @@ def load_intrinsics(path: str | Path) -> np.ndarray:
     return intrinsics_matrix(fx, fy, cx, cy)
 
 
-def load_burst(frames: Sequence[str | Path], K: np.ndarray, reference: int = 0) -> Burst:
+def focal_35mm_from_exif(path: Path) -> float | None:
+    """The EXIF 35 mm equivalent focal length of an image file in millimetres, or None when absent or absurd."""
+    import exifread
+
+    try:
+        with open(path, "rb") as file:
+            tags = exifread.process_file(file, details=False, stop_tag="FocalLengthIn35mmFilm")
+    except Exception:  # exifread raises assorted errors on malformed EXIF; EXIF is optional
+        return None
+    tag = tags.get("EXIF FocalLengthIn35mmFilm")
+    try:
+        focal_mm = float(tag.values[0]) if tag is not None else None
+    except (TypeError, ValueError, IndexError, ZeroDivisionError):
+        return None
+    return focal_mm if focal_mm is not None and 4.0 <= focal_mm <= 2000.0 else None
+
+
+def guess_intrinsics(first_frame: Path, width: int, height: int) -> tuple[np.ndarray, str]:
+    """Intrinsics without a calibration: from the EXIF 35 mm focal length, else a default field of view.
+
+    The principal point is the image centre. Returns K (3, 3) and a sentence
+    saying where the focal length came from.
+    """
+    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    focal_35mm = focal_35mm_from_exif(first_frame)
+    if focal_35mm is not None:
+        f = focal_35mm * float(np.hypot(width, height)) / FILM_DIAGONAL_MM
+        source = f"focal length {f:.1f} px from the EXIF 35 mm equivalent ({focal_35mm:g} mm) of {first_frame.name}"
+    else:
+        f = (width / 2.0) / np.tan(np.radians(DEFAULT_HORIZONTAL_FOV_DEG) / 2.0)
+        source = (f"no intrinsics and no EXIF focal length: assuming a {DEFAULT_HORIZONTAL_FOV_DEG:g} degree "
+                  f"horizontal field of view (focal length {f:.1f} px); pass --intrinsics for metric accuracy")
+    return intrinsics_matrix(f, f, cx, cy), source
+
+
+def load_burst(frames: Sequence[str | Path], K: np.ndarray | None, reference: int = 0) -> Burst:
     """Read a burst: one folder of images (sorted by file name) or a list of image files.
 
     Args:
         frames: a folder, or image files in capture order.
-        K: (3, 3) calibration matrix of the images, pixels.
+        K: (3, 3) calibration matrix of the images, pixels; None: guessed (see
+            :func:`guess_intrinsics`), and ``Burst.intrinsics_source`` says how.
         reference: index of the reference frame in that order.
 
     Raises:
@@ -121,12 +159,16 @@ def load_burst(frames: Sequence[str | Path], K: np.ndarray, reference: int = 0) 
             )
     if len(set(bit_depths)) > 1:
         raise BurstInputError("frames mix 8-bit and 16-bit files")
+    source = "given"
+    if K is None:
+        K, source = guess_intrinsics(files[0], first_shape[1], first_shape[0])
     return Burst(
         images=np.stack(images),
         K=np.asarray(K, dtype=np.float64),
         files=tuple(p.name for p in files),
         reference=reference % len(files),
         bit_depth=bit_depths[0],
+        intrinsics_source=source,
     )
 
 
@@ -137,6 +179,7 @@ def cameras_json(burst: Burst, reconstruction: Reconstruction) -> dict:
         "width": width,
         "height": height,
         "K": burst.K.tolist(),
+        "intrinsics_source": burst.intrinsics_source,
         "reference": burst.reference,
         "frames": [
             {"file": name, "R": R.tolist(), "t": t.tolist()}

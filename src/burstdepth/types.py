@@ -21,6 +21,7 @@ class Burst:
         files: F file names (no folder), in input order.
         reference: index of the reference frame.
         bit_depth: 8 or 16, the bit depth of the input files.
+        intrinsics_source: "given", or a sentence saying how K was guessed.
     """
 
     images: np.ndarray
@@ -28,6 +29,7 @@ class Burst:
     files: tuple[str, ...]
     reference: int = 0
     bit_depth: int = 8
+    intrinsics_source: str = "given"
 
     @property
     def n_frames(self) -> int:

@@ -1,24 +1,40 @@
-"""Dense initial inverse depth: colour-guided propagation of the sparse points (Im et al. 2015).
+"""Dense initial inverse depth: colour-guided propagation of sparse points (Im et al. 2015).
 
 The inverse depth map w of the reference minimises
 
     E(w) = c1 * sum_j (w(p_j) - w_j)^2  +  c2 * sum_{p~q} a_pq (w_p - w_q)^2,
     a_pq = exp(-|I_p - I_q|^2 / sigma_c^2)
 
-over 4-neighbour pairs p~q, with w_j the bundle-adjusted inverse depth of track
-j at its nearest pixel p_j and I the reference colours in [0, 1]. The paper's
-constants c1 = 1, c2 = 10, sigma_c = 0.2 are the data weight, the smoothness
-weight and the colour scale of this energy. Its minimiser is the solution of
-one sparse symmetric positive-definite system ``(c1 M + c2 L) w = c1 M w_sparse``
-(M: diagonal data mask, L: the weighted graph Laplacian).
+over 4-neighbour pairs p~q, with w_j the inverse depth of sparse point j at its
+nearest pixel p_j and I the reference colours in [0, 1]. The paper's constants
+c1 = 1, c2 = 10, sigma_c = 0.2 are the data weight, the smoothness weight and
+the colour scale of this energy (``PropagationConfig.paper()``). Its minimiser
+solves one sparse symmetric positive-definite system
+``(c1 M + c2 L) w = c1 M w_sparse`` (M: diagonal data mask, L: the weighted
+graph Laplacian).
 
 It is solved coarse to fine: an exact solve on a small pyramid level, then
 Jacobi-preconditioned conjugate gradients on each finer level, started from the
 upsampled coarser solution. The Dirichlet energy is scale-invariant in 2-D, so
 the same weights serve every level.
+
+**Beyond** the paper, two changes, each measured on generated bursts
+(benchmarks/bench_init_depth.py):
+
+- Sparse points are not only the bundle-adjusted tracks, which sit on corners,
+  cluster on textured objects and leave whole regions without data. A regular
+  grid of reference pixels is followed by KLT into every frame and
+  triangulated with the bundle-adjusted poses (a closed-form 1-D least squares
+  per point, :func:`triangulate_samples`); samples on flat texture or with an
+  inconsistent fit are dropped.
+- The default constants weigh the data much more than the smoothness and use a
+  tighter colour scale (see PropagationConfig): with the paper's, the solution
+  is smoothed across depth edges.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+
 
 import cv2
 import numpy as np
@@ -26,17 +42,26 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import ReconstructionError
+from ..geometry.flow_depth import derotated_translation, flow_basis
+from ..types import Burst, Reconstruction
+from .derotate import derotation_homography
+from .track import tracking_copy
 
 
 @dataclass(frozen=True)
 class PropagationConfig:
-    data_weight: float = 1.0  # c1, per sparse point
-    smoothness_weight: float = 10.0  # c2, per neighbour pair
-    colour_sigma: float = 0.2  # sigma_c, on colours in [0, 1]
+    data_weight: float = 1000.0  # c1, per sparse point (the paper: 1)
+    smoothness_weight: float = 1.0  # c2, per neighbour pair (the paper: 10)
+    colour_sigma: float = 0.03  # sigma_c, on colours in [0, 1] (the paper: 0.2)
     min_affinity: float = 1e-4  # floor of a_pq: keeps every region connected to the data
     coarsest_pixels: int = 6000  # the pyramid stops halving below this many pixels; solved exactly
     relative_tolerance: float = 1e-5  # CG stops when |residual| < this * |right-hand side|
     max_iterations: int = 300  # CG iterations per level
+
+    @classmethod
+    def paper(cls) -> "PropagationConfig":
+        """The constants of the paper (c1 = 1, c2 = 10, sigma_c = 0.2)."""
+        return cls(data_weight=1.0, smoothness_weight=10.0, colour_sigma=0.2)
 
 
 def _affinities(image: np.ndarray, config: PropagationConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -126,3 +151,154 @@ def propagate(
                                   maxiter=config.max_iterations)
         solution_shape = shape
     return solution.reshape(height, width).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    """Grid samples triangulated with known poses (see :func:`triangulate_samples`)."""
+
+    spacing_px: int = 6  # grid step; 6 px gives about 8500 candidates at 640x480
+    window_px: int = 15  # KLT window side
+    pyramid_levels: int = 3
+    min_eigenvalue: float = 1e-3  # KLT's texture floor (normalised minimum eigenvalue): flat samples are lost
+    outlier_factor: float = 3.0  # observations off by more than this times the median residual are dropped ...
+    min_outlier_px: float = 0.1  # ... or by more than this, whichever is larger
+    fit_rounds: int = 3  # re-fits after dropping outlier observations
+    min_frame_fraction: float = 0.5  # a sample must be seen in at least this share of the other frames
+    max_rms_factor: float = 2.0  # samples whose RMS residual exceeds this times the tracks' reprojection RMS are dropped
+    threads: int = 2
+
+
+@dataclass(frozen=True)
+class SparseDepth:
+    """Sparse inverse depths in the reference view.
+
+    Attributes:
+        xy: (P, 2) float64 reference pixel positions.
+        inverse_depth: (P,) float64 inverse z-depths, in the gauge of the reconstruction.
+        rms_px: (P,) float64 RMS residual of the fit over the frames used, pixels.
+    """
+
+    xy: np.ndarray
+    inverse_depth: np.ndarray
+    rms_px: np.ndarray
+
+
+def triangulate_samples(
+    burst: Burst, reconstruction: Reconstruction, config: SampleConfig = SampleConfig(), equalization: str = "global"
+) -> SparseDepth:
+    """Inverse depths of a regular grid of reference pixels, from KLT flow and the known poses.
+
+    Each grid pixel is followed by KLT into every frame (histogram-equalised
+    copies, as tracking), the found position is mapped into the de-rotated
+    frame, and the flow v_i there is explained by one inverse depth w:
+    ``v_i (1 + t'z w) = w a_i`` (the exact flow-depth transform) is linear in w,
+    so w = sum_i g_i . v_i / sum_i |g_i|^2 with g_i = a_i - t'z v_i. Observations
+    far from the fit are dropped and the fit repeated.
+
+    Returns:
+        The samples that KLT could follow into enough frames and whose fit is
+        as consistent as the bundle adjustment's tracks (RMS residual at most
+        ``max_rms_factor`` times their reprojection RMS); possibly none (flat
+        or unmoving scene).
+    """
+    K = burst.K
+    ref = burst.reference
+    greys = [tracking_copy(image, equalization) for image in burst.images]
+    height, width = greys[ref].shape
+    offset = config.spacing_px // 2
+    ys, xs = np.mgrid[offset:height:config.spacing_px, offset:width:config.spacing_px]
+    grid = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float32)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
+    others = [i for i in range(burst.n_frames) if i != ref]
+
+    def observe(frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """Flow into the de-rotated frame (P, 2), found (P,), basis a (P, 2), t'z."""
+        found, ok, _ = cv2.calcOpticalFlowPyrLK(
+            greys[ref], greys[frame], grid.reshape(-1, 1, 2), None, winSize=(config.window_px, config.window_px),
+            maxLevel=config.pyramid_levels, criteria=criteria, minEigThreshold=config.min_eigenvalue,
+        )
+        found = found.reshape(-1, 2).astype(np.float64)
+        ok = ok.ravel() == 1
+        ok &= (found[:, 0] >= 0) & (found[:, 0] <= width - 1) & (found[:, 1] >= 0) & (found[:, 1] <= height - 1)
+        R, t = reconstruction.cam_from_world_R[frame], reconstruction.cam_from_world_t[frame]
+        to_derotated = np.linalg.inv(derotation_homography(K, R))
+        homogeneous = np.c_[found, np.ones(len(found))] @ to_derotated.T
+        flow = homogeneous[:, :2] / homogeneous[:, 2:] - grid
+        translation = derotated_translation(R, t)
+        basis = flow_basis(K, translation, (height, width))[grid[:, 1].astype(int), grid[:, 0].astype(int)]
+        return flow, ok, basis, float(translation[2])
+
+    with ThreadPoolExecutor(max_workers=config.threads) as pool:
+        observations = list(pool.map(observe, others))
+    flow = np.stack([o[0] for o in observations])  # (F-1, P, 2)
+    found = np.stack([o[1] for o in observations])  # (F-1, P)
+    basis = np.stack([o[2] for o in observations])  # (F-1, P, 2)
+    tz = np.array([o[3] for o in observations])[:, None, None]  # (F-1, 1, 1)
+    flow = np.where(found[..., None], flow, 0.0)
+
+    used = found.copy()
+    for _ in range(config.fit_rounds + 1):
+        g = basis - tz * flow
+        numerator = np.sum(used * np.sum(g * flow, axis=-1), axis=0)
+        denominator = np.sum(used * np.sum(g * g, axis=-1), axis=0)
+        w = numerator / np.maximum(denominator, 1e-12)
+        predicted = w[None, :, None] * basis / (1.0 + tz * w[None, :, None])
+        residual = np.linalg.norm(predicted - flow, axis=-1)  # (F-1, P)
+        typical_px = float(np.median(residual[found])) if found.any() else 0.0
+        used = found & (residual < max(config.outlier_factor * typical_px, config.min_outlier_px))
+
+    n_used = used.sum(axis=0)
+    rms_px = np.sqrt(np.sum(used * residual**2, axis=0) / np.maximum(n_used, 1))
+    keep = (n_used >= config.min_frame_fraction * len(others)) & (denominator > 0) & (w > 0)
+    keep &= rms_px <= config.max_rms_factor * reconstruction.reprojection_rms_px
+    return SparseDepth(grid[keep].astype(np.float64), w[keep], rms_px[keep])
+
+
+@dataclass(frozen=True)
+class InitialDepthConfig:
+    samples: SampleConfig = SampleConfig()
+    propagation: PropagationConfig = PropagationConfig()
+    use_samples: bool = True  # False: propagate the bundle-adjusted tracks alone, as the paper
+
+
+@dataclass(frozen=True)
+class InitialDepth:
+    """The dense initial inverse depth and the sparse points it was propagated from.
+
+    Attributes:
+        inverse_depth: (H, W) float32, gauge of the reconstruction.
+        points: the sparse points (tracks first, then grid samples).
+        n_tracks: how many of the points are bundle-adjusted tracks.
+    """
+
+    inverse_depth: np.ndarray
+    points: SparseDepth
+    n_tracks: int
+
+
+def sparse_points(
+    burst: Burst, reconstruction: Reconstruction, config: InitialDepthConfig = InitialDepthConfig(),
+    equalization: str = "global",
+) -> tuple[SparseDepth, int]:
+    """The points to propagate: the tracks in front of the camera, then the grid samples unless disabled.
+
+    Returns:
+        The points and how many of them (the first) are bundle-adjusted tracks.
+
+    Raises:
+        ReconstructionError: no point with a positive inverse depth.
+    """
+    in_front = reconstruction.inverse_depth > 0
+    xy = [reconstruction.reference_xy[in_front]]
+    values = [reconstruction.inverse_depth[in_front]]
+    rms = [np.zeros(int(in_front.sum()))]
+    if config.use_samples:
+        samples = triangulate_samples(burst, reconstruction, config.samples, equalization)
+        xy.append(samples.xy)
+        values.append(samples.inverse_depth)
+        rms.append(samples.rms_px)
+    points = SparseDepth(np.concatenate(xy), np.concatenate(values), np.concatenate(rms))
+    if len(points.xy) == 0:
+        raise ReconstructionError("no sparse point lies in front of the camera: the camera motion is unreliable")
+    return points, int(in_front.sum())

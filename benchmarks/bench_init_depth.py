@@ -1,0 +1,209 @@
+"""Dense initial depth on generated bursts: the flow-depth transform, de-rotation and propagation.
+
+For each generated burst (28 frames, 640x480; the bursts of bench_sfsm.py):
+structure from small motion once, then the propagated depth three ways
+
+- ``samples``: tracks + triangulated grid samples, the default constants (what ``--method propagation`` does);
+- ``tracks``: the bundle-adjusted tracks alone, the default constants;
+- ``paper``: the tracks alone with the paper's constants c1 = 1, c2 = 10, sigma_c = 0.2.
+
+Depth errors follow the paper: bad pixels are those with |s z - z_true| above
+10 % of the maximum true depth, s the median ratio (burstdepth.evaluation).
+The flow-depth transform is checked against the generator's exact
+correspondences with the true depth and poses: the exact form and the paper's
+constant-vector form. Times are wall-clock medians of ``--repeats`` runs.
+
+    python benchmarks/bench_init_depth.py      # writes docs/init_depth.md, docs/init_depth_results.json, docs/init_depth.png
+"""
+
+import argparse
+import json
+import os
+import platform
+import time
+from datetime import date
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from burstdepth.evaluation import depth_errors
+from burstdepth.geometry.camera import pixel_rays, project
+from burstdepth.geometry.flow_depth import derotated_translation, flow_from_inverse_depth
+from burstdepth.outputs import depth_from_inverse_depth, inverse_depth_preview
+from burstdepth.pipeline import structure_from_small_motion
+from burstdepth.stages.derotate import derotate
+from burstdepth.stages.init_depth import InitialDepthConfig, PropagationConfig, propagate, sparse_points
+from burstdepth.synth import generate_burst, project_reference_points
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for seed in (3, 4, 5)] + [
+    (seed, 0.02, False) for seed in (6, 7, 8)
+]
+VARIANTS = {
+    "samples": InitialDepthConfig(),
+    "tracks": InitialDepthConfig(use_samples=False),
+    "paper": InitialDepthConfig(use_samples=False, propagation=PropagationConfig.paper()),
+}
+DEFAULT = PropagationConfig()
+TARGETS = {"bad_pixel_median": 0.10, "propagate_s": 0.5, "derotate_s": 0.2}
+
+
+def _median_time(function, repeats: int):
+    """(result of the last call, median wall seconds)."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = function()
+        times.append(time.perf_counter() - start)
+    return result, float(np.median(times))
+
+
+def transform_errors_px(synthetic) -> dict[str, float]:
+    """Largest and median |predicted - true| flow over all pixels and frames, for both transforms, pixels."""
+    height, width = synthetic.depth.shape
+    grid = np.stack(np.meshgrid(np.arange(width), np.arange(height)), axis=-1).reshape(-1, 2).astype(float)
+    _, xy = project_reference_points(synthetic, grid)
+    errors: dict[str, list[np.ndarray]] = {"exact": [], "paper": []}
+    for frame in range(1, synthetic.n_frames):
+        R, t = synthetic.cam_from_world_R[frame], synthetic.cam_from_world_t[frame]
+        true_flow = (project(synthetic.K, pixel_rays(synthetic.K, xy[frame]) @ R) - grid).reshape(height, width, 2)
+        for transform in errors:
+            predicted = flow_from_inverse_depth(
+                1.0 / synthetic.depth, synthetic.K, derotated_translation(R, t, transform), transform
+            )
+            errors[transform].append(np.linalg.norm(predicted - true_flow, axis=-1))
+    return {f"{transform}_{stat}_px": float(function(np.stack(values)))
+            for transform, values in errors.items() for stat, function in (("max", np.max), ("median", np.median))}
+
+
+def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> tuple[dict, dict]:
+    synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
+    burst = synthetic.to_burst()
+    reconstruction = structure_from_small_motion(burst).reconstruction
+    row = {"seed": seed, "sigma": sigma, "bracketed": bracketed, "n_tracks": reconstruction.n_points}
+    row.update(transform_errors_px(synthetic))
+    _, row["derotate_s"] = _median_time(lambda: derotate(burst, reconstruction), repeats)
+    maps = {}
+    for name, config in VARIANTS.items():
+        (points, _), sample_s = _median_time(lambda: sparse_points(burst, reconstruction, config), repeats)
+        dense, propagate_s = _median_time(
+            lambda: propagate(burst.images[burst.reference], points.xy, points.inverse_depth, config.propagation), repeats
+        )
+        errors = depth_errors(depth_from_inverse_depth(dense), synthetic.depth)
+        row[name] = {"points": len(points.xy), "bad_pixel_rate": errors.bad_pixel_rate, "rmse": errors.rmse,
+                     "sample_s": sample_s, "propagate_s": propagate_s}
+        maps[name] = dense * errors.scale  # in the truth's scale, for the picture
+    return row, {"reference": burst.images[burst.reference], "truth": 1.0 / synthetic.depth, **maps}
+
+
+def picture(maps: dict, path: Path) -> None:
+    """Reference, true inverse depth and each variant's inverse depth, one row, shared colour scale."""
+    truth = maps["truth"]
+    low, high = np.percentile(truth, [2, 98])
+
+    def colour(inverse_depth):
+        clipped = np.clip(inverse_depth, low, high)  # the truth's range for all, so colours compare
+        return inverse_depth_preview(np.where(inverse_depth > 0, clipped, 0), np.ones(truth.shape, bool))
+
+    reference = cv2.cvtColor((255 * maps["reference"]).astype(np.uint8), cv2.COLOR_RGB2BGR)
+    tiles = [reference, colour(truth)] + [colour(maps[name]) for name in VARIANTS]
+    row = np.hstack([cv2.resize(tile, (320, 240), interpolation=cv2.INTER_AREA) for tile in tiles])
+    cv2.imwrite(str(path), row)
+
+
+def _table(rows: list[dict]) -> list[str]:
+    lines = [
+        "| burst | seed | tracks | samples: points / bad % / RMSE | tracks only: bad % / RMSE | paper constants: bad % / RMSE | sample s | propagate s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        kind = f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
+        s, t, p = row["samples"], row["tracks"], row["paper"]
+        lines.append(
+            f"| {kind} | {row['seed']} | {row['n_tracks']} | {s['points']} / {100 * s['bad_pixel_rate']:.1f} / {s['rmse']:.3f} "
+            f"| {100 * t['bad_pixel_rate']:.1f} / {t['rmse']:.3f} | {100 * p['bad_pixel_rate']:.1f} / {p['rmse']:.3f} "
+            f"| {s['sample_s']:.3f} | {s['propagate_s']:.3f} |"
+        )
+    return lines
+
+
+def write_report(rows: list[dict], docs: Path, command: str) -> None:
+    group = [r for r in rows if r["bracketed"] and r["sigma"] == 0.02]
+    median_bad = {name: float(np.median([r[name]["bad_pixel_rate"] for r in group])) for name in VARIANTS}
+    propagate_s = max(r["samples"]["propagate_s"] for r in rows)
+    derotate_s = max(r["derotate_s"] for r in rows)
+    lines = [
+        "# Dense initial depth: flow-depth transform, de-rotation, propagation",
+        "",
+        f"Generated bursts of 28 frames at 640x480 (`burstdepth.synth`), {date.today().isoformat()}, "
+        f"{platform.machine()}, {os.cpu_count()} cores. Reproduce with `{command}`.",
+        "",
+        "Depth errors as in the paper: a pixel is bad when |s z - z_true| exceeds 10 % of the maximum true depth, "
+        "with s the median ratio z_true / z (the depth is known up to scale); RMSE in the truth's units "
+        "(true depths about 1.1 to 3.9). Cameras from our structure from small motion (docs/sfsm.md).",
+        "",
+        "- **samples** (the default, `burstdepth run --method propagation`): the bundle-adjusted tracks plus a 6 px grid "
+        "of reference pixels followed by KLT into every frame and triangulated with the bundle-adjusted poses "
+        f"(beyond the paper); constants c1 = {DEFAULT.data_weight:g}, c2 = {DEFAULT.smoothness_weight:g}, "
+        f"σc = {DEFAULT.colour_sigma:g}.",
+        "- **tracks only**: the bundle-adjusted tracks alone, same constants.",
+        "- **paper constants**: the tracks alone with the paper's c1 = 1, c2 = 10, σc = 0.2 (the Im et al. 2015 setting).",
+        "",
+        f"Targets: bad pixels ≤ {100 * TARGETS['bad_pixel_median']:.0f} % median over the bracketed σ = 0.02 bursts; "
+        f"propagation ≤ {TARGETS['propagate_s']} s at 640x480; de-rotation of 27 frames ≤ {TARGETS['derotate_s']} s.",
+        "",
+        "## Propagated depth",
+        "",
+        *_table(rows),
+        "",
+        "Median bad-pixel rate over the bracketed σ = 0.02 bursts: "
+        + ", ".join(f"{name} {100 * value:.1f} %" for name, value in median_bad.items())
+        + f" (target ≤ {100 * TARGETS['bad_pixel_median']:.0f} %: "
+        + ("met" if median_bad["samples"] <= TARGETS["bad_pixel_median"] else "**not met**") + ").",
+        "",
+        f"Slowest propagation {propagate_s:.3f} s (target ≤ {TARGETS['propagate_s']} s); "
+        f"grid sampling (KLT of the grid into 27 frames and the fits) {max(r['samples']['sample_s'] for r in rows):.3f} s at most.",
+        "",
+        "![seed 0: reference, true inverse depth, samples, tracks only, paper constants](init_depth.png)",
+        "",
+        "Bracketed σ = 0.02, seed 0: reference, true inverse depth, then the three variants (same colour scale).",
+        "",
+        "## De-rotation and the flow-depth transform",
+        "",
+        "Flow predicted from the true depth and poses against the generator's exact correspondences "
+        "(all pixels, all 27 frames), and the time to de-rotate 27 frames (bicubic, with validity masks).",
+        "",
+        "| burst | seed | exact: max / median px | paper form: max / median px | de-rotate 27 frames s |",
+        "|---|---|---|---|---|",
+    ]
+    for row in rows:
+        kind = f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
+        lines.append(f"| {kind} | {row['seed']} | {row['exact_max_px']:.4f} / {row['exact_median_px']:.5f} "
+                     f"| {row['paper_max_px']:.3f} / {row['paper_median_px']:.4f} | {row['derotate_s']:.3f} |")
+    lines += ["", f"Slowest de-rotation {derotate_s:.3f} s (target ≤ {TARGETS['derotate_s']} s).", ""]
+    (docs / "init_depth.md").write_text("\n".join(lines))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--docs", type=Path, default=DOCS)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--quick", action="store_true", help="two bursts, one repeat (a smoke run)")
+    args = parser.parse_args()
+    bursts = BURSTS[:2] if args.quick else BURSTS
+    rows = []
+    for seed, sigma, bracketed in bursts:
+        row, maps = measure(seed, sigma, bracketed, 1 if args.quick else args.repeats)
+        rows.append(row)
+        if seed == 0:
+            picture(maps, args.docs / "init_depth.png")
+        print(json.dumps(row), flush=True)
+    args.docs.mkdir(parents=True, exist_ok=True)
+    (args.docs / "init_depth_results.json").write_text(json.dumps(rows, indent=2))
+    write_report(rows, args.docs, "python benchmarks/bench_init_depth.py" + (" --quick" if args.quick else ""))
+
+
+if __name__ == "__main__":
+    main()

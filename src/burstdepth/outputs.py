@@ -1,0 +1,64 @@
+"""Depth outputs written by ``burstdepth run``: depth.npy, depth.png + depth.json, depth_preview.png, confidence.npy.
+
+Depth is the z-depth of the reference view in the gauge of cameras.json
+(reference camera = identity, median sparse depth = 1), 0 where unknown.
+"""
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .io import write_json
+
+PNG_MAX = 65535  # 16-bit depth.png: depth = value * scale
+
+
+def depth_from_inverse_depth(inverse_depth: np.ndarray) -> np.ndarray:
+    """z-depth (H, W) float32 from inverse depth; 0 where the inverse depth is not positive and finite."""
+    known = np.isfinite(inverse_depth) & (inverse_depth > 0)
+    depth = np.zeros(inverse_depth.shape, np.float32)
+    depth[known] = 1.0 / inverse_depth[known]
+    return depth
+
+
+def inverse_depth_preview(inverse_depth: np.ndarray, known: np.ndarray | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 BGR turbo rendering of inverse depth, normalised to its 2-98 percentiles (near = red)."""
+    known = np.isfinite(inverse_depth) & (inverse_depth > 0) if known is None else known
+    preview = np.zeros(inverse_depth.shape + (3,), np.uint8)
+    if not known.any():
+        return preview
+    low, high = np.percentile(inverse_depth[known], [2, 98])
+    scaled = np.clip((inverse_depth - low) / max(high - low, 1e-12), 0.0, 1.0)
+    coloured = cv2.applyColorMap(np.round(255 * np.nan_to_num(scaled)).astype(np.uint8), cv2.COLORMAP_TURBO)
+    preview[known] = coloured[known]
+    return preview
+
+
+def write_depth(out: Path, inverse_depth: np.ndarray, confidence: np.ndarray | None = None) -> None:
+    """Write depth.npy, depth.png + depth.json, depth_preview.png (and confidence.npy) into ``out``.
+
+    Args:
+        inverse_depth: (H, W) inverse z-depth of the reference view, gauge of cameras.json.
+        confidence: (H, W) float in [0, 1], or None.
+    """
+    depth = depth_from_inverse_depth(inverse_depth)
+    np.save(out / "depth.npy", depth)
+    scale = float(depth.max()) / PNG_MAX if depth.max() > 0 else 1.0
+    png = np.clip(np.round(depth / scale), 0, PNG_MAX).astype(np.uint16)
+    cv2.imwrite(str(out / "depth.png"), png)
+    write_json(out / "depth.json", {
+        "scale": scale,
+        "meaning": "depth = png_value * scale; 0 = unknown",
+        "unit": "the gauge of cameras.json (reference camera = identity, median sparse depth = 1)",
+    })
+    cv2.imwrite(str(out / "depth_preview.png"), inverse_depth_preview(inverse_depth, depth > 0))
+    if confidence is not None:
+        np.save(out / "confidence.npy", np.clip(confidence, 0.0, 1.0).astype(np.float32))
+
+
+def read_depth_png(out: Path) -> np.ndarray:
+    """The depth (H, W) float32 stored in depth.png and depth.json of ``out``."""
+    scale = json.loads((out / "depth.json").read_text())["scale"]
+    return cv2.imread(str(out / "depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float32) * scale

@@ -1,0 +1,48 @@
+"""Intrinsics guessed from EXIF: a JPEG with a hand-written EXIF block."""
+
+import struct
+
+import cv2
+import numpy as np
+import pytest
+
+from burstdepth.io import FILM_DIAGONAL_MM, focal_35mm_from_exif, guess_intrinsics
+
+
+def _jpeg_with_focal_35mm(path, focal_mm: int, width=64, height=48):
+    """Write a JPEG whose EXIF holds only FocalLengthIn35mmFilm (tag 0xA405, SHORT)."""
+    ok, encoded = cv2.imencode(".jpg", np.full((height, width, 3), 100, np.uint8))
+    assert ok
+    # little-endian TIFF: header, IFD0 with one entry (ExifIFD pointer), Exif IFD with one entry
+    ifd0_offset, exif_offset = 8, 8 + 2 + 12 + 4
+    tiff = b"II" + struct.pack("<HI", 42, ifd0_offset)
+    tiff += struct.pack("<H", 1) + struct.pack("<HHII", 0x8769, 4, 1, exif_offset) + struct.pack("<I", 0)
+    tiff += struct.pack("<H", 1) + struct.pack("<HHIHH", 0xA405, 3, 1, focal_mm, 0) + struct.pack("<I", 0)
+    app1 = b"Exif\x00\x00" + tiff
+    segment = b"\xff\xe1" + struct.pack(">H", len(app1) + 2) + app1
+    data = encoded.tobytes()
+    path.write_bytes(data[:2] + segment + data[2:])
+
+
+def test_focal_length_from_the_35mm_equivalent(tmp_path):
+    path = tmp_path / "frame.jpg"
+    _jpeg_with_focal_35mm(path, 26)
+    assert cv2.imread(str(path)).shape == (48, 64, 3)
+    assert focal_35mm_from_exif(path) == 26.0
+    K, source = guess_intrinsics(path, 64, 48)
+    assert K[0, 0] == pytest.approx(26.0 * 80.0 / FILM_DIAGONAL_MM)
+    assert (K[0, 2], K[1, 2]) == (31.5, 23.5) and "EXIF" in source
+
+
+@pytest.mark.parametrize("focal_mm", [0, 65000])
+def test_absurd_exif_focal_lengths_fall_back_to_the_default_field_of_view(tmp_path, focal_mm):
+    path = tmp_path / "frame.jpg"
+    _jpeg_with_focal_35mm(path, focal_mm)
+    K, source = guess_intrinsics(path, 64, 48)
+    assert K[0, 0] == pytest.approx(32.0 / np.tan(np.radians(30.0))) and "field of view" in source
+
+
+def test_no_exif_falls_back_to_the_default_field_of_view(tmp_path):
+    path = tmp_path / "frame.png"
+    cv2.imwrite(str(path), np.zeros((48, 64, 3), np.uint8))
+    assert focal_35mm_from_exif(path) is None
