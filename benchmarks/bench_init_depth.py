@@ -20,12 +20,13 @@ import argparse
 import json
 import os
 import platform
-import time
 from datetime import date
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from timing import median_time
 
 from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.camera import pixel_rays, project
@@ -49,15 +50,6 @@ VARIANTS = {
 DEFAULT = PropagationConfig()
 TARGETS = {"bad_pixel_median": 0.10, "propagate_s": 0.5, "derotate_s": 0.2}
 
-
-def _median_time(function, repeats: int):
-    """(result of the last call, median wall seconds)."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = function()
-        times.append(time.perf_counter() - start)
-    return result, float(np.median(times))
 
 
 def transform_errors_px(synthetic) -> dict[str, float]:
@@ -84,17 +76,17 @@ def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> tuple[dic
     reconstruction = structure_from_small_motion(burst).reconstruction
     row = {"seed": seed, "sigma": sigma, "bracketed": bracketed, "n_tracks": reconstruction.n_points}
     row.update(transform_errors_px(synthetic))
-    _, row["derotate_s"] = _median_time(lambda: derotate(burst, reconstruction), repeats)
+    _, row["derotate_s"] = median_time(lambda: derotate(burst, reconstruction), repeats)
     maps = {}
     for name, config in VARIANTS.items():
-        (points, _), sample_s = _median_time(lambda: sparse_points(burst, reconstruction, config), repeats)
-        dense, propagate_s = _median_time(
+        (points, _), sample_s = median_time(lambda: sparse_points(burst, reconstruction, config), repeats)
+        dense, propagate_s = median_time(
             lambda: propagate(burst.images[burst.reference], points.xy, points.inverse_depth, config.propagation), repeats
         )
         errors = depth_errors(depth_from_inverse_depth(dense), synthetic.depth)
         row[name] = {"points": len(points.xy), "bad_pixel_rate": errors.bad_pixel_rate, "rmse": errors.rmse,
                      "sample_s": sample_s, "propagate_s": propagate_s}
-        maps[name] = dense * errors.scale  # in the truth's scale, for the picture
+        maps[name] = dense / errors.scale  # inverse depth in the truth's scale, for the picture
     return row, {"reference": burst.images[burst.reference], "truth": 1.0 / synthetic.depth, **maps}
 
 
@@ -180,9 +172,11 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
     ]
     for row in rows:
         kind = f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
-        lines.append(f"| {kind} | {row['seed']} | {row['exact_max_px']:.4f} / {row['exact_median_px']:.5f} "
+        lines.append(f"| {kind} | {row['seed']} | {row['exact_max_px']:.1e} / {row['exact_median_px']:.1e} "
                      f"| {row['paper_max_px']:.3f} / {row['paper_median_px']:.4f} | {row['derotate_s']:.3f} |")
-    lines += ["", f"Slowest de-rotation {derotate_s:.3f} s (target ≤ {TARGETS['derotate_s']} s).", ""]
+    lines += ["", f"Slowest de-rotation {derotate_s:.3f} s (target ≤ {TARGETS['derotate_s']} s). The exact transform "
+              "reproduces the true flow to float32 rounding; the paper's constant-vector form is off by up to "
+              f"{max(r['paper_max_px'] for r in rows):.2f} px (it drops the t'z terms).", ""]
     (docs / "init_depth.md").write_text("\n".join(lines))
 
 

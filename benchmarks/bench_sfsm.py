@@ -13,11 +13,12 @@ import argparse
 import json
 import os
 import platform
-import time
 from datetime import date
 from pathlib import Path
 
 import numpy as np
+
+from timing import median_time
 
 from burstdepth.evaluation import motion_errors, pose_errors
 from burstdepth.geometry.camera import intrinsics_matrix, project
@@ -37,15 +38,6 @@ BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for se
 TARGETS = {"rms_px": 0.3, "rotation_deg": 0.02, "translation_deg": 3.0, "inverse_depth_pct": 3.0, "tracks": 500, "time_s": 1.0}
 
 
-def _median_time(function, repeats: int):
-    """(result of the last call, median wall seconds)."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = function()
-        times.append(time.perf_counter() - start)
-    return result, float(np.median(times))
-
 
 def _true_parallax_px(synthetic, points: np.ndarray) -> float:
     """The largest per-frame median parallax of the tracked points under the true motion, pixels.
@@ -61,7 +53,7 @@ def _true_parallax_px(synthetic, points: np.ndarray) -> float:
 def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> dict:
     synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
     burst = synthetic.to_burst()
-    tracks, track_s = _median_time(lambda: track(burst), repeats)
+    tracks, track_s = median_time(lambda: track(burst), repeats)
     points, _ = project_reference_points(synthetic, tracks.xy[tracks.reference])
     row = {
         "seed": seed, "sigma": sigma, "bracketed": bracketed, "tracks": tracks.n_points, "track_s": track_s,
@@ -70,7 +62,7 @@ def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> dict:
     }
     for model in ("exact", "first_order"):
         config = BundleAdjustConfig(rotation_model=model)
-        reconstruction, ba_s = _median_time(lambda: bundle_adjust(tracks, burst.K, config), repeats)
+        reconstruction, ba_s = median_time(lambda: bundle_adjust(tracks, burst.K, config), repeats)
         # the truth along each point's (refined) reference ray
         true_points, _ = project_reference_points(synthetic, reconstruction.reference_xy)
         all_errors = motion_errors(
@@ -98,7 +90,7 @@ def measure_kitchen(repeats: int) -> dict | None:
         return None
     files = sorted(KITCHEN.glob("frame-*.color.jpg"))
     burst = load_burst(files, intrinsics_matrix(585.0, 585.0, 320.0, 240.0))
-    tracks, track_s = _median_time(lambda: track(burst), repeats)
+    tracks, track_s = median_time(lambda: track(burst), repeats)
     world_from_cam = [np.loadtxt(str(f).replace(".color.jpg", ".pose.txt")) for f in files]
     cam_from_ref = np.stack([np.linalg.inv(pose) @ world_from_cam[0] for pose in world_from_cam])
     R_true, t_true = cam_from_ref[:, :3, :3], cam_from_ref[:, :3, 3]
@@ -106,7 +98,7 @@ def measure_kitchen(repeats: int) -> dict | None:
               "true_rotation_deg": [float(a) for a in np.degrees(rotation_angle(R_true[1:]))]}
     for name, multistart in (("multistart", True), ("zero_start", False)):
         config = BundleAdjustConfig(multistart=multistart)
-        reconstruction, ba_s = _median_time(lambda: bundle_adjust(tracks, burst.K, config), repeats)
+        reconstruction, ba_s = median_time(lambda: bundle_adjust(tracks, burst.K, config), repeats)
         rotation_deg, translation_deg = pose_errors(reconstruction, R_true, t_true)
         result[name] = {
             "points": reconstruction.n_points, "rms_px": reconstruction.reprojection_rms_px,

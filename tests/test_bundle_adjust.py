@@ -159,7 +159,7 @@ def test_the_gauge_folds_the_mirrored_solution_back(true_tracks, bracketed_burst
     """(w, t) and (-w, -t) give the same residuals; the gauge keeps the one in front of the camera."""
     tracks, true_w = true_tracks
     problem = ba._Problem(bracketed_burst.K, tracks.xy, 0, "exact", True)
-    n_frames, n_points = tracks.xy.shape[0], tracks.n_points
+    n_points = tracks.n_points
     rotations = ba.so3_log(bracketed_burst.cam_from_world_R)
     mirrored = ba._State(rotations, -bracketed_burst.cam_from_world_t, -true_w, np.zeros((n_points, 2)))
     folded = ba._fix_scale(mirrored, np.ones(n_points, bool))

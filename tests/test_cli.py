@@ -67,6 +67,39 @@ def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst
     assert preview.shape == (240, 320, 3) and preview.std() > 10
 
 
+def test_dmvs_writes_depth_confidence_and_a_point_cloud(burst_dir, bracketed_burst, tmp_path):
+    out = tmp_path / "out"
+    assert main(["run", str(burst_dir / "frames"), "--intrinsics", str(burst_dir / "intrinsics.json"),
+                 "--out", str(out), "--quiet"]) == 0
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings["method"] == "dmvs" and {"derotate", "refine"} <= set(timings["seconds"])
+    depth, confidence = np.load(out / "depth.npy"), np.load(out / "confidence.npy")
+    assert depth.shape == confidence.shape == (240, 320) and confidence.dtype == np.float32
+    assert 0.0 <= confidence.min() and confidence.max() <= 1.0 and np.mean(confidence >= 0.3) > 0.3
+    assert depth_errors(depth, bracketed_burst.depth).bad_pixel_rate < 0.3
+    confident = confidence >= 0.5
+    assert depth_errors(depth, bracketed_burst.depth, confident).bad_pixel_rate < depth_errors(
+        depth, bracketed_burst.depth, ~confident).bad_pixel_rate  # confidence is informative
+
+    data = (out / "points.ply").read_bytes()
+    header, body = data.split(b"end_header\n", 1)
+    count = int(re.search(rb"element vertex (\d+)", header).group(1))
+    vertices = np.frombuffer(body, dtype=[("xyz", "<f4", 3), ("rgb", "u1", 3)])
+    assert len(vertices) == count == np.sum((confidence >= 0.3) & (depth > 0))
+    assert np.all(vertices["xyz"][:, 2] > 0)
+
+
+@pytest.mark.parametrize("weights, message", [("missing.pt", "missing"), ("corrupt.pt", "corrupt")])
+def test_unusable_network_weights_fail_in_one_line(burst_dir, tmp_path, capsys, weights, message):
+    path = tmp_path / weights
+    if weights == "corrupt.pt":
+        path.write_bytes(b"\x80\x04 not a weights file")
+    code = main(["run", str(burst_dir / "frames"), "--intrinsics", str(burst_dir / "intrinsics.json"),
+                 "--out", str(tmp_path / "out"), "--weights", str(path), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and err[-1].startswith("burstdepth: error:") and message in err[-1]
+
+
 def test_without_intrinsics_a_stated_field_of_view_is_assumed(burst_dir, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["run", str(burst_dir / "frames"), "--out", str(out), "--method", "propagation", "--quiet"]) == 0

@@ -102,3 +102,31 @@ def test_bad_intrinsics_are_refused_with_a_reason(tmp_path, content, message):
         path.write_text(content)
     with pytest.raises(BurstInputError, match=message):
         load_intrinsics(path)
+
+
+def _write_video(path, n_frames, width=64, height=48):
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (width, height))
+    for i in range(n_frames):
+        writer.write(np.full((height, width, 3), 10 * i, np.uint8))
+    writer.release()
+
+
+def test_a_video_gives_every_kth_frame(tmp_path):
+    video = tmp_path / "clip.avi"
+    _write_video(video, 12)
+    burst = load_burst([video], None, video_frames=4, video_every=3)
+    assert burst.images.shape == (4, 48, 64, 3)
+    assert burst.files == ("clip.avi#0", "clip.avi#3", "clip.avi#6", "clip.avi#9")
+    np.testing.assert_allclose(burst.images[:, 0, 0, 0] * 255, [0, 30, 60, 90], atol=3)
+    assert "field of view" in burst.intrinsics_source
+
+
+def test_a_corrupt_or_short_video_is_a_clear_error(tmp_path):
+    corrupt = tmp_path / "broken.avi"
+    corrupt.write_bytes(b"not a video at all")
+    with pytest.raises(BurstInputError, match="broken.avi"):
+        load_burst([corrupt], None)
+    short = tmp_path / "short.avi"
+    _write_video(short, 2)
+    with pytest.raises(BurstInputError, match="at least 3 frames, got 2"):
+        load_burst([short], None)

@@ -207,3 +207,12 @@ def test_bad_arguments_are_refused():
         generate_burst(n_frames=1)
     with pytest.raises(ValueError, match="sigma"):
         generate_burst(sigma=-0.1, **SMALL)
+
+
+def test_simulated_capture_doubles_linear_light_per_ev():
+    from burstdepth.synth import simulate_capture
+
+    images = np.random.default_rng(0).uniform(0.05, 0.6, (2, 8, 8, 3)).astype(np.float32)
+    frames = simulate_capture(images, np.array([0.0, 1.0]), sigma=0.0).astype(np.float32) / 255.0
+    np.testing.assert_allclose(frames[0], images[0], atol=0.5 / 255 + 1e-6)
+    np.testing.assert_allclose(frames[1] ** 2.2, np.minimum(2.0 * images[1] ** 2.2, 1.0), atol=0.01)

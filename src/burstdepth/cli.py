@@ -9,17 +9,21 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+
 from . import __version__
 from .errors import BurstDepthError
 from .evaluation import depth_errors, motion_errors
-from .io import cameras_json, load_burst, load_intrinsics, write_json
-from .outputs import depth_from_inverse_depth, write_depth
+from .io import DEFAULT_VIDEO_FRAMES, cameras_json, load_burst, load_intrinsics, write_json
+from .outputs import depth_from_inverse_depth, write_depth, write_point_cloud
 from .pipeline import METHODS, DepthResult, PipelineConfig, estimate_depth
 from .stages.bundle_adjust import BundleAdjustConfig
+from .stages.refine import RefineConfig
 from .stages.track import TrackConfig
 from .types import Burst
 
 EXIT_ERROR = 1
+PLY_MIN_CONFIDENCE = 0.3  # points.ply leaves out pixels of lower confidence
 
 
 def _say(quiet: bool, message: str) -> None:
@@ -31,6 +35,7 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
     return PipelineConfig(
         track=TrackConfig(equalization=args.equalization),
         bundle_adjust=BundleAdjustConfig(rotation_model=args.rotation_model),
+        refine=RefineConfig(order=args.order, transform=args.transform),
     )
 
 
@@ -39,6 +44,9 @@ def _write_results(out: Path, burst: Burst, result: DepthResult) -> None:
     out.mkdir(parents=True, exist_ok=True)
     result.motion.reconstruction.save(out / "reconstruction.npz")
     write_depth(out, result.inverse_depth, result.confidence)
+    depth = depth_from_inverse_depth(result.inverse_depth)
+    keep = np.ones(depth.shape, bool) if result.confidence is None else result.confidence >= PLY_MIN_CONFIDENCE
+    write_point_cloud(out / "points.ply", depth, burst.K, burst.images[burst.reference], keep)
     write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction))
     write_json(out / "timings.json", {"seconds": result.timings_s, "method": result.method})
 
@@ -50,18 +58,28 @@ def _summary(result: DepthResult) -> str:
             f"{len(result.initial.points.xy)} sparse depths; {stages}")
 
 
-def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool) -> DepthResult:
-    return estimate_depth(burst, config, method=method, progress=lambda stage: _say(quiet, f"{stage} ..."))
+def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool, weights: Path | None = None) -> DepthResult:
+    predictor = None
+    if method == "dmvs" and weights is not None:
+        from .nets import load_weights
+
+        predictor = load_weights(weights)
+    result = estimate_depth(burst, config, method=method, predictor=predictor,
+                            progress=lambda stage: _say(quiet, f"{stage} ..."))
+    for warning in result.warnings:
+        _say(False, f"warning: {warning}")
+    return result
 
 
 def _run(args: argparse.Namespace) -> int:
     K = None if args.intrinsics is None else load_intrinsics(args.intrinsics)
     _say(args.quiet, "reading frames ...")
-    burst = load_burst(args.frames, K, reference=args.reference)
+    burst = load_burst(args.frames, K, reference=args.reference, video_frames=args.video_frames,
+                       video_every=args.video_every)
     _say(args.quiet, f"{burst.n_frames} frames of {burst.size[0]}x{burst.size[1]}, reference {burst.files[burst.reference]}")
     if K is None:
         _say(False, f"note: {burst.intrinsics_source}")
-    result = _estimate(burst, _pipeline_config(args), args.method, args.quiet)
+    result = _estimate(burst, _pipeline_config(args), args.method, args.quiet, args.weights)
     _write_results(args.out, burst, result)
     _say(args.quiet, _summary(result))
     _say(args.quiet, f"wrote {args.out / 'depth.npy'}, {args.out / 'cameras.json'} and the previews in {args.out}")
@@ -115,7 +133,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from .nets import TrainConfig, train
+    from .nets import DataConfig, TrainConfig, train
 
     defaults = TrainConfig()
     config = TrainConfig(
@@ -123,6 +141,9 @@ def _train(args: argparse.Namespace) -> int:
         finetune_steps=defaults.finetune_steps if args.finetune_steps is None else args.finetune_steps,
         seed=args.seed,
         threads=args.threads,
+        data=DataConfig.small_motion() if args.motion == "small" else DataConfig(),
+        lr_finetune=defaults.lr_finetune if args.finetune_lr is None else args.finetune_lr,
+        init_weights=None if args.init_weights is None else str(args.init_weights),
     )
     weights = train(config, args.out, resume=not args.restart, progress=not args.quiet)
     _say(args.quiet, f"trained weights in {weights}; to ship them, copy the file to burstdepth/nets/weights/")
@@ -140,7 +161,17 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--intrinsics", type=Path,
                      help="JSON file with fx, fy, cx, cy in pixels (default: from EXIF, else a 60 degree field of view)")
     run.add_argument("--method", choices=METHODS, default=METHODS[0],
-                     help="propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline)")
+                     help="dmvs (default): refine with the residual-flow network, the paper's method; "
+                          "propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline)")
+    run.add_argument("--order", choices=("baseline", "capture"), default="baseline",
+                     help="dmvs frame order: by increasing baseline with fusion (default), or the paper's capture order")
+    run.add_argument("--transform", choices=("exact", "paper"), default="exact",
+                     help="flow-depth transform: exact per-pixel (default) or the paper's constant-vector form")
+    run.add_argument("--weights", type=Path, help="network weights file (default: the shipped weights)")
+    run.add_argument("--frames", dest="video_frames", type=int, default=DEFAULT_VIDEO_FRAMES,
+                     help=f"from a video: use at most this many frames (default {DEFAULT_VIDEO_FRAMES})")
+    run.add_argument("--every", dest="video_every", type=int, default=1,
+                     help="from a video: use every k-th frame (default 1)")
     run.add_argument("--reference", type=int, default=0, help="index of the reference frame (default: 0, the first)")
     run.add_argument("--rotation-model", choices=("exact", "first_order"), default="exact",
                      help="exact exponential map (default) or the paper's first-order model")
@@ -165,6 +196,12 @@ def _parser() -> argparse.ArgumentParser:
                        help="folder for checkpoints, the log and the weights (default: ./residual_flow_train)")
     train.add_argument("--pretrain-steps", type=int, help="pre-training steps (default: the TrainConfig default)")
     train.add_argument("--finetune-steps", type=int, help="fine-tuning steps (default: the TrainConfig default)")
+    train.add_argument("--finetune-lr", type=float, help="fine-tuning learning rate (default: 1e-5, the paper's)")
+    train.add_argument("--init-weights", type=Path,
+                       help="start from these weights (with --pretrain-steps 0: fine-tune them further)")
+    train.add_argument("--motion", choices=("hand-held", "small"), default="hand-held",
+                       help="training flows: hand-held (up to about 8 px, the default) or small "
+                            "(the 0.2-3 px flows and 0.01-0.3 px initial errors of propagated bursts)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--threads", type=int, default=2, help="CPU threads (use 1 on a busy machine)")
     train.add_argument("--restart", action="store_true", help="ignore checkpoints in --out and start over")

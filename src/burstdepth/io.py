@@ -17,6 +17,8 @@ from .geometry.camera import intrinsics_matrix
 from .types import Burst, Reconstruction
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".m4v")
+DEFAULT_VIDEO_FRAMES = 30  # a burst is 10-30 frames; a clip's first ones are used
 MIN_FRAMES = 3
 _INTRINSICS_KEYS = ("fx", "fy", "cx", "cy")
 DEFAULT_HORIZONTAL_FOV_DEG = 60.0  # assumed when neither intrinsics nor EXIF focal length are given
@@ -120,7 +122,7 @@ def guess_intrinsics(first_frame: Path, width: int, height: int) -> tuple[np.nda
     saying where the focal length came from.
     """
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
-    focal_35mm = focal_35mm_from_exif(first_frame)
+    focal_35mm = None if first_frame.suffix.lower() in VIDEO_SUFFIXES else focal_35mm_from_exif(first_frame)
     if focal_35mm is not None:
         f = focal_35mm * float(np.hypot(width, height)) / FILM_DIAGONAL_MM
         source = f"focal length {f:.1f} px from the EXIF 35 mm equivalent ({focal_35mm:g} mm) of {first_frame.name}"
@@ -131,25 +133,66 @@ def guess_intrinsics(first_frame: Path, width: int, height: int) -> tuple[np.nda
     return intrinsics_matrix(f, f, cx, cy), source
 
 
-def load_burst(frames: Sequence[str | Path], K: np.ndarray | None, reference: int = 0) -> Burst:
-    """Read a burst: one folder of images (sorted by file name) or a list of image files.
+def read_video(path: Path, max_frames: int = DEFAULT_VIDEO_FRAMES, every: int = 1) -> list[np.ndarray]:
+    """Frames 0, every, 2 every, ... of a video file (at most ``max_frames``), float32 RGB (H, W, 3) in [0, 1].
+
+    Raises:
+        BurstInputError: the file cannot be opened or decoded.
+    """
+    if max_frames < 1 or every < 1:
+        raise BurstInputError(f"--frames and --every must be at least 1 (got {max_frames} and {every})")
+    capture = cv2.VideoCapture(os.fspath(path))
+    if not capture.isOpened():
+        raise BurstInputError(f"cannot open {path} as a video")
+    frames = []
+    index = 0
+    try:
+        while len(frames) < max_frames:
+            ok, image = capture.read()
+            if not ok:
+                break
+            if index % every == 0:
+                frames.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB).astype(np.float32) / np.float32(255.0))
+            index += 1
+    finally:
+        capture.release()
+    if not frames:
+        raise BurstInputError(f"no frame could be decoded from the video {path}")
+    return frames
+
+
+def load_burst(
+    frames: Sequence[str | Path], K: np.ndarray | None, reference: int = 0,
+    video_frames: int = DEFAULT_VIDEO_FRAMES, video_every: int = 1,
+) -> Burst:
+    """Read a burst: one folder of images (sorted by file name), a list of image files, or one video file.
 
     Args:
-        frames: a folder, or image files in capture order.
+        frames: a folder, image files in capture order, or a video (.avi, .mp4, .mov, .mkv, .m4v).
         K: (3, 3) calibration matrix of the images, pixels; None: guessed (see
             :func:`guess_intrinsics`), and ``Burst.intrinsics_source`` says how.
+        video_frames, video_every: from a video, read frames 0, every, 2 every, ... up to this many.
         reference: index of the reference frame in that order.
 
     Raises:
         BurstInputError: too few frames, unreadable files, frames of different sizes
             or bit depths, a reference index out of range.
     """
-    files = list_frame_files(frames)
+    if len(frames) == 1 and Path(frames[0]).suffix.lower() in VIDEO_SUFFIXES and Path(frames[0]).is_file():
+        video = Path(frames[0])
+        decoded = read_video(video, video_frames, video_every)
+        names = [f"{video.name}#{i * video_every}" for i in range(len(decoded))]
+        images, bit_depths, first_file = decoded, [8] * len(decoded), video
+        files = [Path(name) for name in names]
+    else:
+        files = list_frame_files(frames)
+        images, bit_depths, first_file = None, None, files[0]
     if len(files) < MIN_FRAMES:
         raise BurstInputError(f"a burst needs at least {MIN_FRAMES} frames, got {len(files)}")
     if not -len(files) <= reference < len(files):
         raise BurstInputError(f"reference frame {reference} is out of range: the burst has {len(files)} frames")
-    images, bit_depths = zip(*(read_image(p) for p in files))
+    if images is None:
+        images, bit_depths = zip(*(read_image(p) for p in files))
     first_shape = images[0].shape
     for path, image in zip(files, images):
         if image.shape != first_shape:
@@ -161,7 +204,7 @@ def load_burst(frames: Sequence[str | Path], K: np.ndarray | None, reference: in
         raise BurstInputError("frames mix 8-bit and 16-bit files")
     source = "given"
     if K is None:
-        K, source = guess_intrinsics(files[0], first_shape[1], first_shape[0])
+        K, source = guess_intrinsics(first_file, first_shape[1], first_shape[0])
     return Burst(
         images=np.stack(images),
         K=np.asarray(K, dtype=np.float64),

@@ -62,3 +62,35 @@ def read_depth_png(out: Path) -> np.ndarray:
     """The depth (H, W) float32 stored in depth.png and depth.json of ``out``."""
     scale = json.loads((out / "depth.json").read_text())["scale"]
     return cv2.imread(str(out / "depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float32) * scale
+
+
+def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.ndarray, keep: np.ndarray) -> int:
+    """Write the reference view's dense points as a binary little-endian PLY (x, y, z float32; RGB uint8).
+
+    Args:
+        depth: (H, W) z-depth, 0 = unknown (skipped).
+        K: (3, 3) intrinsics.
+        colours: (H, W, 3) float RGB in [0, 1].
+        keep: (H, W) bool, the pixels to write (with depth > 0).
+
+    Returns:
+        The number of points written. Coordinates are the reference camera's
+        (x right, y down, z forward), the gauge of cameras.json.
+    """
+    rows, cols = np.nonzero(keep & (depth > 0))
+    z = depth[rows, cols].astype(np.float64)
+    x = (cols - K[0, 2]) / K[0, 0] * z
+    y = (rows - K[1, 2]) / K[1, 1] * z
+    vertex = np.empty(len(z), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    vertex["x"], vertex["y"], vertex["z"] = x, y, z
+    rgb = np.clip(np.round(colours[rows, cols] * 255), 0, 255).astype(np.uint8)
+    vertex["red"], vertex["green"], vertex["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment burstdepth: reference camera frame, gauge of cameras.json\n"
+        f"element vertex {len(z)}\nproperty float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
+    )
+    with open(path, "wb") as file:
+        file.write(header.encode("ascii"))
+        file.write(vertex.tobytes())
+    return len(z)

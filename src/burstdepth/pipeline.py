@@ -8,12 +8,16 @@ from typing import Callable, Literal, get_args
 import numpy as np
 
 from .stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
+from .stages.derotate import derotate
 from .stages.init_depth import InitialDepth, InitialDepthConfig, propagate, sparse_points
+from .stages.refine import Predictor, RefineConfig, refine
 from .stages.track import TrackConfig, track
 from .types import Burst, Reconstruction, Tracks
 
-Method = Literal["propagation"]
+Method = Literal["dmvs", "propagation"]
 METHODS: tuple[str, ...] = get_args(Method)  # the first is the default
+CONFIDENT_LEVEL = 0.3  # pixels of at least this confidence count as confident ...
+MIN_CONFIDENT_SHARE = 0.2  # ... and a depth map with fewer is reported as unreliable
 
 
 @dataclass(frozen=True)
@@ -21,6 +25,7 @@ class PipelineConfig:
     track: TrackConfig = field(default_factory=TrackConfig)
     bundle_adjust: BundleAdjustConfig = field(default_factory=BundleAdjustConfig)
     initial_depth: InitialDepthConfig = field(default_factory=InitialDepthConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
 
 
 @dataclass(frozen=True)
@@ -43,6 +48,7 @@ class DepthResult:
         confidence: (H, W) float32 in [0, 1], or None where the method gives none.
         method: which method made ``inverse_depth``.
         timings_s: seconds per stage, in the order run.
+        warnings: sentences for the user about a degraded result (empty when all is well).
     """
 
     motion: MotionResult
@@ -51,6 +57,7 @@ class DepthResult:
     confidence: np.ndarray | None
     method: Method
     timings_s: dict[str, float]
+    warnings: tuple[str, ...] = ()
 
 
 @contextmanager
@@ -77,7 +84,8 @@ def structure_from_small_motion(burst: Burst, config: PipelineConfig = PipelineC
 def estimate_depth(
     burst: Burst,
     config: PipelineConfig = PipelineConfig(),
-    method: Method = "propagation",
+    method: Method = "dmvs",
+    predictor: Predictor | None = None,
     progress: Callable[[str], None] = lambda stage: None,
 ) -> DepthResult:
     """Depth of the reference view: structure from small motion, then the dense stages.
@@ -85,13 +93,19 @@ def estimate_depth(
     Args:
         burst: the frames and intrinsics.
         config: settings of every stage.
-        method: "propagation" stops after the colour-guided propagation of the
-            sparse points (the Im et al. 2015 baseline).
+        method: "dmvs" refines the propagated depth with the residual-flow
+            network (the paper's method); "propagation" stops after the
+            colour-guided propagation of the sparse points (the Im et al. 2015 baseline).
+        predictor: the residual-flow network; default: the shipped one
+            (burstdepth.nets.load_default()), loaded only for "dmvs".
         progress: called with a short description before each stage.
 
     Raises:
         ReconstructionError: too little texture or motion.
+        WeightsError: the network weights are missing or corrupt ("dmvs").
     """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
     progress("tracking features and adjusting the cameras")
     motion = structure_from_small_motion(burst, config)
     timings_s = dict(motion.timings_s)
@@ -101,4 +115,30 @@ def estimate_depth(
     with _timed(timings_s, "propagate"):
         dense = propagate(burst.images[burst.reference], points.xy, points.inverse_depth, config.initial_depth.propagation)
     initial = InitialDepth(dense, points, n_tracks)
-    return DepthResult(motion, initial, initial.inverse_depth, None, method, timings_s)
+    if method == "propagation":
+        return DepthResult(motion, initial, dense, None, method, timings_s)
+
+    if predictor is None:
+        progress("loading the residual-flow network")
+        with _timed(timings_s, "load_network"):
+            from .nets import load_default
+
+            predictor = load_default()
+    progress("de-rotating the frames")
+    with _timed(timings_s, "derotate"):
+        derotated = derotate(burst, motion.reconstruction, config.refine.transform)
+    progress(f"refining the depth with the residual-flow network over {burst.n_frames - 1} frames")
+    with _timed(timings_s, "refine"):
+        refined = refine(derotated, burst.K, dense, predictor, config.refine)
+    known = np.isfinite(refined.inverse_depth) & (refined.inverse_depth > 0)
+    inverse_depth = np.where(known, refined.inverse_depth, 0.0).astype(np.float32)
+    confidence = np.where(known, refined.confidence, 0.0).astype(np.float32)
+    warnings = []
+    confident_share = float(np.mean(confidence >= CONFIDENT_LEVEL))
+    if confident_share < MIN_CONFIDENT_SHARE:
+        warnings.append(
+            f"the depth is unreliable almost everywhere: only {100 * confident_share:.0f} % of the pixels have a "
+            f"confidence of {CONFIDENT_LEVEL} or more; the frames disagree after alignment (moving objects, too "
+            "little motion, blur or a wrong focal length?)"
+        )
+    return DepthResult(motion, initial, inverse_depth, confidence, method, timings_s, tuple(warnings))

@@ -72,6 +72,18 @@ class DataConfig:
     init_noise_px: float = 0.5  # largest amplitude of the low-frequency noise, px
     wrong_patch_probability: float = 0.4  # per foreground layer: a patch of the neighbour's flow
 
+    @classmethod
+    def small_motion(cls) -> "DataConfig":
+        """Flows and initial-flow errors of hand-held bursts after sparse-to-dense propagation.
+
+        In the generated 28-frame VGA bursts the flows after de-rotation are
+        0.2-2 px and the propagated depth predicts them to within 0.01-0.3 px;
+        the default data (motions up to 8 px, initial errors of 0.3-0.7 px)
+        teach the network corrections far coarser than that.
+        """
+        return cls(background_motion_px=1.5, relative_motion_px=0.5, init_blur_px=(2.0, 8.0), init_scale_sigma=0.05,
+                   init_bias_px=0.1, init_noise_px=0.2, wrong_patch_probability=0.3)
+
 
 @dataclass(frozen=True)
 class FlowBatch:

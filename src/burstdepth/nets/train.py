@@ -48,7 +48,7 @@ from .data import (
     training_rng,
     validation_set,
 )
-from .loading import WeightsError, save_weights
+from .loading import WeightsError, read_weights, save_weights
 from .model import PAPER_PARAMETER_COUNT, ResidualFlowNet, bfloat16_is_fast, stack_input
 
 PRETRAINED_WEIGHTS = "residual_flow_pretrained.pt"
@@ -75,6 +75,7 @@ class TrainConfig:
     decay_at: float = 0.7  # fraction of stage 1
     lr_finetune: float = 1e-5  # stage 2 learning rate
     seed: int = 0  # initial weights and training data
+    init_weights: str | None = None  # start from these weights instead of random ones (e.g. to fine-tune further)
     validation_seed: int = 2018  # the fixed held-out set (its own textures, never trained on)
     validation_pairs: int = 64  # pairs in each held-out set (constant exposure, bracketed)
     threads: int = 2  # torch CPU threads (use 1 when other processes share the cores)
@@ -86,10 +87,12 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.validate_every % self.log_every or self.checkpoint_every % self.log_every:
             raise ValueError("validate_every and checkpoint_every must be multiples of log_every")
-        if min(self.batch_size, self.pretrain_steps, self.finetune_steps, self.warmup_steps, self.log_every,
-               self.threads, self.validation_pairs) < 1:
-            raise ValueError("batch size, steps of each stage, warm-up, log interval, threads and validation pairs "
-                             "must be positive")
+        if min(self.batch_size, self.finetune_steps, self.warmup_steps, self.log_every,
+               self.threads, self.validation_pairs) < 1 or self.pretrain_steps < 0:
+            raise ValueError("batch size, fine-tuning steps, warm-up, log interval, threads and validation pairs "
+                             "must be positive, pre-training steps at least 0")
+        if self.pretrain_steps == 0 and self.init_weights is None:
+            raise ValueError("without pre-training steps, give init_weights to fine-tune")
 
     @classmethod
     def smoke(cls) -> "TrainConfig":
@@ -276,6 +279,8 @@ def _train(config: TrainConfig, out_dir: Path, resume: bool, progress: bool, dev
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
         net = ResidualFlowNet()
+    if config.init_weights is not None:
+        net = read_weights(Path(config.init_weights))[0]
     net = net.to(device, memory_format=batches.memory_format)
     optimiser = torch.optim.Adam(net.parameters(), lr=config.lr, betas=(0.9, 0.999))
 

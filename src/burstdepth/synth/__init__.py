@@ -8,6 +8,7 @@ from .burst import (
     hand_shake,
     project_reference_points,
     reference_point_visibility,
+    simulate_capture,
     synthetic_intrinsics,
 )
 from .scene import Box, Rectangle, Scene, Sphere, random_scene
@@ -28,5 +29,6 @@ __all__ = [
     "random_scene",
     "random_texture",
     "reference_point_visibility",
+    "simulate_capture",
     "synthetic_intrinsics",
 ]

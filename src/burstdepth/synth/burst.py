@@ -390,3 +390,27 @@ def reference_point_visibility(burst: SyntheticBurst, points_world: np.ndarray) 
         inside = (xy[:, 0] >= -0.5) & (xy[:, 0] <= width - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] <= height - 0.5)
         visible[i] = (hit_t > 1.0 - 1e-6) & inside
     return visible
+
+
+def simulate_capture(images: np.ndarray, ev: np.ndarray, sigma: float, seed: int = 0) -> np.ndarray:
+    """Re-expose real gamma-encoded frames as the generator exposes its renders (for the paper's protocol on real data).
+
+    Each frame is linearised (gamma 2.2), scaled by 2**ev, clipped, given
+    signal-dependent noise ``sigma * sqrt(I)`` and encoded to 8 bits, exactly
+    as :func:`generate_burst` does.
+
+    Args:
+        images: (F, H, W, 3) float32 RGB in [0, 1], gamma-encoded.
+        ev: (F,) EV offsets (see :func:`exposure_offsets`).
+        sigma: noise level.
+        seed: noise seed.
+
+    Returns:
+        (F, H, W, 3) uint8 frames.
+    """
+    rng = np.random.default_rng(seed)
+    linear = np.power(np.clip(images, 0.0, 1.0), np.float32(GAMMA), dtype=np.float32)
+    exposed = np.clip(linear * (2.0 ** np.asarray(ev, np.float32))[:, None, None, None], 0.0, 1.0)
+    noise = rng.standard_normal(exposed.shape, dtype=np.float32)
+    noisy = np.clip(exposed + np.float32(sigma) * np.sqrt(exposed) * noise, 0.0, 1.0)
+    return _quantise(_encode(noisy))

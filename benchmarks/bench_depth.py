@@ -1,0 +1,264 @@
+"""End-to-end depth: DMVS refinement against propagation, ablations, wall time, real frames.
+
+Generated bursts of 28 frames at 640x480 (bracketed and constant exposure, noise
+sigma 0.02 and 0.05), the real Kinect kitchen frames of ../shared/data (with
+simulated noise and bracketing, Kinect depth as the truth), and the real
+hand-held clip ../shared/data/flower/Flower.avi (no truth: a picture).
+
+Depth errors follow the paper (burstdepth.evaluation.depth_errors): bad pixels
+have |s z - z_true| above 10 % of the maximum true depth, s the median ratio.
+The ablations reuse each burst's cameras and propagated depth and change one
+thing of the refinement: the paper's capture order, the paper's constant-vector
+transform, the weights without fine-tuning. The wall time is that of the
+``burstdepth run`` command on 28 VGA frames, as a user sees it.
+
+    python benchmarks/bench_depth.py     # writes docs/depth.md, docs/depth_results.json, docs/depth_*.png
+"""
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import date
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from burstdepth.evaluation import depth_errors
+from burstdepth.geometry.camera import intrinsics_matrix
+from burstdepth.io import load_burst
+from burstdepth.nets import load_weights
+from burstdepth.nets.loading import SHIPPED_WEIGHTS
+from burstdepth.outputs import depth_from_inverse_depth, inverse_depth_preview
+from burstdepth.pipeline import PipelineConfig, estimate_depth
+from burstdepth.stages.derotate import derotate
+from burstdepth.stages.refine import RefineConfig, refine
+from burstdepth.synth import exposure_offsets, generate_burst, simulate_capture
+from burstdepth.types import Burst
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+DATA = ROOT.parent / "shared" / "data"
+KITCHEN = DATA / "kitchen-7scenes"
+FLOWER = DATA / "flower" / "Flower.avi"
+PRETRAINED = SHIPPED_WEIGHTS.with_name("residual_flow_pretrained.pt")
+# (seed, sigma, bracketed): two bursts of each kind
+BURSTS = [(0, 0.02, True), (1, 0.02, True), (3, 0.05, True), (4, 0.05, True),
+          (6, 0.02, False), (7, 0.02, False), (9, 0.05, False), (10, 0.05, False)]
+ABLATIONS = {
+    "capture order": {"refine": RefineConfig(order="capture")},
+    "paper transform": {"refine": RefineConfig(transform="paper")},
+    "no fine-tuning": {"weights": PRETRAINED},
+}
+TARGETS = {"bad_median": 0.025, "bad_worst": 0.04, "bad_kitchen": 0.06, "rmse_ratio": 0.7, "run_s": 10.0}
+CONFIDENT = 0.5  # the confidence split reported beside the errors
+
+
+def _errors(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> dict:
+    errors = depth_errors(depth_from_inverse_depth(inverse_depth), truth, valid)
+    return {"bad_pixel_rate": errors.bad_pixel_rate, "rmse": errors.rmse}
+
+
+def _confidence_split(inverse_depth, confidence, truth, valid=None) -> dict:
+    """Bad-pixel rate among the confident pixels and the share of pixels that are confident."""
+    confident = confidence >= CONFIDENT
+    if valid is not None:
+        confident &= valid
+    errors = depth_errors(depth_from_inverse_depth(inverse_depth), truth, confident) if confident.any() else None
+    return {"confident_share": float(confident.mean()),
+            "confident_bad_pixel_rate": None if errors is None else errors.bad_pixel_rate}
+
+
+def evaluate(burst: Burst, truth: np.ndarray, predictors: dict, valid: np.ndarray | None = None,
+             ablations: bool = True) -> tuple[dict, dict]:
+    """Errors of dmvs and propagation (one pipeline run) and of each ablation; the maps for pictures."""
+    result = estimate_depth(burst, PipelineConfig(), "dmvs", predictor=predictors["shipped"])
+    row = {
+        "dmvs": _errors(result.inverse_depth, truth, valid),
+        "propagation": _errors(result.initial.inverse_depth, truth, valid),
+        "timings_s": result.timings_s,
+        **_confidence_split(result.inverse_depth, result.confidence, truth, valid),
+    }
+    if ablations:
+        for name, change in ABLATIONS.items():
+            config = change.get("refine", RefineConfig())
+            derotated = derotate(burst, result.motion.reconstruction, config.transform)
+            predictor = predictors["pretrained"] if "weights" in change else predictors["shipped"]
+            refined = refine(derotated, burst.K, result.initial.inverse_depth, predictor, config)
+            row[name] = _errors(np.where(refined.inverse_depth > 0, refined.inverse_depth, 0.0), truth, valid)
+    maps = {"reference": burst.images[burst.reference], "propagation": result.initial.inverse_depth,
+            "dmvs": result.inverse_depth, "confidence": result.confidence}
+    return row, maps
+
+
+def kitchen_burst(sigma: float, bracketed: bool) -> tuple[Burst, np.ndarray, np.ndarray]:
+    """The 14 kitchen frames re-exposed (simulate_capture), the Kinect depth of the reference (m) and its validity."""
+    files = sorted(KITCHEN.glob("frame-*.color.jpg"))
+    real = load_burst(files, intrinsics_matrix(585.0, 585.0, 320.0, 240.0))
+    frames = simulate_capture(real.images, exposure_offsets(real.n_frames, bracketed), sigma, seed=0)
+    burst = dataclasses.replace(real, images=frames.astype(np.float32) / np.float32(255.0))
+    raw = cv2.imread(str(files[0]).replace(".color.jpg", ".depth.png"), cv2.IMREAD_UNCHANGED)
+    valid = (raw > 0) & (raw < 65535)
+    return burst, raw.astype(np.float32) / 1000.0, valid
+
+
+def time_cli_run(repeats: int) -> dict:
+    """Median wall seconds of ``burstdepth run`` on a saved 28-frame VGA bracketed burst, and its stage times."""
+    synthetic = generate_burst(seed=0, n_frames=28, width=640, height=480, sigma=0.02, bracketed=True)
+    walls, stages = [], []
+    with tempfile.TemporaryDirectory() as folder:
+        synthetic.save(folder)
+        for repeat in range(repeats):
+            out = Path(folder) / f"out{repeat}"
+            start = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "burstdepth", "run", str(Path(folder) / "frames"), "--intrinsics",
+                            str(Path(folder) / "intrinsics.json"), "--out", str(out), "--quiet"], check=True)
+            walls.append(time.perf_counter() - start)
+            stages.append(json.loads((out / "timings.json").read_text())["seconds"])
+    median = int(np.argsort(walls)[len(walls) // 2])
+    return {"wall_s": walls[median], "stages_s": stages[median], "repeats": repeats}
+
+
+def picture(maps: dict, path: Path, truth: np.ndarray | None = None) -> None:
+    """One row: reference, (true inverse depth,) propagation, dmvs, confidence; inverse depths on one colour scale."""
+    scale_from = 1.0 / truth[truth > 0] if truth is not None else maps["dmvs"][maps["dmvs"] > 0]
+    low, high = np.percentile(scale_from, [2, 98])
+
+    def colour(inverse_depth, scale=1.0):
+        w = inverse_depth * scale
+        return inverse_depth_preview(np.where(w > 0, np.clip(w, low, high), 0.0), w > 0)
+
+    def aligned(inverse_depth):  # the estimate in the truth's scale (median ratio), for shared colours
+        if truth is None:
+            return 1.0
+        known = (inverse_depth > 0) & (truth > 0)
+        return float(np.median(1.0 / truth[known] / inverse_depth[known]))
+
+    tiles = [cv2.cvtColor(np.round(255 * maps["reference"]).astype(np.uint8), cv2.COLOR_RGB2BGR)]
+    if truth is not None:
+        tiles.append(colour(np.where(truth > 0, 1.0 / np.maximum(truth, 1e-6), 0.0)))
+    tiles += [colour(maps["propagation"], aligned(maps["propagation"])), colour(maps["dmvs"], aligned(maps["dmvs"]))]
+    tiles.append(cv2.cvtColor(np.round(255 * maps["confidence"]).astype(np.uint8), cv2.COLOR_GRAY2BGR))
+    height, width = tiles[0].shape[:2]
+    size = (320, int(round(320 * height / width)))
+    cv2.imwrite(str(path), np.hstack([cv2.resize(t, size, interpolation=cv2.INTER_AREA) for t in tiles]))
+
+
+def _pct(value) -> str:
+    return "–" if value is None else f"{100 * value:.1f}"
+
+
+def write_report(rows: list[dict], kitchen: dict | None, cli: dict, flower: bool, docs: Path, command: str) -> None:
+    generated = [r for r in rows if "seed" in r]
+    bad = [r["dmvs"]["bad_pixel_rate"] for r in generated]
+    ratios = [r["dmvs"]["rmse"] / r["propagation"]["rmse"] for r in generated]
+    lines = [
+        "# Depth: DMVS refinement against propagation",
+        "",
+        f"{date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores. Reproduce with `{command}`.",
+        "",
+        "Bad pixels: |s z - z_true| above 10 % of the maximum true depth after median scale alignment (the paper's "
+        f"metric); RMSE in the truth's units. *Confident*: pixels with confidence ≥ {CONFIDENT}, their share and "
+        "their bad-pixel rate. Generated bursts: 28 frames, 640x480 (`burstdepth.synth`). Kitchen: the 14 real "
+        "7-Scenes frames, re-exposed with simulated bracketing and noise (`burstdepth.synth.simulate_capture`), "
+        "against the Kinect depth (not registered to the colour image: a floor of a few percent bad pixels).",
+        "",
+        f"Targets: bad pixels median ≤ {100 * TARGETS['bad_median']:.1f} %, worst ≤ {100 * TARGETS['bad_worst']:.0f} % "
+        f"(generated), ≤ {100 * TARGETS['bad_kitchen']:.0f} % (kitchen); RMSE ≤ {TARGETS['rmse_ratio']} x propagation's "
+        f"on every burst; `burstdepth run` on 28 VGA frames ≤ {TARGETS['run_s']:.0f} s.",
+        "",
+        "| burst | dmvs bad % | dmvs RMSE | propagation bad % | propagation RMSE | RMSE ratio | confident share % / bad % "
+        "| capture order bad % | paper transform bad % | no fine-tuning bad % |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows + ([kitchen] if kitchen else []):
+        name = row["name"]
+        d, p = row["dmvs"], row["propagation"]
+        ablation = " | ".join(_pct(row[a]["bad_pixel_rate"]) if a in row else "–" for a in ABLATIONS)
+        lines.append(
+            f"| {name} | {_pct(d['bad_pixel_rate'])} | {d['rmse']:.3f} | {_pct(p['bad_pixel_rate'])} | {p['rmse']:.3f} "
+            f"| {d['rmse'] / p['rmse']:.2f} | {_pct(row['confident_share'])} / {_pct(row['confident_bad_pixel_rate'])} "
+            f"| {ablation} |"
+        )
+    lines += [
+        "",
+        f"Generated bursts: dmvs bad pixels median {_pct(float(np.median(bad)))} %, worst {_pct(max(bad))} % "
+        f"(targets {100 * TARGETS['bad_median']:.1f} % / {100 * TARGETS['bad_worst']:.0f} %); "
+        f"RMSE ratio to propagation {min(ratios):.2f}–{max(ratios):.2f} (target ≤ {TARGETS['rmse_ratio']}).",
+    ]
+    if kitchen:
+        lines.append(f"Kitchen: dmvs {_pct(kitchen['dmvs']['bad_pixel_rate'])} % bad pixels "
+                     f"(target ≤ {100 * TARGETS['bad_kitchen']:.0f} %).")
+    else:
+        lines.append(f"Kitchen: skipped ({KITCHEN} not found).")
+    stages = ", ".join(f"{name} {seconds:.2f} s" for name, seconds in cli["stages_s"].items())
+    lines += [
+        "",
+        "## Wall time",
+        "",
+        f"`burstdepth run` on a saved 28-frame 640x480 bracketed burst, median of {cli['repeats']}: "
+        f"**{cli['wall_s']:.1f} s** (target ≤ {TARGETS['run_s']:.0f} s), including Python start-up, reading the PNGs "
+        f"and writing every output. Stages: {stages}.",
+        "",
+        "## Pictures",
+        "",
+        "![seed 0](depth_seed0.png)",
+        "",
+        "Bracketed σ = 0.02, seed 0: reference, true inverse depth, propagation, dmvs (both scale-aligned, one "
+        "colour scale), confidence (white = 1).",
+        "",
+    ]
+    if kitchen:
+        lines += ["![kitchen](depth_kitchen.png)", "",
+                  "Kitchen, bracketed σ = 0.02: reference, Kinect inverse depth, propagation, dmvs, confidence.", ""]
+    if flower:
+        lines += ["![flower](depth_flower.png)", "",
+                  "Flower.avi (real hand-held clip, 30 frames, no intrinsics: the default 60° field of view): "
+                  "reference, propagation, dmvs, confidence.", ""]
+    (docs / "depth.md").write_text("\n".join(lines))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--docs", type=Path, default=DOCS)
+    parser.add_argument("--repeats", type=int, default=3, help="runs of the timed command")
+    parser.add_argument("--quick", action="store_true", help="two bursts, no ablations, one timed run (a smoke run)")
+    args = parser.parse_args()
+    args.docs.mkdir(parents=True, exist_ok=True)
+    predictors = {"shipped": load_weights(SHIPPED_WEIGHTS), "pretrained": load_weights(PRETRAINED)}
+    rows = []
+    for seed, sigma, bracketed in BURSTS[:2] if args.quick else BURSTS:
+        synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
+        row, maps = evaluate(synthetic.to_burst(), synthetic.depth, predictors, ablations=not args.quick)
+        row.update(name=f"{'bracketed' if bracketed else 'constant'} σ={sigma} seed {seed}", seed=seed, sigma=sigma,
+                   bracketed=bracketed)
+        rows.append(row)
+        if seed == 0:
+            picture(maps, args.docs / "depth_seed0.png", synthetic.depth)
+        print(json.dumps(row), flush=True)
+    kitchen = None
+    if KITCHEN.is_dir():
+        burst, truth, valid = kitchen_burst(0.02, bracketed=True)
+        kitchen, maps = evaluate(burst, truth, predictors, valid, ablations=not args.quick)
+        kitchen["name"] = "kitchen, bracketed σ=0.02"
+        picture(maps, args.docs / "depth_kitchen.png", np.where(valid, truth, 0.0))
+        print(json.dumps(kitchen), flush=True)
+    flower = FLOWER.is_file()
+    if flower:
+        clip = load_burst([FLOWER], None)
+        result = estimate_depth(clip, PipelineConfig(), "dmvs", predictor=predictors["shipped"])
+        picture({"reference": clip.images[clip.reference], "propagation": result.initial.inverse_depth,
+                 "dmvs": result.inverse_depth, "confidence": result.confidence}, args.docs / "depth_flower.png")
+    cli = time_cli_run(1 if args.quick else args.repeats)
+    (args.docs / "depth_results.json").write_text(json.dumps({"bursts": rows, "kitchen": kitchen, "cli": cli}, indent=2))
+    write_report(rows, kitchen, cli, flower, args.docs, "python benchmarks/bench_depth.py" + (" --quick" if args.quick else ""))
+
+
+if __name__ == "__main__":
+    main()
