@@ -9,7 +9,9 @@ Depth errors follow the paper (burstdepth.evaluation.depth_errors): bad pixels
 have |s z - z_true| above 10 % of the maximum true depth, s the median ratio.
 The ablations reuse each burst's cameras and propagated depth and change one
 thing of the refinement: the paper's capture order, the paper's constant-vector
-transform, the weights without fine-tuning. The wall time is that of the
+transform, the weights without any fine-tuning, the weights of the first
+training run (exposure fine-tuning only, when out/ still holds them), and the
+180-degree rotation averaging. The wall time is that of the
 ``burstdepth run`` command on 28 VGA frames, as a user sees it.
 
     python benchmarks/bench_depth.py     # writes docs/depth.md, docs/depth_results.json, docs/depth_*.png
@@ -48,6 +50,7 @@ DATA = ROOT.parent / "shared" / "data"
 KITCHEN = DATA / "kitchen-7scenes"
 FLOWER = DATA / "flower" / "Flower.avi"
 PRETRAINED = SHIPPED_WEIGHTS.with_name("residual_flow_pretrained.pt")
+FIRST_RUN = ROOT / "out" / "residual_flow_train" / "residual_flow.pt"  # before the small-motion fine-tuning
 # (seed, sigma, bracketed): two bursts of each kind
 BURSTS = [(0, 0.02, True), (1, 0.02, True), (3, 0.05, True), (4, 0.05, True),
           (6, 0.02, False), (7, 0.02, False), (9, 0.05, False), (10, 0.05, False)]
@@ -55,6 +58,8 @@ ABLATIONS = {
     "capture order": {"refine": RefineConfig(order="capture")},
     "paper transform": {"refine": RefineConfig(transform="paper")},
     "no fine-tuning": {"weights": PRETRAINED},
+    "exposure fine-tuning only": {"weights": FIRST_RUN},
+    "rotation averaging": {"refine": RefineConfig(rotation_average=True)},
 }
 TARGETS = {"bad_median": 0.025, "bad_worst": 0.04, "bad_kitchen": 0.06, "rmse_ratio": 0.7, "run_s": 10.0}
 CONFIDENT = 0.5  # the confidence split reported beside the errors
@@ -78,7 +83,7 @@ def _confidence_split(inverse_depth, confidence, truth, valid=None) -> dict:
 def evaluate(burst: Burst, truth: np.ndarray, predictors: dict, valid: np.ndarray | None = None,
              ablations: bool = True) -> tuple[dict, dict]:
     """Errors of dmvs and propagation (one pipeline run) and of each ablation; the maps for pictures."""
-    result = estimate_depth(burst, PipelineConfig(), "dmvs", predictor=predictors["shipped"])
+    result = estimate_depth(burst, PipelineConfig(), "dmvs", predictor=predictors[SHIPPED_WEIGHTS])
     row = {
         "dmvs": _errors(result.inverse_depth, truth, valid),
         "propagation": _errors(result.initial.inverse_depth, truth, valid),
@@ -88,8 +93,10 @@ def evaluate(burst: Burst, truth: np.ndarray, predictors: dict, valid: np.ndarra
     if ablations:
         for name, change in ABLATIONS.items():
             config = change.get("refine", RefineConfig())
+            predictor = predictors.get(change.get("weights", SHIPPED_WEIGHTS))
+            if predictor is None:  # weights not on this machine
+                continue
             derotated = derotate(burst, result.motion.reconstruction, config.transform)
-            predictor = predictors["pretrained"] if "weights" in change else predictors["shipped"]
             refined = refine(derotated, burst.K, result.initial.inverse_depth, predictor, config)
             row[name] = _errors(np.where(refined.inverse_depth > 0, refined.inverse_depth, 0.0), truth, valid)
     maps = {"reference": burst.images[burst.reference], "propagation": result.initial.inverse_depth,
@@ -174,8 +181,8 @@ def write_report(rows: list[dict], kitchen: dict | None, cli: dict, flower: bool
         f"on every burst; `burstdepth run` on 28 VGA frames ≤ {TARGETS['run_s']:.0f} s.",
         "",
         "| burst | dmvs bad % | dmvs RMSE | propagation bad % | propagation RMSE | RMSE ratio | confident share % / bad % "
-        "| capture order bad % | paper transform bad % | no fine-tuning bad % |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        + "".join(f"| {name} bad % " for name in ABLATIONS) + "|",
+        "|---|---|---|---|---|---|---|" + "---|" * len(ABLATIONS),
     ]
     for row in rows + ([kitchen] if kitchen else []):
         name = row["name"]
@@ -231,7 +238,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="two bursts, no ablations, one timed run (a smoke run)")
     args = parser.parse_args()
     args.docs.mkdir(parents=True, exist_ok=True)
-    predictors = {"shipped": load_weights(SHIPPED_WEIGHTS), "pretrained": load_weights(PRETRAINED)}
+    predictors = {path: load_weights(path) for path in (SHIPPED_WEIGHTS, PRETRAINED, FIRST_RUN) if path.is_file()}
     rows = []
     for seed, sigma, bracketed in BURSTS[:2] if args.quick else BURSTS:
         synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
@@ -252,7 +259,7 @@ def main() -> None:
     flower = FLOWER.is_file()
     if flower:
         clip = load_burst([FLOWER], None)
-        result = estimate_depth(clip, PipelineConfig(), "dmvs", predictor=predictors["shipped"])
+        result = estimate_depth(clip, PipelineConfig(), "dmvs", predictor=predictors[SHIPPED_WEIGHTS])
         picture({"reference": clip.images[clip.reference], "propagation": result.initial.inverse_depth,
                  "dmvs": result.inverse_depth, "confidence": result.confidence}, args.docs / "depth_flower.png")
     cli = time_cli_run(1 if args.quick else args.repeats)

@@ -413,9 +413,18 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         seconds = log["seconds"]
         lines += [f"- Duration: {seconds:.0f} s ({seconds / 3600:.2f} h) for {log['steps']} steps, "
                   f"{log['steps_per_s']:.2f} steps/s (training time from `{log['path']}`, validation included)"]
-        if log["steps"] != meta["final"]["steps"]:
+        if results.get("further_config") is None and log["steps"] != meta["final"]["steps"]:
             lines += [f"- **Warning**: the log ends at step {log['steps']}, the final weights are from step "
                       f"{meta['final']['steps']}: the log and the weights may come from different runs."]
+    further = results.get("further_config")
+    if further is not None:
+        lines += [f"- Further fine-tuning (the final weights): from `{further['init_weights']}`, seed {further['seed']}, "
+                  f"{further['finetune_steps']} steps at lr {further['lr_finetune']:g} on small-motion data "
+                  "(`DataConfig.small_motion()`: the flows and initial-flow errors of propagated bursts)"]
+        flog = results.get("further_log")
+        if flog is not None:
+            lines += [f"- Its duration: {flog['seconds']:.0f} s for {flog['steps']} steps, {flog['steps_per_s']:.2f} "
+                      f"steps/s (from `{flog['path']}`)"]
     lines += [
         f"- Machine (where this benchmark ran; the log does not record the training machine): {machine['cpu']}, "
         f"{machine['cores']} cores, {machine['platform']}, Python {machine['python']}, torch {machine['torch']}",
@@ -431,12 +440,19 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
             "| stage | last step | train EPE px | validation step | constant px | bracketed px | initial px |",
             "|---|---|---|---|---|---|---|",
         ]
-        for stage, row in log["stages"].items():
-            lines.append(
-                f"| {stage} | {row['last_step']} | {_fmt(row['train_epe_px'])} | {row.get('validation_step', '–')} | "
-                f"{_fmt(row.get('val_epe_px', float('nan')))} | {_fmt(row.get('val_epe_bracketed_px', float('nan')))} | "
-                f"{_fmt(row.get('val_initial_epe_px', float('nan')))} |")
+        runs = [("", log)] + ([("further fine-tuning, small motion: ", results["further_log"])]
+                              if "further_log" in results else [])
+        for prefix, run in runs:
+            for stage, row in run["stages"].items():
+                lines.append(
+                    f"| {prefix}{stage} | {row['last_step']} | {_fmt(row['train_epe_px'])} | "
+                    f"{row.get('validation_step', '–')} | {_fmt(row.get('val_epe_px', float('nan')))} | "
+                    f"{_fmt(row.get('val_epe_bracketed_px', float('nan')))} | "
+                    f"{_fmt(row.get('val_initial_epe_px', float('nan')))} |")
         lines.append("")
+        if len(runs) > 1:
+            lines += ["The further fine-tuning validates on its own data (small motion), so its figures compare with "
+                      "the small-motion rows of the benchmark below, not with the first run's.", ""]
 
     validation = results["validation"]
     lines += [
@@ -449,7 +465,8 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         f"a {LARGE_CROP}² crop (data.py renders square crops only; the layers' size scales with the crop, "
         "the motions do not). Networks in float32. EPE: mean over all pixels (as the training's validation); "
         "in brackets, over the visible pixels only (unoccluded in the target, inside it, away from soft layer "
-        "edges). Reduction: relative to the initial flow.",
+        "edges). Reduction: relative to the initial flow. *Fine-tuned*: the final, shipped weights; the *small "
+        "motion* sets use `DataConfig.small_motion()` (flows and initial errors of propagated bursts).",
         "",
         "| set | pairs | size px | initial EPE px | pre-trained only px | reduction | fine-tuned px | reduction |",
         "|---|---|---|---|---|---|---|---|",
@@ -531,7 +548,9 @@ def main() -> None:
     parser.add_argument("--weights-dir", type=Path, default=WEIGHTS_DIR,
                         help=f"folder with {FINAL_WEIGHTS} and {PRETRAINED_WEIGHTS} (default: the shipped weights)")
     parser.add_argument("--log", type=Path, help="the training run's log.csv, for its figures and curves")
-    parser.add_argument("--command", default=DEFAULT_COMMAND, help="the training command, as reported")
+    parser.add_argument("--further-log", type=Path,
+                        help="log.csv of a further fine-tuning run (train --init-weights) that made the final weights")
+    parser.add_argument("--command", default=DEFAULT_COMMAND, help="the training command(s), as reported")
     parser.add_argument("--docs", type=Path, default=DOCS, help="output folder (default: the repository's docs/)")
     parser.add_argument("--seed", type=int, default=VALIDATION_SEED, help="seed of the held-out sets")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (the target is for 2 cores)")
@@ -549,7 +568,8 @@ def main() -> None:
         pretrained, pretrained_meta = read_weights(args.weights_dir / PRETRAINED_WEIGHTS)
     except WeightsError as error:
         raise SystemExit(f"bench_net: {error}") from error
-    train_config = final_meta["config"]
+    train_config = pretrained_meta["config"]  # the run that trained from scratch
+    further_config = final_meta["config"] if final_meta["config"].get("init_weights") else None
     data = DataConfig(**train_config["data"])
     if args.seed in (train_config["seed"], train_config["validation_seed"]):
         parser.error(f"--seed {args.seed} is the training seed or the training's validation seed; pick another")
@@ -558,6 +578,8 @@ def main() -> None:
     large = dataclasses.replace(data, crop=LARGE_CROP)
     sets = {name: (data, pairs, mode) for name, mode in MODES.items()}
     sets.update({f"{name}_{LARGE_CROP}": (large, large_pairs, mode) for name, mode in MODES.items()})
+    small = DataConfig.small_motion()
+    sets.update({f"{name}_small_motion": (small, pairs, mode) for name, mode in MODES.items()})
     nets = {"pretrained": pretrained, "final": final}
     fast = ResidualFlowPredictor(read_weights(args.weights_dir / FINAL_WEIGHTS)[0], bfloat16=True)
     epe, differences = {}, []
@@ -587,6 +609,7 @@ def main() -> None:
                            "steps": pretrained_meta["steps"]},
         },
         "train_config": {key: value for key, value in train_config.items() if key != "data"},
+        "further_config": further_config,
         "data": dataclasses.asdict(data),
         "validation": {"seed": args.seed, "pairs": pairs, "crop": data.crop, "large_pairs": large_pairs,
                        "large_crop": LARGE_CROP},
@@ -607,6 +630,8 @@ def main() -> None:
         results["training_log"] = {"path": str(args.log), **log_summary(rows)}
         plot_curves(rows, args.docs / "training_curves.png")
         curves = True
+    if args.further_log is not None:
+        results["further_log"] = {"path": str(args.further_log), **log_summary(read_log(args.further_log))}
     bench_command = "python benchmarks/bench_net.py" + ("" if len(sys.argv) == 1 else " " + shlex.join(sys.argv[1:]))
     (args.docs / "training_results.json").write_text(json.dumps(results, indent=2) + "\n")
     (args.docs / "training.md").write_text(write_report(results, args.command, bench_command, curves))

@@ -32,7 +32,8 @@ from burstdepth.nets import (
 from burstdepth.nets.model import bfloat16_is_fast
 from burstdepth.nets.train import end_point_error
 
-SMALL_DATA = DataConfig(crop=48, n_textures=6, texture_size=96)
+SMALL_POOL = {"crop": 48, "n_textures": 6, "texture_size": 96}  # a small texture pool: fast to build
+SMALL_DATA = DataConfig(**SMALL_POOL)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -234,6 +235,30 @@ def test_training_checkpoints_and_resumes_exactly(tmp_path):
 
     with pytest.raises(WeightsError, match="another configuration"):
         train(dataclasses.replace(config, seed=1), tmp_path / "resumed", progress=False)
+
+
+def test_fine_tuning_starts_from_given_weights(tmp_path):
+    config = TrainConfig.smoke()
+    start = train(config, tmp_path / "start", progress=False)
+    further = dataclasses.replace(config, pretrain_steps=0, finetune_steps=2, init_weights=str(start))
+    state_start, _ = _final_weights(start)
+    state, metadata = _final_weights(train(further, tmp_path / "further", progress=False))
+    assert metadata["steps"] == 2 and metadata["stage"] == FINETUNE
+    assert not (tmp_path / "further" / "residual_flow_pretrained.pt").exists()
+    changes = [float((state[name] - state_start[name]).abs().max()) for name in state]
+    assert 0 < max(changes) < 1e-2  # a few small steps away from the starting weights, not from a random net
+    with pytest.raises(ValueError, match="init_weights"):
+        dataclasses.replace(config, pretrain_steps=0)
+
+
+def test_small_motion_pairs_have_small_flows_and_small_initial_errors():
+    def pairs(data):
+        return PairGenerator(dataclasses.replace(data, **SMALL_POOL), np.random.default_rng(3)).batch(
+            np.random.default_rng(0), 8, FINETUNE)
+
+    small, hand_held = pairs(DataConfig.small_motion()), pairs(DataConfig())
+    assert np.median(np.linalg.norm(small.flow, axis=-1)) < 0.5 * np.median(np.linalg.norm(hand_held.flow, axis=-1))
+    assert small.initial_epe < 0.5 * hand_held.initial_epe
 
 
 def test_weights_round_trip_and_bad_files(tmp_path):

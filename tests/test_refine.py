@@ -59,7 +59,9 @@ def test_refinement_brings_a_biased_depth_towards_the_truth(scene, network, orde
     """An initial depth 40 % too far with blurred edges: the network pulls it towards the true depth."""
     derotated, K, truth = scene
     initial = cv2.GaussianBlur(truth, (0, 0), 4.0) * np.float32(0.6)
-    config = RefineConfig(order=order, prior_baseline_px=0.25)  # a weak prior: the initial depth is far off
+    # A weak prior: the initial depth is far off. With the rotation averaging: without it the
+    # network's image-axis bias costs a third of the gain here (0.40 -> 0.28 instead of 0.19).
+    config = RefineConfig(order=order, prior_baseline_px=0.25, rotation_average=True)
     refined = refine(derotated, K, initial, network, config)
     inner = inner_mask(truth.shape)
     before = median_relative_error(initial, truth, inner)

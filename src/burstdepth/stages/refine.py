@@ -24,15 +24,20 @@ Two orders (RefineConfig.order):
 A frame gives nothing at a pixel whose refined flow lands outside the frame or
 on its invalid (de-rotation) border, nor where a_i vanishes (the epipole).
 
-**Beyond**: the network's output is averaged with its output on the pair
-rotated by 180 degrees (``rotation_average``), at twice the network time. Both
+**Beyond**, optional (``rotation_average``, off by default): the network's
+output is averaged with its output on the pair rotated by 180 degrees, at
+twice the network time. Both
 estimate the same residual, but the network is not rotation-equivariant, and
 the part of its error that does not rotate with the images cancels: a bias in
 image axes (given two identical synthetic images and a zero flow the shipped
 network returns 0.04-0.08 px in -x, mirrored images or not) and more besides
 (subtracting that bias alone gains little). Measured on a 28-frame bracketed
-VGA synthetic burst with true poses, "baseline" order: bad pixels 14.3 % ->
-10.4 %, median inverse-depth error 5.0 % -> 3.5 %. And frames give nothing within
+VGA synthetic burst with true poses, "baseline" order, with the weights of the
+first training run: bad pixels 14.3 % -> 10.4 %, median inverse-depth error
+5.0 % -> 3.5 %. With the shipped weights (further fine-tuned on small motions)
+and the pipeline's own cameras and initial depth it gains about 1.5 points of
+bad pixels on two of three bursts (docs/depth.md), too little for doubling the
+refinement's time. And frames give nothing within
 ``border_px`` of the image border, where the network's 7x7 layers see their
 zero padding.
 """
@@ -67,13 +72,13 @@ class RefineConfig:
     order: Literal["baseline", "capture"] = "baseline"  # visiting order and fusion (module docstring)
     transform: Transform = "exact"  # flow-depth transform, "exact" or the paper's constant-vector form
     min_baseline_px: float = 0.2  # frames with a smaller baseline are skipped, px
-    prior_baseline_px: float = 2.0  # "baseline" order: the initial depth weighs like a frame of this baseline, px
-    rotation_average: bool = True  # average the network with its 180-degree rotated twin (cancels its bias)
+    prior_baseline_px: float = 8.0  # "baseline" order: the initial depth weighs like a frame of this baseline, px
+    rotation_average: bool = False  # average the network with its 180-degree rotated twin (2x the time)
     border_px: int = 16  # frames give nothing this close to the image border, where the network sees its padding
     clip_level: float = 0.02  # a channel within this of 0 or 1 is clipped (image units)
     spread_scale: float = 0.1  # relative standard error of the fused w at which confidence is 1/e
     orthogonal_scale_px: float = 0.5  # RMS refined flow orthogonal to a_i at which confidence is 1/e, px
-    photometric_scale: float = 0.025  # RMS gain-normalised colour residual at which confidence is 1/e (image units)
+    photometric_factor: float = 3.0  # colour residual, in multiples of the frame's median one, at which confidence is 1/e
     photometric_window_px: int = 5  # side of the box window that averages the colour residual, px
 
     def __post_init__(self):
@@ -81,7 +86,7 @@ class RefineConfig:
             raise ValueError(f"unknown refinement order {self.order!r}: use 'baseline' or 'capture'")
         if self.transform not in ("exact", "paper"):
             raise ValueError(f"unknown transform {self.transform!r}: use 'exact' or 'paper'")
-        scales = (self.spread_scale, self.orthogonal_scale_px, self.photometric_scale)
+        scales = (self.spread_scale, self.orthogonal_scale_px, self.photometric_factor)
         if min(scales) <= 0 or self.photometric_window_px < 1:
             raise ValueError("the confidence scales and the photometric window must be positive")
         if self.min_baseline_px < 0 or self.prior_baseline_px < 0 or self.border_px < 0:
@@ -114,7 +119,7 @@ class _FrameEstimate:
     inverse_depth: w_i (0 where the frame gives nothing); weight: |a_i|^2 where
     usable, scaled by the share of unclipped channels of the warped frame, else 0;
     quality: q_i in (0, 1]; orthogonal_px: refined flow orthogonal to a_i, px;
-    photometric: gain-normalised colour residual after warping by v_i.
+    photometric: gain-normalised colour residual after warping by v_i, relative to its median over the frame.
     """
 
     inverse_depth: np.ndarray
@@ -245,7 +250,9 @@ def _estimate_frame(predictor: Predictor, derotated: DerotatedBurst, frame: int,
     target_clipped = _clipped_share(warped, config.clip_level)
     measurable = usable & (target_clipped == 0) & context.reference_unclipped
     photometric = _photometric_residual(reference, warped, measurable, config.photometric_window_px)
-    quality = np.exp(-(orthogonal_px / config.orthogonal_scale_px) ** 2 - (photometric / config.photometric_scale) ** 2)
+    typical = float(np.median(photometric[measurable])) if measurable.any() else 0.0
+    photometric = photometric / max(typical, 1e-6)  # relative: the noise level and exposure change cancel
+    quality = np.exp(-(orthogonal_px / config.orthogonal_scale_px) ** 2 - (photometric / config.photometric_factor) ** 2)
     return _FrameEstimate(
         inverse_depth=np.where(usable, w, 0.0).astype(np.float32),
         weight=np.where(usable, squared * (1.0 - target_clipped), 0.0).astype(np.float32),
@@ -291,15 +298,19 @@ def refine(
     |a_i|^2 where frame i is usable, times the share of unclipped channels of
     frame i at p + v_i; 0 elsewhere)::
 
-        c = exp(-(s / spread_scale)^2 - O / orthogonal_scale_px^2 - P / photometric_scale^2) * (1 - k)
+        c = exp(-(s / spread_scale)^2 - O / orthogonal_scale_px^2 - P / photometric_factor^2) * (1 - k)
 
-    with s the standard error of the fused w, relative to |w|: the weighted
-    spread of the w_i around w (``sqrt(sum b_i q_i (w_i - w)^2 / sum b_i q_i)``)
+    with s the error of the fused w relative to |w|: the standard error of the
+    frames' mean m (their weighted spread ``sqrt(sum b_i q_i (w_i - m)^2 / sum b_i q_i)``
     over the square root of the effective number of frames
-    ``(sum b_i q_i)^2 / sum (b_i q_i)^2``, divided by |w|; O and P the b_i-weighted
+    ``(sum b_i q_i)^2 / sum (b_i q_i)^2``) and the offset m - w (where the
+    frames disagree with the initial depth that the result keeps), added in
+    quadrature and divided by |w|; O and P the b_i-weighted
     means of the squared orthogonal flow (px^2) and of the squared photometric
-    residual, and k the share of the reference's channels that clip. Each frame's
-    quality ``q_i = exp(-(o_i / orthogonal_scale_px)^2 - (p_i / photometric_scale)^2)``
+    residual p_i (relative to frame i's median residual, so that noise and
+    exposure differences cancel), and k the share of the reference's channels
+    that clip. Each frame's
+    quality ``q_i = exp(-(o_i / orthogonal_scale_px)^2 - (p_i / photometric_factor)^2)``
     weights it in the "baseline" fusion. c is 0 where no frame saw the pixel
     (e.g. within ``border_px`` of the border, where w stays the initial one).
 
@@ -367,12 +378,14 @@ def refine(
     seen = geometric > 0
     with np.errstate(divide="ignore", invalid="ignore"):
         mean_w, mean_w2 = fused_w / fused, fused_w2 / fused
-        variance = np.where(fused > 0, np.maximum(mean_w2 - 2.0 * w * mean_w + w.astype(np.float64) ** 2, 0.0), 0.0)
+        spread = np.where(fused > 0, np.maximum(mean_w2 - mean_w**2, 0.0), 0.0)  # of the w_i around their mean
+        offset = np.where(fused > 0, mean_w - w, 0.0)  # of their mean from the result (the prior pulls it)
         effective_frames = np.where(fused_sq > 0, fused**2 / fused_sq, 1.0)  # (sum b q)^2 / sum (b q)^2
-        relative_spread2 = np.where(seen, variance / effective_frames / np.maximum(w.astype(np.float64) ** 2, 1e-12), 0.0)
+        error2 = spread / effective_frames + offset**2
+        relative_spread2 = np.where(seen, error2 / np.maximum(w.astype(np.float64) ** 2, 1e-12), 0.0)
         mean_orthogonal2 = np.where(seen, orthogonal / geometric, 0.0)
         mean_photometric2 = np.where(seen, photometric / geometric, 0.0)
     exponent = (relative_spread2 / config.spread_scale**2 + mean_orthogonal2 / config.orthogonal_scale_px**2
-                + mean_photometric2 / config.photometric_scale**2)
+                + mean_photometric2 / config.photometric_factor**2)
     confidence = np.where(seen, np.exp(-exponent) * (1.0 - reference_clipped), 0.0).astype(np.float32)
     return RefinedDepth(w.astype(np.float32), confidence, frames, baseline_px)
