@@ -72,7 +72,7 @@ class RefineConfig:
     order: Literal["baseline", "capture"] = "baseline"  # visiting order and fusion (module docstring)
     transform: Transform = "exact"  # flow-depth transform, "exact" or the paper's constant-vector form
     min_baseline_px: float = 0.2  # frames with a smaller baseline are skipped, px
-    prior_baseline_px: float = 8.0  # "baseline" order: the initial depth weighs like a frame of this baseline, px
+    prior_baseline_px: float = 8.0  # "baseline" order: the initial depth weighs like a frame of this baseline, px (docs/depth.md)
     rotation_average: bool = False  # average the network with its 180-degree rotated twin (2x the time)
     border_px: int = 16  # frames give nothing this close to the image border, where the network sees its padding
     clip_level: float = 0.02  # a channel within this of 0 or 1 is clipped (image units)
