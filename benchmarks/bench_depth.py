@@ -116,7 +116,7 @@ def kitchen_burst(sigma: float, bracketed: bool) -> tuple[Burst, np.ndarray, np.
 
 
 def time_cli_run(repeats: int) -> dict:
-    """Median wall seconds of ``burstdepth run`` on a saved 28-frame VGA bracketed burst, and its stage times."""
+    """Median wall seconds of ``burstdepth run --depth-only`` on a saved 28-frame VGA burst, and its stage times."""
     synthetic = generate_burst(seed=0, n_frames=28, width=640, height=480, sigma=0.02, bracketed=True)
     walls, stages = [], []
     with tempfile.TemporaryDirectory() as folder:
@@ -124,8 +124,9 @@ def time_cli_run(repeats: int) -> dict:
         for repeat in range(repeats):
             out = Path(folder) / f"out{repeat}"
             start = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "burstdepth", "run", str(Path(folder) / "frames"), "--intrinsics",
-                            str(Path(folder) / "intrinsics.json"), "--out", str(out), "--quiet"], check=True)
+            subprocess.run([sys.executable, "-m", "burstdepth", "run", str(Path(folder) / "frames"), "--depth-only",
+                            "--intrinsics", str(Path(folder) / "intrinsics.json"), "--out", str(out), "--quiet"],
+                           check=True)
             walls.append(time.perf_counter() - start)
             stages.append(json.loads((out / "timings.json").read_text())["seconds"])
     median = int(np.argsort(walls)[len(walls) // 2])
@@ -209,7 +210,7 @@ def write_report(rows: list[dict], kitchen: dict | None, cli: dict, flower: bool
         "",
         "## Wall time",
         "",
-        f"`burstdepth run` on a saved 28-frame 640x480 bracketed burst, median of {cli['repeats']}: "
+        f"`burstdepth run --depth-only` on a saved 28-frame 640x480 bracketed burst, median of {cli['repeats']}: "
         f"**{cli['wall_s']:.1f} s** (target ≤ {TARGETS['run_s']:.0f} s), including Python start-up, reading the PNGs "
         f"and writing every output. Stages: {stages}.",
         "",

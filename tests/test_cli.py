@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from burstdepth.cli import main
-from burstdepth.evaluation import depth_errors
+from burstdepth.evaluation import depth_errors, psnr_db
 from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.outputs import read_depth_png
 
@@ -36,7 +36,7 @@ def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst
     completed = subprocess.run(
         [sys.executable, "-m", "burstdepth", "run", str(burst_dir / "frames"),
          "--intrinsics", str(burst_dir / "intrinsics.json"), "--out", str(out), "--reference", "0",
-         "--method", "propagation"],
+         "--method", "propagation", "--depth-only"],
         capture_output=True, text=True, timeout=300,
     )
     assert completed.returncode == 0, completed.stderr
@@ -65,6 +65,7 @@ def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst
     np.testing.assert_allclose(read_depth_png(out), depth, atol=json.loads((out / "depth.json").read_text())["scale"])
     preview = cv2.imread(str(out / "depth_preview.png"))
     assert preview.shape == (240, 320, 3) and preview.std() > 10
+    assert not (out / "aligned").exists() and not (out / "denoised.png").exists()  # --depth-only
 
 
 def test_dmvs_writes_depth_confidence_and_a_point_cloud(burst_dir, bracketed_burst, tmp_path):
@@ -87,6 +88,15 @@ def test_dmvs_writes_depth_confidence_and_a_point_cloud(burst_dir, bracketed_bur
     vertices = np.frombuffer(body, dtype=[("xyz", "<f4", 3), ("rgb", "u1", 3)])
     assert len(vertices) == count == np.sum((confidence >= 0.3) & (depth > 0))
     assert np.all(vertices["xyz"][:, 2] > 0)
+
+    aligned = [cv2.imread(str(out / "aligned" / f"{i:03d}.png"), cv2.IMREAD_UNCHANGED) for i in range(12)]
+    assert all(a.shape == (240, 320, 4) and a.dtype == np.uint8 for a in aligned)
+    assert (aligned[0][..., 3] == 255).all() and 0.5 < (aligned[5][..., 3] == 255).mean() < 1.0  # alpha = validity
+    clean = bracketed_burst.reference_at_exposure[0]
+    denoised = cv2.cvtColor(cv2.imread(str(out / "denoised.png")), cv2.COLOR_BGR2RGB).astype(np.float32) / 255
+    assert psnr_db(denoised, clean) > psnr_db(bracketed_burst.frames[0].astype(np.float32) / 255, clean) + 3.0
+    assert cv2.imread(str(out / "fused.png")).shape == (240, 320, 3)
+    assert {"align", "merge"} <= set(json.loads((out / "timings.json").read_text())["seconds"])
 
 
 @pytest.mark.parametrize("weights, message", [("missing.pt", "missing"), ("corrupt.pt", "corrupt")])
@@ -206,7 +216,9 @@ def test_demo_runs_and_reports_errors_against_the_truth(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "against the ground truth: rotation error" in captured.out
     assert re.search(r"depth \(\w+\): [\d.]+ % bad pixels", captured.out)
-    for name in ("depth.npy", "depth.png", "depth.json", "depth_preview.png", "timings.json"):
+    assert re.search(r"denoised reference: PSNR [\d.]+ dB", captured.out)
+    for name in ("depth.npy", "depth.png", "depth.json", "depth_preview.png", "timings.json", "denoised.png",
+                 "fused.png", "aligned/027.png"):
         assert (tmp_path / "demo" / name).exists()
     cameras = json.loads((tmp_path / "demo" / "cameras.json").read_text())
     assert len(cameras["frames"]) == 28 and cameras["sparse"]["points"] >= 500

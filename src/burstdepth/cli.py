@@ -9,14 +9,15 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+import cv2
 import numpy as np
 
 from . import __version__
 from .errors import BurstDepthError
-from .evaluation import depth_errors, motion_errors
+from .evaluation import depth_errors, motion_errors, psnr_db
 from .io import DEFAULT_VIDEO_FRAMES, cameras_json, load_burst, load_intrinsics, write_json
-from .outputs import depth_from_inverse_depth, write_depth, write_point_cloud
-from .pipeline import METHODS, DepthResult, PipelineConfig, estimate_depth
+from .outputs import depth_from_inverse_depth, write_depth, write_photographs, write_point_cloud
+from .pipeline import METHODS, DepthResult, PipelineConfig, estimate_depth, make_photographs
 from .stages.bundle_adjust import BundleAdjustConfig
 from .stages.refine import RefineConfig
 from .stages.track import TrackConfig
@@ -71,6 +72,18 @@ def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool, we
     return result
 
 
+def _write_photographs(out: Path, burst: Burst, result: DepthResult, config: PipelineConfig, quiet: bool,
+                       timings_s: dict[str, float]) -> None:
+    photographs = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."))
+    aligned, merged = photographs.aligned, photographs.merged
+    write_photographs(out, aligned.images, aligned.valid, merged.denoised, merged.fused, burst.bit_depth)
+    timings_s.update(photographs.timings_s)
+    write_json(out / "timings.json", {"seconds": timings_s, "method": result.method})
+    levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)
+    _say(quiet, f"exposure levels (stops from the reference): {levels}; wrote {out / 'denoised.png'}, "
+         f"{out / 'fused.png'} and {len(aligned.images)} aligned frames in {out / 'aligned'}")
+
+
 def _run(args: argparse.Namespace) -> int:
     K = None if args.intrinsics is None else load_intrinsics(args.intrinsics)
     _say(args.quiet, "reading frames ...")
@@ -79,9 +92,12 @@ def _run(args: argparse.Namespace) -> int:
     _say(args.quiet, f"{burst.n_frames} frames of {burst.size[0]}x{burst.size[1]}, reference {burst.files[burst.reference]}")
     if K is None:
         _say(False, f"note: {burst.intrinsics_source}")
-    result = _estimate(burst, _pipeline_config(args), args.method, args.quiet, args.weights)
+    config = _pipeline_config(args)
+    result = _estimate(burst, config, args.method, args.quiet, args.weights)
     _write_results(args.out, burst, result)
     _say(args.quiet, _summary(result))
+    if not args.depth_only:
+        _write_photographs(args.out, burst, result, config, args.quiet, dict(result.timings_s))
     _say(args.quiet, f"wrote {args.out / 'depth.npy'}, {args.out / 'cameras.json'} and the previews in {args.out}")
     return 0
 
@@ -116,6 +132,9 @@ def _demo(args: argparse.Namespace) -> int:
     burst = load_burst([burst_dir / "frames"], synthetic.K)
     result = _estimate(burst, PipelineConfig(), METHODS[0], quiet=False)
     _write_results(args.out, burst, result)
+    _write_photographs(args.out, burst, result, PipelineConfig(), False, dict(result.timings_s))
+    denoised = cv2.cvtColor(cv2.imread(str(args.out / "denoised.png")), cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
+    clean = synthetic.reference_at_exposure[0]
     rec = result.motion.reconstruction
     points, _ = project_reference_points(synthetic, rec.reference_xy)
     motion = motion_errors(rec, synthetic.cam_from_world_R, synthetic.cam_from_world_t, 1.0 / points[:, 2]).summary()
@@ -128,7 +147,9 @@ def _demo(args: argparse.Namespace) -> int:
         f"(error > 10 % of the maximum depth), RMSE {depth.rmse:.3f} (true depths {synthetic.depth.min():.2f} to "
         f"{synthetic.depth.max():.2f})"
     )
-    print(f"burst in {burst_dir}; depth.npy, depth_preview.png, cameras.json in {args.out}")
+    print(f"denoised reference: PSNR {psnr_db(denoised, clean):.1f} dB against the noise-free render, "
+          f"the reference frame itself {psnr_db(burst.images[0], clean):.1f} dB")
+    print(f"burst in {burst_dir}; depth.npy, depth_preview.png, cameras.json, denoised.png, fused.png in {args.out}")
     return 0
 
 
@@ -168,6 +189,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--transform", choices=("exact", "paper"), default="exact",
                      help="flow-depth transform: exact per-pixel (default) or the paper's constant-vector form")
     run.add_argument("--weights", type=Path, help="network weights file (default: the shipped weights)")
+    run.add_argument("--depth-only", action="store_true",
+                     help="stop after the depth: no aligned frames, denoised or fused image")
     run.add_argument("--frames", dest="video_frames", type=int, default=DEFAULT_VIDEO_FRAMES,
                      help=f"from a video: use at most this many frames (default {DEFAULT_VIDEO_FRAMES})")
     run.add_argument("--every", dest="video_every", type=int, default=1,

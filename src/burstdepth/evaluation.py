@@ -118,3 +118,17 @@ def depth_errors(depth: np.ndarray, true_depth: np.ndarray, valid: np.ndarray | 
         scale=scale,
         evaluated=float(evaluated.mean()),
     )
+
+
+def psnr_db(image: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, clip_level: float = 0.02) -> float:
+    """PSNR (dB, peak 1) of an image (H, W, 3) against the truth, over ``mask`` (H, W) and unclipped truth pixels.
+
+    >>> truth = np.full((4, 4, 3), 0.5)
+    >>> round(psnr_db(truth + 0.01, truth), 6)
+    40.0
+    """
+    usable = np.all((truth > clip_level) & (truth < 1.0 - clip_level), axis=-1)
+    if mask is not None:
+        usable &= mask
+    error = np.mean((image[usable].astype(np.float64) - truth[usable]) ** 2)
+    return float(10.0 * np.log10(1.0 / max(error, 1e-20)))

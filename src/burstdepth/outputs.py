@@ -1,4 +1,4 @@
-"""Depth outputs written by ``burstdepth run``: depth.npy, depth.png + depth.json, depth_preview.png, confidence.npy.
+"""Outputs written by ``burstdepth run``: depth files, confidence, point cloud, aligned frames, photographs.
 
 Depth is the z-depth of the reference view in the gauge of cameras.json
 (reference camera = identity, median sparse depth = 1), 0 where unknown.
@@ -94,3 +94,28 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.
         file.write(header.encode("ascii"))
         file.write(vertex.tobytes())
     return len(z)
+
+
+def _encode(image: np.ndarray, bit_depth: int) -> np.ndarray:
+    """Float RGB(A) in [0, 1] -> uint8/uint16 BGR(A) for cv2.imwrite."""
+    peak, dtype = (255, np.uint8) if bit_depth == 8 else (65535, np.uint16)
+    encoded = np.round(np.clip(image, 0.0, 1.0) * peak).astype(dtype)
+    return cv2.cvtColor(encoded, cv2.COLOR_RGBA2BGRA if image.shape[-1] == 4 else cv2.COLOR_RGB2BGR)
+
+
+def write_photographs(out: Path, images: np.ndarray, valid: np.ndarray, denoised: np.ndarray, fused: np.ndarray,
+                      bit_depth: int) -> None:
+    """Write aligned/NNN.png (RGBA, alpha = validity; NNN = input index), denoised.png and fused.png.
+
+    Args:
+        images: (F, H, W, 3) aligned frames in [0, 1]; valid: (F, H, W) bool.
+        denoised, fused: (H, W, 3) in [0, 1].
+        bit_depth: 8 or 16, that of the input files.
+    """
+    folder = out / "aligned"
+    folder.mkdir(parents=True, exist_ok=True)
+    for index, (image, mask) in enumerate(zip(images, valid)):
+        rgba = np.concatenate([image, mask[..., None].astype(np.float32)], axis=-1)
+        cv2.imwrite(str(folder / f"{index:03d}.png"), _encode(rgba, bit_depth))
+    cv2.imwrite(str(out / "denoised.png"), _encode(denoised, bit_depth))
+    cv2.imwrite(str(out / "fused.png"), _encode(fused, bit_depth))

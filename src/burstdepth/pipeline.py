@@ -7,9 +7,12 @@ from typing import Callable, Literal, get_args
 
 import numpy as np
 
+from .outputs import depth_from_inverse_depth
+from .stages.align import AlignConfig, AlignedBurst, align
 from .stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
 from .stages.derotate import derotate
 from .stages.init_depth import InitialDepth, InitialDepthConfig, propagate, sparse_points
+from .stages.merge import MergeConfig, MergedBurst, merge
 from .stages.refine import Predictor, RefineConfig, refine
 from .stages.track import TrackConfig, track
 from .types import Burst, Reconstruction, Tracks
@@ -26,6 +29,8 @@ class PipelineConfig:
     bundle_adjust: BundleAdjustConfig = field(default_factory=BundleAdjustConfig)
     initial_depth: InitialDepthConfig = field(default_factory=InitialDepthConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    merge: MergeConfig = field(default_factory=MergeConfig)
 
 
 @dataclass(frozen=True)
@@ -142,3 +147,26 @@ def estimate_depth(
             "little motion, blur or a wrong focal length?)"
         )
     return DepthResult(motion, initial, inverse_depth, confidence, method, timings_s, tuple(warnings))
+
+
+@dataclass(frozen=True)
+class Photographs:
+    """The aligned frames and what is made of them; seconds per stage."""
+
+    aligned: AlignedBurst
+    merged: MergedBurst
+    timings_s: dict[str, float]
+
+
+def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = PipelineConfig(),
+                     progress: Callable[[str], None] = lambda stage: None) -> Photographs:
+    """Align every frame to the reference with the depth, then denoise and fuse (paper Sec. 2.3)."""
+    timings_s: dict[str, float] = {}
+    progress("aligning the frames with the depth")
+    with _timed(timings_s, "align"):
+        aligned = align(burst, depth.motion.reconstruction, depth_from_inverse_depth(depth.inverse_depth),
+                        depth.confidence, config.align)
+    progress("normalising exposures, denoising and fusing")
+    with _timed(timings_s, "merge"):
+        merged = merge(aligned, config.merge)
+    return Photographs(aligned, merged, timings_s)

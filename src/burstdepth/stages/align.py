@@ -1,0 +1,80 @@
+"""Depth-based alignment (paper Eq. 9): every frame warped into the reference view.
+
+A reference pixel p with depth z is the point ``X = z K^-1 p``; frame i sees it
+at ``x_i = pi(K (R_i X + t_i))``, and the aligned frame takes frame i's colour
+there (bicubic). Unlike a homography this is right at every depth, so parallax
+does not break it.
+
+A pixel of an aligned frame is invalid where x_i falls outside frame i, where
+the depth is unknown, or where the depth's confidence is low. Occlusions are
+not tested geometrically; the robust merge (stages.merge) down-weights them.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..types import Burst, Reconstruction
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    min_confidence: float = 0.1  # pixels of lower depth confidence are invalid in every frame but the reference
+    margin_px: float = 1.5  # x_i this close to frame i's border is invalid (the bicubic kernel's reach)
+
+
+@dataclass(frozen=True)
+class AlignedBurst:
+    """Frames in the reference view.
+
+    Attributes:
+        images: (F, H, W, 3) float32 RGB in [0, 1], gamma-encoded as the input; the reference unchanged.
+        valid: (F, H, W) bool, True where frame i saw the reference pixel; the reference all True.
+        reference: index of the reference frame.
+    """
+
+    images: np.ndarray
+    valid: np.ndarray
+    reference: int
+
+
+def reference_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float64 points of the reference view, ``z K^-1 [x, y, 1]`` (z = depth, 0 where unknown)."""
+    height, width = depth.shape
+    xs, ys = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    rays = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones_like(xs)], axis=-1)
+    return rays * depth[..., None]
+
+
+def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confidence: np.ndarray | None = None,
+          config: AlignConfig = AlignConfig()) -> AlignedBurst:
+    """Warp every frame into the reference view with the depth and the full poses.
+
+    Args:
+        burst: the frames (F, H, W, 3) and K.
+        reconstruction: cam_from_world of every frame (gauge of ``depth``).
+        depth: (H, W) z-depth of the reference view, 0 where unknown.
+        confidence: (H, W) in [0, 1], or None (all trusted).
+    """
+    n_frames, height, width, _ = burst.images.shape
+    points = reference_points(depth, burst.K)
+    trusted = depth > 0
+    if confidence is not None:
+        trusted &= confidence >= config.min_confidence
+    images = np.empty_like(burst.images)
+    valid = np.empty((n_frames, height, width), bool)
+    for i in range(n_frames):
+        if i == burst.reference:
+            images[i], valid[i] = burst.images[i], True
+            continue
+        camera = points @ reconstruction.cam_from_world_R[i].T + reconstruction.cam_from_world_t[i]
+        z = np.where(trusted, camera[..., 2], 1.0)
+        map_x = (burst.K[0, 0] * camera[..., 0] / z + burst.K[0, 2]).astype(np.float32)
+        map_y = (burst.K[1, 1] * camera[..., 1] / z + burst.K[1, 2]).astype(np.float32)
+        m = config.margin_px
+        inside = (map_x >= m) & (map_x <= width - 1 - m) & (map_y >= m) & (map_y <= height - 1 - m)
+        valid[i] = trusted & inside & (camera[..., 2] > 0)
+        warped = cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        images[i] = np.clip(warped, 0.0, 1.0)  # bicubic overshoots
+    return AlignedBurst(images, valid, burst.reference)

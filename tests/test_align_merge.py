@@ -1,0 +1,65 @@
+"""Alignment with depth and pose, exposure normalisation, denoising and fusion, against the generator's truth."""
+
+import numpy as np
+import pytest
+
+from burstdepth.evaluation import psnr_db
+from burstdepth.stages.align import align
+from burstdepth.stages.merge import exposure_levels, merge
+from burstdepth.types import Reconstruction
+
+
+@pytest.fixture(scope="module")
+def truly_aligned(bracketed_burst):
+    """The bracketed burst aligned with its true depth and poses."""
+    n = bracketed_burst.n_frames
+    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
+                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.0, 0)
+    return align(bracketed_burst.to_burst(), truth, bracketed_burst.depth)
+
+
+def test_aligned_frames_show_the_reference_view_at_their_own_exposure(bracketed_burst, truly_aligned):
+    for i in range(1, bracketed_burst.n_frames):
+        truth = bracketed_burst.reference_at_exposure[i]
+        frame_itself = psnr_db(bracketed_burst.clean[i], truth)  # unaligned, noise-free: parallax only
+        aligned = psnr_db(truly_aligned.images[i], truth, truly_aligned.valid[i])
+        assert aligned > 36.0 and aligned > frame_itself + 3.0  # noise-limited (sigma 0.02), parallax gone
+        assert truly_aligned.valid[i].mean() > 0.9
+
+
+def test_unknown_depth_is_invalid_in_every_other_frame(bracketed_burst):
+    n = bracketed_burst.n_frames
+    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
+                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.0, 0)
+    depth = bracketed_burst.depth.copy()
+    depth[:, :100] = 0.0
+    aligned = align(bracketed_burst.to_burst(), truth, depth)
+    assert not aligned.valid[1:, :, :100].any() and aligned.valid[0].all()
+
+
+def test_gains_denoising_and_fusion(bracketed_burst, truly_aligned):
+    merged = merge(truly_aligned)
+    np.testing.assert_allclose(np.log2(merged.gains), bracketed_burst.ev, atol=0.02)
+    assert len(merged.levels_ev) == len(set(bracketed_burst.ev.tolist()))
+    clean = bracketed_burst.reference_at_exposure[0]
+    reference = bracketed_burst.frames[0].astype(np.float32) / 255.0
+    assert psnr_db(merged.denoised, clean) > psnr_db(reference, clean) + 4.0  # 12 frames, half of them darker
+    assert merged.fused.shape == clean.shape and 0.0 <= merged.fused.min() and merged.fused.max() <= 1.0
+    # a fusion of the 7 exposure levels, tone-mapped by Mertens' weights: close to the scene, not to any one frame
+    assert psnr_db(merged.fused, clean) > 25.0
+    assert not np.allclose(merged.fused, merged.denoised, atol=0.01)
+
+
+def test_occluding_garbage_in_one_frame_is_rejected(bracketed_burst, truly_aligned):
+    images = truly_aligned.images.copy()
+    images[3, 50:100, 50:100] = 1.0 - images[3, 50:100, 50:100]  # a wrong patch in frame 3
+    spoiled = type(truly_aligned)(images, truly_aligned.valid, truly_aligned.reference)
+    clean = bracketed_burst.reference_at_exposure[0]
+    patch = np.zeros(clean.shape[:2], bool)
+    patch[50:100, 50:100] = True
+    assert psnr_db(merge(spoiled).denoised, clean, patch) > psnr_db(merge(truly_aligned).denoised, clean, patch) - 1.0
+
+
+def test_exposure_levels_cluster_nearby_gains():
+    levels = exposure_levels(np.array([1.0, 1.02, 0.5, 0.49, 2.0]), 0.25)
+    assert len(set(levels.round(6).tolist())) == 3
