@@ -19,6 +19,7 @@ bracket and clip of ../shared/data: reference, denoised, fused.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -32,7 +33,9 @@ import numpy as np
 
 from burstdepth.evaluation import psnr_db
 from burstdepth.io import load_burst
+from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.pipeline import PipelineConfig, estimate_depth, make_photographs
+from burstdepth.stages.align import align
 from burstdepth.synth import generate_burst
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -76,17 +79,25 @@ def measure(seed: int, sigma: float, bracketed: bool) -> tuple[dict, dict]:
     seconds = time.perf_counter() - start
     aligned = photographs.aligned
     homography = homography_align(burst, depth.motion.tracks)
+    # the same warps applied to the noise-free frames: the alignment error alone, without the frames' noise
+    noise_free = dataclasses.replace(burst, images=synthetic.clean)
+    aligned_clean = align(noise_free, depth.motion.reconstruction, depth_from_inverse_depth(depth.inverse_depth),
+                          depth.confidence)
+    homography_clean = homography_align(noise_free, depth.motion.tracks)
     crop = central(synthetic.depth.shape)
-    ours, baseline = [], []
+    ours, baseline, ours_clean, baseline_clean = [], [], [], []
     for i in range(1, burst.n_frames):
         mask = crop & aligned.valid[i]
         truth = synthetic.reference_at_exposure[i]
         ours.append(psnr_db(aligned.images[i], truth, mask))
         baseline.append(psnr_db(homography[i], truth, mask))
+        ours_clean.append(psnr_db(aligned_clean.images[i], truth, mask))
+        baseline_clean.append(psnr_db(homography_clean[i], truth, mask))
     clean = synthetic.reference_at_exposure[0]
     row = {
         "seed": seed, "sigma": sigma, "bracketed": bracketed,
         "aligned_db": float(np.median(ours)), "homography_db": float(np.median(baseline)),
+        "aligned_noise_free_db": float(np.median(ours_clean)), "homography_noise_free_db": float(np.median(baseline_clean)),
         "reference_db": psnr_db(burst.images[0], clean, crop),
         "denoised_db": psnr_db(photographs.merged.denoised, clean, crop),
         "gain_error_stops": float(np.median(np.abs(np.log2(photographs.merged.gains) - synthetic.ev))),
@@ -125,19 +136,23 @@ def write_report(rows: list[dict], real: list[str], docs: Path, command: str) ->
         f"Targets: aligned ≥ {TARGETS['aligned_db']:.0f} dB and ≥ {TARGETS['gap_db']:.0f} dB above the homography; "
         f"denoised ≥ reference + {TARGETS['denoise_gain_db']:.0f} dB.",
         "",
-        "| burst | seed | aligned dB | homography dB | gap dB | reference dB | denoised dB | gain dB | exposure error stops | align + merge s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| burst | seed | aligned dB | homography dB | gap dB | noise-free frames: aligned / homography dB | reference dB "
+        "| denoised dB | gain dB | exposure error stops | align + merge s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         kind = f"{'bracketed' if r['bracketed'] else 'constant'} σ={r['sigma']}"
         lines.append(
             f"| {kind} | {r['seed']} | {r['aligned_db']:.2f} | {r['homography_db']:.2f} | "
-            f"{r['aligned_db'] - r['homography_db']:+.2f} | {r['reference_db']:.2f} | {r['denoised_db']:.2f} | "
+            f"{r['aligned_db'] - r['homography_db']:+.2f} | {r['aligned_noise_free_db']:.2f} / "
+            f"{r['homography_noise_free_db']:.2f} | {r['reference_db']:.2f} | {r['denoised_db']:.2f} | "
             f"{r['denoised_db'] - r['reference_db']:+.2f} | {r['gain_error_stops']:.3f} | {r['seconds']:.2f} |")
     lines += [
         "",
         "Each aligned frame keeps its own noise, so its PSNR cannot exceed that of a noisy frame (about 40 dB at "
-        "σ = 0.02, 32 dB at σ = 0.05): the gap to the homography is what parallax costs the homography.",
+        "σ = 0.02, 32 dB at σ = 0.05): the gap to the homography is what parallax costs the homography. The "
+        "*noise-free frames* column applies the same warps to the generator's noise-free frames: the alignment "
+        "error alone.",
         "",
         "![seed 0](align_seed0.png)",
         "",
