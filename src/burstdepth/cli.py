@@ -13,10 +13,10 @@ import cv2
 import numpy as np
 
 from . import __version__
-from .errors import BurstDepthError
+from .errors import BurstDepthError, BurstInputError
 from .evaluation import depth_errors, motion_errors, psnr_db
 from .io import DEFAULT_VIDEO_FRAMES, cameras_json, load_burst, load_intrinsics, write_json
-from .outputs import depth_from_inverse_depth, write_depth, write_photographs, write_point_cloud
+from .outputs import depth_from_inverse_depth, encode_image, write_depth, write_photographs, write_point_cloud
 from .pipeline import METHODS, DepthResult, PipelineConfig, estimate_depth, make_photographs
 from .stages.bundle_adjust import BundleAdjustConfig
 from .stages.refine import RefineConfig
@@ -153,6 +153,69 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_result(out: Path) -> tuple[np.ndarray, int, np.ndarray]:
+    """The denoised photograph (H, W, 3), its bit depth and the depth (H, W) of a ``burstdepth run`` output folder."""
+    from .io import read_image
+
+    photograph, depth = out / "denoised.png", out / "depth.npy"
+    for path in (photograph, depth):
+        if not path.is_file():
+            raise BurstInputError(f"{path} not found: give the output folder of `burstdepth run` (without --depth-only)")
+    image, bit_depth = read_image(photograph)
+    depth_map = np.load(depth)
+    if depth_map.shape != image.shape[:2]:
+        raise BurstInputError(f"{depth} ({depth_map.shape[1]}x{depth_map.shape[0]}) does not match {photograph}")
+    return image, bit_depth, depth_map
+
+
+def _refocus(args: argparse.Namespace) -> int:
+    from .stages.effects import RefocusConfig, refocus
+
+    image, bit_depth, depth = _read_result(args.out)
+    height, width = depth.shape
+    if args.focus_depth is not None:
+        if not args.focus_depth > 0:
+            raise BurstInputError(f"--focus-depth must be positive, got {args.focus_depth}")
+        focus_depth, where = args.focus_depth, f"depth {args.focus_depth:g}"
+    else:
+        x, y = (width // 2, height // 2) if args.focus is None else args.focus
+        if not (0 <= x < width and 0 <= y < height):
+            raise BurstInputError(f"--focus {x},{y} lies outside the {width}x{height} image")
+        known = depth > 0
+        if not known.any():
+            raise BurstInputError("the depth map is unknown everywhere: nothing to focus on")
+        ys, xs = np.nonzero(known)  # the nearest pixel of known depth
+        nearest = int(np.argmin((xs - x) ** 2 + (ys - y) ** 2))
+        focus_depth, where = float(depth[ys[nearest], xs[nearest]]), f"pixel {x},{y} (depth {depth[ys[nearest], xs[nearest]]:.3f})"
+    inverse_depth = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-12), 0.0)
+    result = refocus(image, inverse_depth, 1.0 / focus_depth, RefocusConfig(aperture_px=args.aperture))
+    cv2.imwrite(str(args.out / "refocus.png"), encode_image(result, bit_depth))
+    _say(args.quiet, f"focused at {where}, aperture {args.aperture:g} px: wrote {args.out / 'refocus.png'}")
+    return 0
+
+
+def _stylize(args: argparse.Namespace) -> int:
+    from .stages.effects import stylize
+
+    image, bit_depth, depth = _read_result(args.out)
+    try:
+        result = stylize(image, depth, args.near, args.far, args.effect, outside=args.outside)
+    except ValueError as error:
+        raise BurstInputError(str(error)) from None
+    cv2.imwrite(str(args.out / "stylized.png"), encode_image(result, bit_depth))
+    where = "outside" if args.outside else "inside"
+    _say(args.quiet, f"{args.effect} {where} depths {args.near:g} to {args.far:g}: wrote {args.out / 'stylized.png'}")
+    return 0
+
+
+def _focus_pixel(text: str) -> tuple[int, int]:
+    try:
+        x, y = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y in pixels, got {text!r}") from None
+    return x, y
+
+
 def _train(args: argparse.Namespace) -> int:
     from .nets import DataConfig, TrainConfig, train
 
@@ -230,6 +293,25 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--restart", action="store_true", help="ignore checkpoints in --out and start over")
     train.add_argument("--quiet", action="store_true")
     train.set_defaults(handler=_train)
+
+    refocus = commands.add_parser("refocus", help="synthetic refocus of a run's denoised photograph (thin lens)")
+    refocus.add_argument("out", type=Path, help="the output folder of `burstdepth run`")
+    focus = refocus.add_mutually_exclusive_group()
+    focus.add_argument("--focus", type=_focus_pixel, help="x,y: focus on the depth at this pixel (default: the centre)")
+    focus.add_argument("--focus-depth", type=float, help="focus at this depth (gauge of cameras.json)")
+    refocus.add_argument("--aperture", type=float, default=12.0,
+                         help="blur radius in px of a point one median inverse depth off the focus plane (default 12)")
+    refocus.add_argument("--quiet", action="store_true")
+    refocus.set_defaults(handler=_refocus)
+
+    stylize = commands.add_parser("stylize", help="apply an effect inside (or outside) a depth range")
+    stylize.add_argument("out", type=Path, help="the output folder of `burstdepth run`")
+    stylize.add_argument("--near", type=float, required=True, help="nearest depth of the range (gauge of cameras.json)")
+    stylize.add_argument("--far", type=float, required=True, help="farthest depth of the range")
+    stylize.add_argument("--effect", choices=("grayscale", "blur", "darken"), default="grayscale")
+    stylize.add_argument("--outside", action="store_true", help="apply the effect outside the range instead")
+    stylize.add_argument("--quiet", action="store_true")
+    stylize.set_defaults(handler=_stylize)
 
     demo = commands.add_parser("demo", help="run on an embedded generated burst and check against its ground truth")
     demo.add_argument("--out", type=Path, default=Path("burstdepth-demo"), help="output folder (default: ./burstdepth-demo)")

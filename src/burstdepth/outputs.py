@@ -96,7 +96,7 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.
     return len(z)
 
 
-def _encode(image: np.ndarray, bit_depth: int) -> np.ndarray:
+def encode_image(image: np.ndarray, bit_depth: int) -> np.ndarray:
     """Float RGB(A) in [0, 1] -> uint8/uint16 BGR(A) for cv2.imwrite."""
     peak, dtype = (255, np.uint8) if bit_depth == 8 else (65535, np.uint16)
     encoded = np.round(np.clip(image, 0.0, 1.0) * peak).astype(dtype)
@@ -116,6 +116,6 @@ def write_photographs(out: Path, images: np.ndarray, valid: np.ndarray, denoised
     folder.mkdir(parents=True, exist_ok=True)
     for index, (image, mask) in enumerate(zip(images, valid)):
         rgba = np.concatenate([image, mask[..., None].astype(np.float32)], axis=-1)
-        cv2.imwrite(str(folder / f"{index:03d}.png"), _encode(rgba, bit_depth))
-    cv2.imwrite(str(out / "denoised.png"), _encode(denoised, bit_depth))
-    cv2.imwrite(str(out / "fused.png"), _encode(fused, bit_depth))
+        cv2.imwrite(str(folder / f"{index:03d}.png"), encode_image(rgba, bit_depth))
+    cv2.imwrite(str(out / "denoised.png"), encode_image(denoised, bit_depth))
+    cv2.imwrite(str(out / "fused.png"), encode_image(fused, bit_depth))

@@ -1,0 +1,110 @@
+"""Depth effects on the merged photograph: synthetic refocus (thin lens) and depth-range stylisation.
+
+Refocus: a thin lens focused at inverse depth w_f blurs a point of inverse
+depth w into a disc whose radius is proportional to |w - w_f| (the circle of
+confusion). Here ``radius_px = aperture_px * |w - w_f| / median(w)``: the
+aperture is the blur radius, in pixels, of a point whose inverse depth differs
+from the focus plane's by the scene's median inverse depth.
+
+It is rendered in layers of inverse depth, back to front, so that a blurred
+near object spreads over what lies behind it and a sharp near object is not
+smeared by the blur of the background (no halos). A layer covers its own pixels
+and the silhouette of everything in front of it; there the colour of the
+hidden surface is guessed by a normalised Gaussian fill from the layer's own
+pixels, so that the edge of a blurred near object reveals plausible background
+instead of black.
+"""
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+
+Effect = Literal["grayscale", "blur", "darken"]
+EFFECTS: tuple[str, ...] = ("grayscale", "blur", "darken")
+
+
+@dataclass(frozen=True)
+class RefocusConfig:
+    aperture_px: float = 12.0  # blur radius of a point one median inverse depth off the focus plane, px
+    layers: int = 24  # inverse-depth layers
+    max_radius_px: float = 40.0  # blur radii are capped at this
+
+
+def _disc(radius_px: float) -> np.ndarray:
+    """Normalised disc kernel of the given radius (anti-aliased edge), float32."""
+    half = int(np.ceil(radius_px))
+    ys, xs = np.mgrid[-half:half + 1, -half:half + 1]
+    kernel = np.clip(radius_px + 0.5 - np.hypot(xs, ys), 0.0, 1.0).astype(np.float32)
+    return kernel / kernel.sum()
+
+
+def _fill(colour: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Normalised Gaussian fill: the masked pixels' colours spread into the rest, (H, W, 3)."""
+    weight = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), sigma_px)
+    spread = cv2.GaussianBlur(colour * mask[..., None], (0, 0), sigma_px)
+    filled = spread / np.maximum(weight, 1e-6)[..., None]
+    return np.where(mask[..., None], colour, filled)
+
+
+def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: float,
+            config: RefocusConfig = RefocusConfig()) -> np.ndarray:
+    """Thin-lens refocus of an (H, W, 3) float image in [0, 1] at inverse depth ``focus_inverse_depth``.
+
+    Args:
+        image: (H, W, 3) float32 in [0, 1].
+        inverse_depth: (H, W); pixels <= 0 (unknown) take the focus plane (stay sharp).
+        focus_inverse_depth: inverse depth of the plane in focus, gauge of ``inverse_depth``.
+
+    Returns:
+        (H, W, 3) float32 in [0, 1].
+    """
+    known = inverse_depth > 0
+    w = np.where(known, inverse_depth, focus_inverse_depth).astype(np.float64)
+    typical = float(np.median(w[known])) if known.any() else 1.0
+    edges = np.quantile(w, np.linspace(0.0, 1.0, config.layers + 1))
+    layer = np.clip(np.searchsorted(edges, w, side="right") - 1, 0, config.layers - 1)
+    image = image.astype(np.float32)
+    result = np.zeros_like(image)
+    for k in range(config.layers):  # far (small w) to near
+        own = layer == k
+        if not own.any():
+            continue
+        radius = min(config.aperture_px * abs(float(np.median(w[own])) - focus_inverse_depth) / typical,
+                     config.max_radius_px)
+        covers = layer >= k  # the layer and the silhouette of everything in front of it
+        colour = _fill(image, own, sigma_px=max(radius, 2.0)) if (covers & ~own).any() else image
+        kernel = _disc(radius) if radius >= 0.5 else None
+        alpha = covers.astype(np.float32)
+        premultiplied = colour * alpha[..., None]
+        if kernel is not None:
+            alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+            premultiplied = cv2.filter2D(premultiplied, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        result = premultiplied + (1.0 - alpha[..., None]) * result
+    return np.clip(result, 0.0, 1.0)
+
+
+def stylize(image: np.ndarray, depth: np.ndarray, near: float, far: float, effect: Effect = "grayscale",
+            outside: bool = False, feather_px: float = 1.5) -> np.ndarray:
+    """Apply an effect to the pixels whose depth lies in [near, far] (or outside it), (H, W, 3) in [0, 1].
+
+    Unknown depth (0) counts as outside the range. The selection is feathered by
+    ``feather_px`` so that its border does not alias.
+    """
+    if not 0 <= near < far:
+        raise ValueError(f"the depth range needs 0 <= near < far, got near {near}, far {far}")
+    if effect not in EFFECTS:
+        raise ValueError(f"unknown effect {effect!r}: use one of {', '.join(EFFECTS)}")
+    image = image.astype(np.float32)
+    inside = (depth >= near) & (depth <= far) & (depth > 0)
+    selected = ~inside if outside else inside
+    weight = cv2.GaussianBlur(selected.astype(np.float32), (0, 0), feather_px) if feather_px > 0 else selected
+    if effect == "grayscale":
+        grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+        styled = np.repeat(grey[..., None], 3, axis=-1)
+    elif effect == "blur":
+        styled = cv2.GaussianBlur(image, (0, 0), 6.0)
+    else:  # darken
+        styled = image * np.float32(0.35)
+    return np.clip(weight[..., None] * styled + (1.0 - weight[..., None]) * image, 0.0, 1.0)

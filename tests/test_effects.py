@@ -1,0 +1,70 @@
+"""Synthetic refocus and depth-range stylisation on a two-plane scene."""
+
+import numpy as np
+import pytest
+
+from burstdepth.cli import main
+from burstdepth.stages.effects import RefocusConfig, refocus, stylize
+
+
+@pytest.fixture(scope="module")
+def two_planes():
+    """A textured image whose left half is far (w = 0.5) and right half near (w = 1.0)."""
+    rng = np.random.default_rng(0)
+    image = rng.uniform(0.2, 0.8, (60, 80, 3)).astype(np.float32)
+    inverse_depth = np.full((60, 80), 0.5, np.float32)
+    inverse_depth[:, 40:] = 1.0
+    return image, inverse_depth
+
+
+def _detail(image: np.ndarray) -> float:
+    return float(np.abs(np.diff(image, axis=1)).mean())
+
+
+def test_the_plane_in_focus_stays_sharp_and_the_other_blurs(two_planes):
+    image, inverse_depth = two_planes
+    result = refocus(image, inverse_depth, focus_inverse_depth=1.0, config=RefocusConfig(aperture_px=8.0))
+    near, far = (slice(None), slice(41, None)), (slice(None), slice(None, 36))
+    np.testing.assert_allclose(result[near], image[near], atol=1e-5)  # in focus, and no halo from the blurred far side
+    assert _detail(result[far]) < 0.3 * _detail(image[far])
+
+
+def test_a_blurred_near_object_spreads_over_the_background(two_planes):
+    image, inverse_depth = two_planes
+    result = refocus(image, inverse_depth, focus_inverse_depth=0.5, config=RefocusConfig(aperture_px=8.0))
+    assert _detail(result[:, 45:]) < 0.3 * _detail(image[:, 45:])  # the near half is out of focus
+    np.testing.assert_allclose(result[:, :30], image[:, :30], atol=1e-5)  # far from the edge: the sharp background
+    assert np.abs(result[:, 36:40] - image[:, 36:40]).mean() > 0.02  # the near blur reaches over the edge
+
+
+def test_stylize_changes_only_the_selected_depths(two_planes):
+    image, inverse_depth = two_planes
+    depth = 1.0 / inverse_depth
+    result = stylize(image, depth, near=0.9, far=1.1, effect="grayscale", feather_px=0)
+    assert np.allclose(result[:, 40:, 0], result[:, 40:, 1], atol=1e-6)  # depth 1: grey
+    np.testing.assert_array_equal(result[:, :40], image[:, :40])  # depth 2: untouched
+    outside = stylize(image, depth, near=0.9, far=1.1, effect="darken", outside=True, feather_px=0)
+    np.testing.assert_array_equal(outside[:, 40:], image[:, 40:])
+    assert outside[:, :40].mean() < 0.5 * image[:, :40].mean()
+    with pytest.raises(ValueError, match="near < far"):
+        stylize(image, depth, near=2.0, far=1.0)
+
+
+def test_refocus_and_stylize_commands(tmp_path, capsys):
+    import cv2
+
+    rng = np.random.default_rng(1)
+    cv2.imwrite(str(tmp_path / "denoised.png"), rng.integers(0, 255, (60, 80, 3), dtype=np.uint8))
+    depth = np.full((60, 80), 2.0, np.float32)
+    depth[:, 40:] = 1.0
+    np.save(tmp_path / "depth.npy", depth)
+    assert main(["refocus", str(tmp_path), "--focus", "60,30", "--quiet"]) == 0
+    refocused = cv2.imread(str(tmp_path / "refocus.png"))
+    original = cv2.imread(str(tmp_path / "denoised.png"))
+    assert np.array_equal(refocused[:, 45:], original[:, 45:]) and not np.array_equal(refocused[:, :35], original[:, :35])
+    assert main(["stylize", str(tmp_path), "--near", "0.5", "--far", "1.5", "--quiet"]) == 0
+    assert cv2.imread(str(tmp_path / "stylized.png")).shape == (60, 80, 3)
+    assert main(["refocus", str(tmp_path), "--focus", "500,30"]) == 1
+    assert "outside the 80x60 image" in capsys.readouterr().err
+    assert main(["refocus", str(tmp_path / "missing")]) == 1
+    assert "not found" in capsys.readouterr().err
