@@ -63,3 +63,16 @@ def test_occluding_garbage_in_one_frame_is_rejected(bracketed_burst, truly_align
 def test_exposure_levels_cluster_nearby_gains():
     levels = exposure_levels(np.array([1.0, 1.02, 0.5, 0.49, 2.0]), 0.25)
     assert len(set(levels.round(6).tolist())) == 3
+
+
+def test_exposure_times_give_the_gains_and_a_radiance_map(bracketed_burst, truly_aligned):
+    times = tuple(0.01 * 2.0 ** bracketed_burst.ev)
+    merged = merge(truly_aligned, exposure_times_s=times)
+    assert merged.gain_source == "exif" and merge(truly_aligned).radiance is None
+    np.testing.assert_allclose(merged.gains, 2.0 ** bracketed_burst.ev)
+    truth = bracketed_burst.reference_radiance
+    ratio = merged.radiance / np.maximum(truth, 1e-6)
+    bright = truth > np.quantile(truth, 0.2)
+    scale = np.median(ratio[bright])
+    assert scale == pytest.approx(bracketed_burst.base_gain / 0.01, rel=0.02)  # linear value per second
+    assert np.median(np.abs(ratio[bright] / scale - 1.0)) < 0.03

@@ -96,7 +96,9 @@ def test_dmvs_writes_depth_confidence_and_a_point_cloud(burst_dir, bracketed_bur
     denoised = cv2.cvtColor(cv2.imread(str(out / "denoised.png")), cv2.COLOR_BGR2RGB).astype(np.float32) / 255
     assert psnr_db(denoised, clean) > psnr_db(bracketed_burst.frames[0].astype(np.float32) / 255, clean) + 3.0
     assert cv2.imread(str(out / "fused.png")).shape == (240, 320, 3)
-    assert {"align", "merge"} <= set(json.loads((out / "timings.json").read_text())["seconds"])
+    assert {"align", "merge", "refocus"} <= set(json.loads((out / "timings.json").read_text())["seconds"])
+    assert cv2.imread(str(out / "refocus.png")).shape == (240, 320, 3)
+    assert (out / "report.html").read_text().count('src="data:image/png;base64,') == 8
 
 
 @pytest.mark.parametrize("weights, message", [("missing.pt", "missing"), ("corrupt.pt", "corrupt")])

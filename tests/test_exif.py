@@ -6,18 +6,21 @@ import cv2
 import numpy as np
 import pytest
 
-from burstdepth.io import FILM_DIAGONAL_MM, focal_35mm_from_exif, guess_intrinsics
+from burstdepth.io import FILM_DIAGONAL_MM, exposure_time_from_exif, focal_35mm_from_exif, guess_intrinsics, load_burst
 
 
-def _jpeg_with_focal_35mm(path, focal_mm: int, width=64, height=48):
-    """Write a JPEG whose EXIF holds only FocalLengthIn35mmFilm (tag 0xA405, SHORT)."""
+def _jpeg_with_focal_35mm(path, focal_mm: int, width=64, height=48, exposure=(1, 250)):
+    """Write a JPEG whose EXIF holds ExposureTime (0x829A, RATIONAL) and FocalLengthIn35mmFilm (0xA405, SHORT)."""
     ok, encoded = cv2.imencode(".jpg", np.full((height, width, 3), 100, np.uint8))
     assert ok
-    # little-endian TIFF: header, IFD0 with one entry (ExifIFD pointer), Exif IFD with one entry
+    # little-endian TIFF: header, IFD0 with one entry (ExifIFD pointer), Exif IFD with two entries, the rational
     ifd0_offset, exif_offset = 8, 8 + 2 + 12 + 4
+    rational_offset = exif_offset + 2 + 2 * 12 + 4
     tiff = b"II" + struct.pack("<HI", 42, ifd0_offset)
     tiff += struct.pack("<H", 1) + struct.pack("<HHII", 0x8769, 4, 1, exif_offset) + struct.pack("<I", 0)
-    tiff += struct.pack("<H", 1) + struct.pack("<HHIHH", 0xA405, 3, 1, focal_mm, 0) + struct.pack("<I", 0)
+    tiff += struct.pack("<H", 2) + struct.pack("<HHII", 0x829A, 5, 1, rational_offset)
+    tiff += struct.pack("<HHIHH", 0xA405, 3, 1, focal_mm, 0) + struct.pack("<I", 0)
+    tiff += struct.pack("<II", *exposure)
     app1 = b"Exif\x00\x00" + tiff
     segment = b"\xff\xe1" + struct.pack(">H", len(app1) + 2) + app1
     data = encoded.tobytes()
@@ -29,6 +32,7 @@ def test_focal_length_from_the_35mm_equivalent(tmp_path):
     _jpeg_with_focal_35mm(path, 26)
     assert cv2.imread(str(path)).shape == (48, 64, 3)
     assert focal_35mm_from_exif(path) == 26.0
+    assert exposure_time_from_exif(path) == pytest.approx(1 / 250)
     K, source = guess_intrinsics(path, 64, 48)
     assert K[0, 0] == pytest.approx(26.0 * 80.0 / FILM_DIAGONAL_MM)
     assert (K[0, 2], K[1, 2]) == (31.5, 23.5) and "EXIF" in source
@@ -46,3 +50,11 @@ def test_no_exif_falls_back_to_the_default_field_of_view(tmp_path):
     path = tmp_path / "frame.png"
     cv2.imwrite(str(path), np.zeros((48, 64, 3), np.uint8))
     assert focal_35mm_from_exif(path) is None
+
+
+def test_exposure_times_reach_the_burst_only_when_every_frame_has_one(tmp_path):
+    for i, denominator in enumerate((250, 125, 500)):
+        _jpeg_with_focal_35mm(tmp_path / f"{i}.jpg", 26, exposure=(1, denominator))
+    assert load_burst([tmp_path], None).exposure_times_s == pytest.approx((1 / 250, 1 / 125, 1 / 500))
+    cv2.imwrite(str(tmp_path / "3.png"), np.zeros((48, 64, 3), np.uint8))
+    assert load_burst([tmp_path], None).exposure_times_s is None

@@ -98,21 +98,36 @@ def load_intrinsics(path: str | Path) -> np.ndarray:
     return intrinsics_matrix(fx, fy, cx, cy)
 
 
-def focal_35mm_from_exif(path: Path) -> float | None:
-    """The EXIF 35 mm equivalent focal length of an image file in millimetres, or None when absent or absurd."""
+def _exif_numbers(path: Path) -> dict[str, float]:
+    """EXIF numbers of an image file: "focal_35mm" (mm) and "exposure_time" (s), where present and sane."""
     import exifread
 
     try:
         with open(path, "rb") as file:
             tags = exifread.process_file(file, details=False, stop_tag="FocalLengthIn35mmFilm")
     except Exception:  # exifread raises assorted errors on malformed EXIF; EXIF is optional
-        return None
-    tag = tags.get("EXIF FocalLengthIn35mmFilm")
-    try:
-        focal_mm = float(tag.values[0]) if tag is not None else None
-    except (TypeError, ValueError, IndexError, ZeroDivisionError):
-        return None
-    return focal_mm if focal_mm is not None and 4.0 <= focal_mm <= 2000.0 else None
+        return {}
+    numbers = {}
+    for name, key, low, high in (("focal_35mm", "EXIF FocalLengthIn35mmFilm", 4.0, 2000.0),
+                                 ("exposure_time", "EXIF ExposureTime", 1e-6, 3600.0)):
+        tag = tags.get(key)
+        try:
+            value = float(tag.values[0]) if tag is not None else None
+        except (TypeError, ValueError, IndexError, ZeroDivisionError):
+            value = None
+        if value is not None and low <= value <= high:
+            numbers[name] = value
+    return numbers
+
+
+def focal_35mm_from_exif(path: Path) -> float | None:
+    """The EXIF 35 mm equivalent focal length of an image file in millimetres, or None when absent or absurd."""
+    return _exif_numbers(path).get("focal_35mm")
+
+
+def exposure_time_from_exif(path: Path) -> float | None:
+    """The EXIF exposure time of an image file in seconds, or None when absent or absurd."""
+    return _exif_numbers(path).get("exposure_time")
 
 
 def guess_intrinsics(first_frame: Path, width: int, height: int) -> tuple[np.ndarray, str]:
@@ -205,6 +220,10 @@ def load_burst(
     source = "given"
     if K is None:
         K, source = guess_intrinsics(first_file, first_shape[1], first_shape[0])
+    exposure_times = None
+    if first_file.suffix.lower() not in VIDEO_SUFFIXES:
+        times = [exposure_time_from_exif(path) for path in files]
+        exposure_times = tuple(times) if all(t is not None for t in times) else None
     return Burst(
         images=np.stack(images),
         K=np.asarray(K, dtype=np.float64),
@@ -212,6 +231,7 @@ def load_burst(
         reference=reference % len(files),
         bit_depth=bit_depths[0],
         intrinsics_source=source,
+        exposure_times_s=exposure_times,
     )
 
 

@@ -168,5 +168,5 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
                         depth.confidence, config.align)
     progress("normalising exposures, denoising and fusing")
     with _timed(timings_s, "merge"):
-        merged = merge(aligned, config.merge)
+        merged = merge(aligned, config.merge, burst.exposure_times_s)
     return Photographs(aligned, merged, timings_s)

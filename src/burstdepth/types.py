@@ -22,6 +22,7 @@ class Burst:
         reference: index of the reference frame.
         bit_depth: 8 or 16, the bit depth of the input files.
         intrinsics_source: "given", or a sentence saying how K was guessed.
+        exposure_times_s: F EXIF exposure times in seconds, or None unless every frame has one.
     """
 
     images: np.ndarray
@@ -30,6 +31,7 @@ class Burst:
     reference: int = 0
     bit_depth: int = 8
     intrinsics_source: str = "given"
+    exposure_times_s: tuple[float, ...] | None = None
 
     @property
     def n_frames(self) -> int:

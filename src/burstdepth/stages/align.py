@@ -6,7 +6,8 @@ there (bicubic). Unlike a homography this is right at every depth, so parallax
 does not break it.
 
 A pixel of an aligned frame is invalid where x_i falls outside frame i, where
-the depth is unknown, or where the depth's confidence is low. Occlusions are
+the depth is unknown, or where the depth's confidence is low (except where the
+reference itself clips: there the confidence is 0 by construction). Occlusions are
 not tested geometrically; the robust merge (stages.merge) down-weights them.
 """
 
@@ -22,6 +23,7 @@ from ..types import Burst, Reconstruction
 class AlignConfig:
     min_confidence: float = 0.1  # pixels of lower depth confidence are invalid in every frame but the reference
     margin_px: float = 1.5  # x_i this close to frame i's border is invalid (the bicubic kernel's reach)
+    clip_level: float = 0.02  # a reference channel within this of 0 or 1 is clipped
 
 
 @dataclass(frozen=True)
@@ -61,7 +63,11 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     points = reference_points(depth, burst.K)
     trusted = depth > 0
     if confidence is not None:
-        trusted &= confidence >= config.min_confidence
+        # where the reference clips, the confidence is 0 for lack of evidence, not for evidence against the
+        # depth; the other exposures are all there is to see there, so the depth is used as it is
+        reference = burst.images[burst.reference]
+        clipped = np.any((reference <= config.clip_level) | (reference >= 1.0 - config.clip_level), axis=-1)
+        trusted &= (confidence >= config.min_confidence) | clipped
     images = np.empty_like(burst.images)
     valid = np.empty((n_frames, height, width), bool)
     for i in range(n_frames):

@@ -2,9 +2,11 @@
 
 Frames are gamma-encoded; light is linear in ``I ** GAMMA`` (an assumed
 response curve, that of the generator and close to sRGB). A frame's exposure
-gain g_i relative to the reference is the median ratio of its linear values to
-the reference's over the pixels where both are valid and unclipped (robust to
-misaligned or occluded pixels). Normalised frames ``N_i = I_i**GAMMA / g_i``
+gain g_i relative to the reference is the ratio of the EXIF exposure times when
+every frame has one, else the median ratio of its linear values to the
+reference's over the pixels where both are valid and unclipped (robust to
+misaligned or occluded pixels). With exposure times, the denoised linear image
+divided by the reference's exposure time is a radiance map (beyond the paper). Normalised frames ``N_i = I_i**GAMMA / g_i``
 then all show the reference exposure.
 
 Denoising: a robust, per-pixel weighted mean of the N_i (in the spirit of Liu
@@ -45,12 +47,17 @@ class MergedBurst:
         denoised: (H, W, 3) float32 gamma-encoded RGB at the reference exposure, in [0, 1].
         fused: (H, W, 3) float32 exposure fusion of the exposure levels, in [0, 1].
         levels_ev: exposure levels used by the fusion, stops relative to the reference.
+        gain_source: "exif" (the frames' exposure times) or "estimated".
+        radiance: (H, W, 3) float32 linear radiance (linear value per second of exposure, under the
+            assumed response), not clipped; None unless the exposure times are known.
     """
 
     gains: np.ndarray
     denoised: np.ndarray
     fused: np.ndarray
     levels_ev: tuple[float, ...]
+    gain_source: str
+    radiance: np.ndarray | None
 
 
 def _usable(images: np.ndarray, valid: np.ndarray, level: float) -> np.ndarray:
@@ -128,30 +135,46 @@ def exposure_levels(gains: np.ndarray, gap_ev: float) -> np.ndarray:
     return levels
 
 
-def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig()) -> MergedBurst:
-    """Exposure gains, the denoised reference and the exposure fusion of an aligned burst."""
+def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
+          exposure_times_s: tuple[float, ...] | None = None) -> MergedBurst:
+    """Exposure gains, the denoised reference, the exposure fusion and (with exposure times) the radiance.
+
+    Args:
+        aligned: the aligned frames.
+        exposure_times_s: every frame's exposure time (EXIF), or None: the gains are then estimated.
+    """
     linear = aligned.images.astype(np.float32) ** np.float32(GAMMA)
     usable = _usable(aligned.images, aligned.valid, config.clip_level)
-    gains = exposure_gains(linear, usable, aligned.reference)
+    if exposure_times_s is not None:
+        times = np.asarray(exposure_times_s, np.float64)
+        gains, gain_source = times / times[aligned.reference], "exif"
+    else:
+        gains, gain_source = exposure_gains(linear, usable, aligned.reference), "estimated"
     normalised = linear / gains[:, None, None, None].astype(np.float32)
     weights = usable * gains[:, None, None].astype(np.float32)
     reference_linear = linear[aligned.reference]
     denoised_linear = _robust_mean(normalised, weights, gains, reference_linear, config)
     denoised = np.clip(denoised_linear, 0.0, 1.0) ** (1.0 / GAMMA)
+    radiance = None
+    if exposure_times_s is not None:
+        radiance = (denoised_linear / np.float32(exposure_times_s[aligned.reference])).astype(np.float32)
 
     level_of = exposure_levels(gains, config.level_gap_ev)
     levels = sorted(set(level_of.tolist()))
     if len(levels) == 1:
-        return MergedBurst(gains, denoised.astype(np.float32), denoised.astype(np.float32), (0.0,))
+        return MergedBurst(gains, denoised.astype(np.float32), denoised.astype(np.float32), (0.0,), gain_source,
+                           radiance)
     level_images = []
     for level in levels:
         members = np.flatnonzero(level_of == level)
         # denoise within the level, at the level's own exposure (its clipped pixels stay clipped)
         exposure = np.float32(2.0**level)
-        own = np.clip(normalised[members].mean(axis=0) * exposure, 0.0, 1.0)  # where no member is unclipped
+        seen = aligned.valid[members][..., None]
+        own = np.clip((normalised[members] * seen).sum(axis=0) / np.maximum(seen.sum(axis=0), 1) * exposure, 0, 1)
+        own = np.where(seen.any(axis=0), own, np.clip(reference_linear * exposure, 0.0, 1.0))  # no member usable
         merged = _robust_mean(normalised[members], weights[members], gains[members], own / exposure, config)
         level_image = np.clip(merged * exposure, 0.0, 1.0) ** (1.0 / GAMMA)
         level_images.append(np.round(255.0 * level_image).astype(np.uint8))
     mertens = cv2.createMergeMertens(contrast_weight=1.0, saturation_weight=1.0, exposure_weight=1.0)
     fused = np.clip(mertens.process(level_images), 0.0, 1.0).astype(np.float32)
-    return MergedBurst(gains, denoised.astype(np.float32), fused, tuple(levels))
+    return MergedBurst(gains, denoised.astype(np.float32), fused, tuple(levels), gain_source, radiance)

@@ -1,0 +1,53 @@
+"""OUT/report.html: one self-contained static page of a run's results (images embedded, works offline)."""
+
+import base64
+import html
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+_STYLE = """
+body { font-family: sans-serif; margin: 2em; color: #222; }
+figure { display: inline-block; margin: 0 1em 1.5em 0; vertical-align: top; }
+figure img { width: 400px; border: 1px solid #ccc; display: block; }
+figcaption { font-size: 0.9em; max-width: 400px; }
+table { border-collapse: collapse; } td, th { padding: 0.2em 0.8em; border-bottom: 1px solid #ddd; text-align: left; }
+"""
+
+
+def _png_data_uri(image_bgr: np.ndarray) -> str:
+    """A data: URI of the image as an 8-bit PNG (16-bit images are shown reduced to 8 bits)."""
+    if image_bgr.dtype == np.uint16:
+        image_bgr = (image_bgr // 257).astype(np.uint8)
+    ok, encoded = cv2.imencode(".png", image_bgr)
+    if not ok:
+        raise ValueError("could not encode an image for the report")
+    return "data:image/png;base64," + base64.b64encode(encoded.tobytes()).decode("ascii")
+
+
+def write_report(out: Path, figures: list[tuple[str, np.ndarray]], timings_s: dict[str, float], facts: dict[str, str]) -> Path:
+    """Write ``out/report.html``.
+
+    Args:
+        figures: (caption, image) pairs; images uint8/uint16 BGR (H, W, 3) or grey (H, W).
+        timings_s: seconds per stage.
+        facts: label -> value lines shown at the top (frames, method, exposure levels ...).
+
+    Returns:
+        The path written.
+    """
+    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+             "<title>burstdepth report</title>", f"<style>{_STYLE}</style></head><body>",
+             "<h1>burstdepth report</h1>", "<table>"]
+    parts += [f"<tr><th>{html.escape(key)}</th><td>{html.escape(value)}</td></tr>" for key, value in facts.items()]
+    parts += ["</table>", "<h2>Results</h2>"]
+    for caption, image in figures:
+        parts.append(f'<figure><img alt="{html.escape(caption)}" src="{_png_data_uri(image)}">'
+                     f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+    parts += ["<h2>Timings</h2>", "<table><tr><th>stage</th><th>seconds</th></tr>"]
+    parts += [f"<tr><td>{html.escape(stage)}</td><td>{seconds:.2f}</td></tr>" for stage, seconds in timings_s.items()]
+    parts += [f"<tr><th>total</th><th>{sum(timings_s.values()):.2f}</th></tr>", "</table>", "</body></html>"]
+    path = out / "report.html"
+    path.write_text("\n".join(parts), encoding="utf-8")
+    return path
