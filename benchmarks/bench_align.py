@@ -15,7 +15,7 @@ reference frame's own PSNR. Times: alignment + exposure normalisation +
 denoising + fusion, wall seconds, frames in memory. Pictures of the real
 bracket and clip of ../shared/data: reference, denoised, fused.
 
-    python benchmarks/bench_align.py     # writes docs/align.md, docs/align_results.json, docs/align_*.png
+    python benchmarks/bench_align.py --install-hugin   # writes docs/align.md, docs/align_results.json, docs/align_*.png
 """
 
 import argparse
@@ -24,6 +24,8 @@ import json
 import os
 import platform
 import shutil
+import subprocess
+import tempfile
 import time
 from datetime import date
 from pathlib import Path
@@ -70,6 +72,49 @@ def homography_align(burst, tracks) -> np.ndarray:
     return out
 
 
+def hugin_available() -> bool:
+    return shutil.which("align_image_stack") is not None and shutil.which("enfuse") is not None
+
+
+def install_hugin() -> None:
+    """Install Debian's hugin-tools and enfuse (the benchmark's own set-up; needs root and apt)."""
+    if hugin_available() or shutil.which("apt-get") is None:
+        return
+    subprocess.run(["apt-get", "install", "-y", "hugin-tools", "enfuse"], check=False, capture_output=True)
+
+
+def hugin_align_and_fuse(images: np.ndarray, folder: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """align_image_stack -m -a + enfuse on (F, H, W, 3) frames in [0, 1], in the given order.
+
+    Returns:
+        aligned (F, H, W, 3) in [0, 1], their alpha masks (F, H, W) bool, the fused image, seconds of each tool.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    names = []
+    for i, image in enumerate(images):
+        name = folder / f"f{i:03d}.png"
+        cv2.imwrite(str(name), cv2.cvtColor(np.round(255 * image).astype(np.uint8), cv2.COLOR_RGB2BGR))
+        names.append(str(name))
+    start = time.perf_counter()
+    subprocess.run(["align_image_stack", "-m", "-a", str(folder / "al_"), "--use-given-order", *names],
+                   check=True, capture_output=True)
+    align_s = time.perf_counter() - start
+    outputs = sorted(folder.glob("al_*.tif"))
+    start = time.perf_counter()
+    subprocess.run(["enfuse", "-o", str(folder / "fused.tif"), *map(str, outputs)], check=True, capture_output=True)
+    enfuse_s = time.perf_counter() - start
+    aligned, masks = [], []
+    for path in outputs:
+        bgra = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        peak = 65535.0 if bgra.dtype == np.uint16 else 255.0
+        aligned.append(cv2.cvtColor(bgra[..., :3], cv2.COLOR_BGR2RGB).astype(np.float32) / peak)
+        masks.append(bgra[..., 3] > 0 if bgra.shape[-1] == 4 else np.ones(bgra.shape[:2], bool))
+    fused_bgr = cv2.imread(str(folder / "fused.tif"), cv2.IMREAD_UNCHANGED)
+    peak = 65535.0 if fused_bgr.dtype == np.uint16 else 255.0
+    fused = cv2.cvtColor(fused_bgr[..., :3], cv2.COLOR_BGR2RGB).astype(np.float32) / peak
+    return np.stack(aligned), np.stack(masks), fused, {"align_image_stack_s": align_s, "enfuse_s": enfuse_s}
+
+
 def measure(seed: int, sigma: float, bracketed: bool) -> tuple[dict, dict]:
     synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
     burst = synthetic.to_burst()
@@ -93,6 +138,13 @@ def measure(seed: int, sigma: float, bracketed: bool) -> tuple[dict, dict]:
         baseline.append(psnr_db(homography[i], truth, mask))
         ours_clean.append(psnr_db(aligned_clean.images[i], truth, mask))
         baseline_clean.append(psnr_db(homography_clean[i], truth, mask))
+    hugin = {}
+    if hugin_available():
+        with tempfile.TemporaryDirectory() as folder:
+            h_aligned, h_masks, h_fused, hugin = hugin_align_and_fuse(burst.images, Path(folder))
+        hugin["aligned_db"] = float(np.median([psnr_db(h_aligned[i], synthetic.reference_at_exposure[i],
+                                                       crop & aligned.valid[i] & h_masks[i])
+                                               for i in range(1, burst.n_frames)]))
     clean = synthetic.reference_at_exposure[0]
     row = {
         "seed": seed, "sigma": sigma, "bracketed": bracketed,
@@ -101,7 +153,7 @@ def measure(seed: int, sigma: float, bracketed: bool) -> tuple[dict, dict]:
         "reference_db": psnr_db(burst.images[0], clean, crop),
         "denoised_db": psnr_db(photographs.merged.denoised, clean, crop),
         "gain_error_stops": float(np.median(np.abs(np.log2(photographs.merged.gains) - synthetic.ev))),
-        "seconds": seconds, "stage_seconds": photographs.timings_s,
+        "seconds": seconds, "stage_seconds": photographs.timings_s, "hugin": hugin,
     }
     pictures = {"raw_mean": burst.images.mean(axis=0), "aligned_mean": _valid_mean(aligned.images, aligned.valid),
                 "denoised": photographs.merged.denoised, "fused": photographs.merged.fused,
@@ -121,7 +173,7 @@ def _tile(image: np.ndarray, width: int = 320) -> np.ndarray:
 
 
 def write_report(rows: list[dict], real: list[str], docs: Path, command: str) -> None:
-    stacker = shutil.which("align_image_stack")
+    stacker = hugin_available()
     lines = [
         "# Alignment, denoising and exposure fusion",
         "",
@@ -130,23 +182,32 @@ def write_report(rows: list[dict], real: list[str], docs: Path, command: str) ->
         "PSNR (dB, peak 1) against the generator's noise-free render of the reference view at each frame's exposure, "
         "central crop, clipped and invalid pixels ignored; medians over the 27 aligned frames. *Homography*: one "
         "RANSAC homography per frame on the pipeline's feature tracks (OpenCV), bicubic warp. "
-        + ("" if stacker else "**align_image_stack (Hugin) is not installed here: its column is skipped.** ")
+        + ("*align_image_stack*: Hugin's `align_image_stack -m -a` on the same frames (8-bit PNG), its output "
+           "masks applied too; *enfuse*: its default fusion. " if stacker else
+           "**align_image_stack (Hugin) is not installed here: its columns are skipped.** ")
         + "Denoised: the merged reference against the noise-free reference; *reference*: the reference frame itself.",
         "",
         f"Targets: aligned ≥ {TARGETS['aligned_db']:.0f} dB and ≥ {TARGETS['gap_db']:.0f} dB above the homography; "
         f"denoised ≥ reference + {TARGETS['denoise_gain_db']:.0f} dB.",
         "",
-        "| burst | seed | aligned dB | homography dB | gap dB | noise-free frames: aligned / homography dB | reference dB "
-        "| denoised dB | gain dB | exposure error stops | align + merge s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| burst | seed | aligned dB | homography dB | align_image_stack dB | gap dB (to the better) | noise-free frames: "
+        "aligned / homography dB | reference dB | denoised dB | gain dB | exposure error stops | align + merge + fuse s "
+        "| align_image_stack + enfuse s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         kind = f"{'bracketed' if r['bracketed'] else 'constant'} σ={r['sigma']}"
+        h = r["hugin"]
+        best = max(r["homography_db"], h.get("aligned_db", -np.inf))
         lines.append(
             f"| {kind} | {r['seed']} | {r['aligned_db']:.2f} | {r['homography_db']:.2f} | "
-            f"{r['aligned_db'] - r['homography_db']:+.2f} | {r['aligned_noise_free_db']:.2f} / "
+            f"{h['aligned_db']:.2f} | " if h else f"| {kind} | {r['seed']} | {r['aligned_db']:.2f} | "
+            f"{r['homography_db']:.2f} | – | ")
+        lines[-1] += (
+            f"{r['aligned_db'] - best:+.2f} | {r['aligned_noise_free_db']:.2f} / "
             f"{r['homography_noise_free_db']:.2f} | {r['reference_db']:.2f} | {r['denoised_db']:.2f} | "
-            f"{r['denoised_db'] - r['reference_db']:+.2f} | {r['gain_error_stops']:.3f} | {r['seconds']:.2f} |")
+            f"{r['denoised_db'] - r['reference_db']:+.2f} | {r['gain_error_stops']:.3f} | {r['seconds']:.2f} | "
+            + (f"{h['align_image_stack_s'] + h['enfuse_s']:.1f} |" if h else "– |"))
     lines += [
         "",
         "Each aligned frame keeps its own noise, so its PSNR cannot exceed that of a noisy frame (about 40 dB at "
@@ -161,7 +222,8 @@ def write_report(rows: list[dict], real: list[str], docs: Path, command: str) ->
         "",
     ]
     for name in real:
-        lines += [f"![{name}](align_{name}.png)", "", f"{name} (real, ../shared/data): reference, denoised, fused.", ""]
+        lines += [f"![{name}](align_{name}.png)", "", f"{name} (real, ../shared/data): reference, our denoised, our "
+                  "fused" + (", mean of align_image_stack's frames, enfuse of them." if stacker else "."), ""]
     (docs / "align.md").write_text("\n".join(lines))
 
 
@@ -169,7 +231,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--docs", type=Path, default=DOCS)
     parser.add_argument("--quick", action="store_true", help="one burst, no real data (a smoke run)")
+    parser.add_argument("--install-hugin", action="store_true",
+                        help="apt-get install hugin-tools and enfuse first (root), for the comparison columns")
     args = parser.parse_args()
+    if args.install_hugin:
+        install_hugin()
     args.docs.mkdir(parents=True, exist_ok=True)
     rows = []
     for seed, sigma, bracketed in BURSTS[:1] if args.quick else BURSTS:
@@ -186,6 +252,10 @@ def main() -> None:
         burst = load_burst(frames, None)
         photographs = make_photographs(burst, estimate_depth(burst), PipelineConfig())
         tiles = [burst.images[burst.reference], photographs.merged.denoised, photographs.merged.fused]
+        if hugin_available():
+            with tempfile.TemporaryDirectory() as folder:
+                h_aligned, h_masks, h_fused, _ = hugin_align_and_fuse(burst.images, Path(folder))
+            tiles += [_valid_mean(h_aligned, h_masks), h_fused]
         cv2.imwrite(str(args.docs / f"align_{name}.png"), np.hstack([_tile(t) for t in tiles]))
         real.append(name)
     (args.docs / "align_results.json").write_text(json.dumps(rows, indent=2))
