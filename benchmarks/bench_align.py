@@ -37,7 +37,7 @@ from burstdepth.evaluation import psnr_db
 from burstdepth.io import load_burst
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.pipeline import PipelineConfig, estimate_depth, make_photographs
-from burstdepth.stages.align import align
+from burstdepth.stages.align import align, valid_mean
 from burstdepth.synth import generate_burst
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -155,15 +155,10 @@ def measure(seed: int, sigma: float, bracketed: bool) -> tuple[dict, dict]:
         "gain_error_stops": float(np.median(np.abs(np.log2(photographs.merged.gains) - synthetic.ev))),
         "seconds": seconds, "stage_seconds": photographs.timings_s, "hugin": hugin,
     }
-    pictures = {"raw_mean": burst.images.mean(axis=0), "aligned_mean": _valid_mean(aligned.images, aligned.valid),
+    pictures = {"raw_mean": burst.images.mean(axis=0), "aligned_mean": valid_mean(aligned.images, aligned.valid),
                 "denoised": photographs.merged.denoised, "fused": photographs.merged.fused,
                 "reference": burst.images[0]}
     return row, pictures
-
-
-def _valid_mean(images: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    weights = valid.astype(np.float32)[..., None]
-    return (images * weights).sum(axis=0) / np.maximum(weights.sum(axis=0), 1e-6)
 
 
 def _tile(image: np.ndarray, width: int = 320) -> np.ndarray:
@@ -255,7 +250,7 @@ def main() -> None:
         if hugin_available():
             with tempfile.TemporaryDirectory() as folder:
                 h_aligned, h_masks, h_fused, _ = hugin_align_and_fuse(burst.images, Path(folder))
-            tiles += [_valid_mean(h_aligned, h_masks), h_fused]
+            tiles += [valid_mean(h_aligned, h_masks), h_fused]
         cv2.imwrite(str(args.docs / f"align_{name}.png"), np.hstack([_tile(t) for t in tiles]))
         real.append(name)
     (args.docs / "align_results.json").write_text(json.dumps(rows, indent=2))

@@ -74,55 +74,22 @@ def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool, we
 
 def _write_photographs(out: Path, burst: Burst, result: DepthResult, config: PipelineConfig, quiet: bool,
                        timings_s: dict[str, float]) -> None:
-    from .report import write_report
-    from .stages.effects import refocus
+    """Align, merge and refocus; write aligned/, denoised, fused, refocus (radiance.hdr), report.html, timings."""
+    from .report import write_run_report
 
     photographs = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."))
     aligned, merged = photographs.aligned, photographs.merged
     write_photographs(out, aligned.images, aligned.valid, merged.denoised, merged.fused, burst.bit_depth)
+    cv2.imwrite(str(out / "refocus.png"), encode_image(photographs.refocused, burst.bit_depth))
     if merged.radiance is not None:
         cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
     timings_s.update(photographs.timings_s)
-    start = time.perf_counter()
-    height, width = result.inverse_depth.shape
-    focus = float(result.inverse_depth[height // 2, width // 2]) or float(np.median(result.inverse_depth))
-    refocused = refocus(merged.denoised, result.inverse_depth, focus)  # focused at the centre, as `refocus` does
-    cv2.imwrite(str(out / "refocus.png"), encode_image(refocused, burst.bit_depth))
-    timings_s["refocus"] = time.perf_counter() - start
     write_json(out / "timings.json", {"seconds": timings_s, "method": result.method})
+    write_run_report(out, burst, result, photographs, timings_s)
     levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)
-
-    def bgr(image):
-        return encode_image(image, 8)
-
-    weights = aligned.valid[..., None].astype(np.float32)
-    aligned_mean = (aligned.images * weights).sum(axis=0) / np.maximum(weights.sum(axis=0), 1e-6)
-    confidence = np.zeros((height, width)) if result.confidence is None else result.confidence
-    figures = [
-        ("reference frame " + burst.files[burst.reference], bgr(burst.images[burst.reference])),
-        ("inverse depth (near = red)", cv2.imread(str(out / "depth_preview.png"))),
-        ("confidence (white = 1)" if result.confidence is not None else "no confidence (--method propagation)",
-         np.round(255 * confidence).astype(np.uint8)),
-        ("average of the raw frames", bgr(burst.images.mean(axis=0))),
-        ("average of the aligned frames", bgr(aligned_mean)),
-        ("denoised, at the reference exposure", bgr(merged.denoised)),
-        ("exposure fusion", bgr(merged.fused)),
-        ("refocused at the centre", bgr(refocused)),
-    ]
-    rec = result.motion.reconstruction
-    facts = {
-        "frames": f"{burst.n_frames} of {width}x{height}, reference {burst.files[burst.reference]}",
-        "intrinsics": burst.intrinsics_source,
-        "method": result.method,
-        "cameras": f"{rec.n_points} tracks, reprojection RMS {rec.reprojection_rms_px:.3f} px",
-        "exposure levels (stops from the reference)": f"{levels} ({merged.gain_source})",
-        "radiance map": "radiance.hdr" if merged.radiance is not None else "none (no EXIF exposure times)",
-        "warnings": "; ".join(result.warnings) or "none",
-    }
-    write_report(out, figures, timings_s, facts)
-    _say(quiet, f"exposure levels (stops from the reference, {merged.gain_source}): {levels}; wrote {out / 'denoised.png'}, "
-         f"{out / 'fused.png'}, {out / 'refocus.png'}, {len(aligned.images)} aligned frames in {out / 'aligned'} "
-         f"and {out / 'report.html'}")
+    _say(quiet, f"exposure levels (stops from the reference, {merged.gain_source}): {levels}; wrote "
+         f"{out / 'denoised.png'}, {out / 'fused.png'}, {out / 'refocus.png'}, {len(aligned.images)} aligned frames "
+         f"in {out / 'aligned'} and {out / 'report.html'}")
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -11,6 +11,7 @@ from .outputs import depth_from_inverse_depth
 from .stages.align import AlignConfig, AlignedBurst, align
 from .stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
 from .stages.derotate import derotate
+from .stages.effects import refocus
 from .stages.init_depth import InitialDepth, InitialDepthConfig, propagate, sparse_points
 from .stages.merge import MergeConfig, MergedBurst, merge
 from .stages.refine import Predictor, RefineConfig, refine
@@ -151,16 +152,17 @@ def estimate_depth(
 
 @dataclass(frozen=True)
 class Photographs:
-    """The aligned frames and what is made of them; seconds per stage."""
+    """The aligned frames and what is made of them (refocused: the denoised image focused at the centre)."""
 
     aligned: AlignedBurst
     merged: MergedBurst
+    refocused: np.ndarray
     timings_s: dict[str, float]
 
 
 def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = PipelineConfig(),
                      progress: Callable[[str], None] = lambda stage: None) -> Photographs:
-    """Align every frame to the reference with the depth, then denoise and fuse (paper Sec. 2.3)."""
+    """Align every frame to the reference with the depth, denoise, fuse (paper Sec. 2.3) and refocus at the centre."""
     timings_s: dict[str, float] = {}
     progress("aligning the frames with the depth")
     with _timed(timings_s, "align"):
@@ -169,4 +171,8 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
     progress("normalising exposures, denoising and fusing")
     with _timed(timings_s, "merge"):
         merged = merge(aligned, config.merge, burst.exposure_times_s)
-    return Photographs(aligned, merged, timings_s)
+    with _timed(timings_s, "refocus"):
+        height, width = depth.inverse_depth.shape
+        focus = float(depth.inverse_depth[height // 2, width // 2]) or float(np.median(depth.inverse_depth))
+        refocused = refocus(merged.denoised, depth.inverse_depth, focus)
+    return Photographs(aligned, merged, refocused, timings_s)

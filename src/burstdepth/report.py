@@ -51,3 +51,41 @@ def write_report(out: Path, figures: list[tuple[str, np.ndarray]], timings_s: di
     path = out / "report.html"
     path.write_text("\n".join(parts), encoding="utf-8")
     return path
+
+
+def write_run_report(out: Path, burst, depth, photographs, timings_s: dict[str, float]) -> Path:
+    """report.html of a ``burstdepth run``: the reference, depth preview (out/depth_preview.png), confidence,
+    raw and aligned averages, denoised, fused and refocused images, and what the run found.
+
+    Args:
+        burst: the Burst; depth: its pipeline.DepthResult; photographs: its pipeline.Photographs.
+    """
+    from .outputs import encode_image
+    from .stages.align import valid_mean
+
+    aligned, merged = photographs.aligned, photographs.merged
+    height, width = depth.inverse_depth.shape
+    confidence = np.zeros((height, width)) if depth.confidence is None else depth.confidence
+    figures = [
+        ("reference frame " + burst.files[burst.reference], encode_image(burst.images[burst.reference], 8)),
+        ("inverse depth (near = red)", cv2.imread(str(out / "depth_preview.png"))),
+        ("confidence (white = 1)" if depth.confidence is not None else "no confidence (--method propagation)",
+         np.round(255 * confidence).astype(np.uint8)),
+        ("average of the raw frames", encode_image(burst.images.mean(axis=0), 8)),
+        ("average of the aligned frames", encode_image(valid_mean(aligned.images, aligned.valid), 8)),
+        ("denoised, at the reference exposure", encode_image(merged.denoised, 8)),
+        ("exposure fusion", encode_image(merged.fused, 8)),
+        ("refocused at the centre", encode_image(photographs.refocused, 8)),
+    ]
+    reconstruction = depth.motion.reconstruction
+    levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)
+    facts = {
+        "frames": f"{burst.n_frames} of {width}x{height}, reference {burst.files[burst.reference]}",
+        "intrinsics": burst.intrinsics_source,
+        "method": depth.method,
+        "cameras": f"{reconstruction.n_points} tracks, reprojection RMS {reconstruction.reprojection_rms_px:.3f} px",
+        "exposure levels (stops from the reference)": f"{levels} ({merged.gain_source})",
+        "radiance map": "radiance.hdr" if merged.radiance is not None else "none (no EXIF exposure times)",
+        "warnings": "; ".join(depth.warnings) or "none",
+    }
+    return write_report(out, figures, timings_s, facts)

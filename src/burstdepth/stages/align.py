@@ -84,3 +84,9 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         warped = cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
         images[i] = np.clip(warped, 0.0, 1.0)  # bicubic overshoots
     return AlignedBurst(images, valid, burst.reference)
+
+
+def valid_mean(images: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Per-pixel mean (H, W, 3) of frames (F, H, W, 3) over the frames valid there (F, H, W); 0 where none is."""
+    weights = valid.astype(np.float32)[..., None]
+    return (images * weights).sum(axis=0) / np.maximum(weights.sum(axis=0), 1e-6)
