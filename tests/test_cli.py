@@ -40,6 +40,7 @@ def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst
         capture_output=True, text=True, timeout=300,
     )
     assert completed.returncode == 0, completed.stderr
+    assert "exif" not in completed.stderr.lower()  # no library chatter about PNGs without EXIF
     cameras = json.loads((out / "cameras.json").read_text())
     assert (cameras["width"], cameras["height"], cameras["reference"]) == (320, 240, 0)
     assert np.allclose(cameras["K"], bracketed_burst.K)

@@ -5,6 +5,7 @@ to the images as oriented on screen.
 """
 
 import json
+import logging
 import os
 from pathlib import Path
 from typing import Sequence
@@ -101,6 +102,8 @@ def load_intrinsics(path: str | Path) -> np.ndarray:
 def _exif_numbers(path: Path) -> dict[str, float]:
     """EXIF numbers of an image file: "focal_35mm" (mm) and "exposure_time" (s), where present and sane."""
     import exifread
+
+    logging.getLogger("exifread").setLevel(logging.ERROR)  # it logs a warning for every file without EXIF
 
     try:
         with open(path, "rb") as file:
