@@ -225,3 +225,16 @@ def test_demo_runs_and_reports_errors_against_the_truth(tmp_path, capsys):
         assert (tmp_path / "demo" / name).exists()
     cameras = json.loads((tmp_path / "demo" / "cameras.json").read_text())
     assert len(cameras["frames"]) == 28 and cameras["sparse"]["points"] >= 500
+
+
+def test_a_short_video_is_used_with_a_note(bracketed_burst, tmp_path, capsys):
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (320, 240))
+    for frame in bracketed_burst.frames:
+        writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    writer.release()
+    assert main(["run", str(video), "--frames", "40", "--out", str(tmp_path / "out"), "--method", "propagation",
+                 "--depth-only", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "gives only 12 frames" in err and "field of view" in err
+    assert np.load(tmp_path / "out" / "depth.npy").shape == (240, 320)

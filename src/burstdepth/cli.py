@@ -15,7 +15,7 @@ import numpy as np
 from . import __version__
 from .errors import BurstDepthError, BurstInputError
 from .evaluation import depth_errors, motion_errors, psnr_db
-from .io import DEFAULT_VIDEO_FRAMES, cameras_json, load_burst, load_intrinsics, write_json
+from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, load_intrinsics, write_json
 from .outputs import depth_from_inverse_depth, encode_image, write_depth, write_photographs, write_point_cloud
 from .pipeline import METHODS, DepthResult, PipelineConfig, estimate_depth, make_photographs
 from .stages.bundle_adjust import BundleAdjustConfig
@@ -100,6 +100,10 @@ def _run(args: argparse.Namespace) -> int:
     _say(args.quiet, f"{burst.n_frames} frames of {burst.size[0]}x{burst.size[1]}, reference {burst.files[burst.reference]}")
     if K is None:
         _say(False, f"note: {burst.intrinsics_source}")
+    is_video = len(args.frames) == 1 and args.frames[0].suffix.lower() in VIDEO_SUFFIXES
+    if is_video and burst.n_frames < args.video_frames:
+        _say(False, f"note: {args.frames[0].name} gives only {burst.n_frames} frames at --every {args.video_every}, "
+             f"fewer than the {args.video_frames} asked for; using them")
     config = _pipeline_config(args)
     result = _estimate(burst, config, args.method, args.quiet, args.weights)
     _write_results(args.out, burst, result)
