@@ -115,12 +115,24 @@ def test_unusable_network_weights_fail_in_one_line(burst_dir, tmp_path, capsys, 
 
 def test_without_intrinsics_a_stated_field_of_view_is_assumed(burst_dir, tmp_path, capsys):
     out = tmp_path / "out"
-    assert main(["run", str(burst_dir / "frames"), "--out", str(out), "--method", "propagation", "--quiet"]) == 0
+    assert main(["run", str(burst_dir / "frames"), "--out", str(out), "--method", "propagation", "--depth-only",
+                 "--calibrate", "none", "--quiet"]) == 0
     note = capsys.readouterr().err
     assert "60 degree horizontal field of view" in note
     cameras = json.loads((out / "cameras.json").read_text())
     assert cameras["K"][0][0] == pytest.approx(160.0 / np.tan(np.radians(30.0)))
     assert cameras["K"][0][2] == pytest.approx(159.5) and "60 degree" in cameras["intrinsics_source"]
+
+
+def test_without_intrinsics_the_focal_length_is_self_calibrated(burst_dir, bracketed_burst, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(burst_dir / "frames"), "--out", str(out), "--method", "propagation", "--depth-only",
+                 "--quiet"]) == 0
+    assert "self-calibrated focal length" in capsys.readouterr().err
+    cameras = json.loads((out / "cameras.json").read_text())
+    true_focal = bracketed_burst.K[0, 0]  # 262 px; the 60 degree guess is 277 px
+    assert cameras["K"][0][0] == pytest.approx(true_focal, rel=0.03)
+    assert "self-calibrated" in cameras["intrinsics_source"]
 
 
 def test_another_reference_frame(burst_dir, tmp_path, capsys):

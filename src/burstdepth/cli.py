@@ -4,6 +4,7 @@ Every error a user can provoke is printed on one line with a non-zero exit.
 """
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -33,8 +34,10 @@ def _say(quiet: bool, message: str) -> None:
 
 
 def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
+    calibrate = args.calibrate if args.calibrate != "auto" else ("none" if args.intrinsics else "focal")
     return PipelineConfig(
         track=TrackConfig(equalization=args.equalization),
+        calibrate=calibrate,
         bundle_adjust=BundleAdjustConfig(rotation_model=args.rotation_model),
         refine=RefineConfig(order=args.order, transform=args.transform),
     )
@@ -106,6 +109,12 @@ def _run(args: argparse.Namespace) -> int:
              f"fewer than the {args.video_frames} asked for; using them")
     config = _pipeline_config(args)
     result = _estimate(burst, config, args.method, args.quiet, args.weights)
+    calibration = result.motion.calibration
+    if calibration is not None:
+        focal = calibration.K[0, 0]
+        _say(False, f"self-calibrated focal length: {focal:.1f} px (started from {burst.K[0, 0]:.1f} px)")
+        burst = dataclasses.replace(burst, K=calibration.K, intrinsics_source=(
+            f"{burst.intrinsics_source}; then self-calibrated in the bundle adjustment: focal length {focal:.1f} px"))
     _write_results(args.out, burst, result)
     _say(args.quiet, _summary(result))
     _say(args.quiet, f"wrote {args.out / 'depth.npy'}, {args.out / 'cameras.json'} and the previews in {args.out}")
@@ -256,6 +265,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, required=True, help="output folder")
     run.add_argument("--intrinsics", type=Path,
                      help="JSON file with fx, fy, cx, cy in pixels (default: from EXIF, else a 60 degree field of view)")
+    run.add_argument("--calibrate", choices=("auto", "focal", "none"), default="auto",
+                     help="self-calibrate the focal length from the tracks (auto: only without --intrinsics)")
     run.add_argument("--method", choices=METHODS, default=METHODS[0],
                      help="dmvs (default): refine with the residual-flow network, the paper's method; "
                           "propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline)")

@@ -2,7 +2,7 @@
 
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Literal, get_args
 
 import numpy as np
@@ -10,6 +10,7 @@ import numpy as np
 from .outputs import depth_from_inverse_depth
 from .stages.align import AlignConfig, AlignedBurst, align
 from .stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
+from .stages.calibrate import FocalCalibration, FocalCalibrationConfig, calibrate_focal
 from .stages.derotate import derotate
 from .stages.effects import refocus
 from .stages.init_depth import InitialDepth, InitialDepthConfig, propagate, sparse_points
@@ -27,6 +28,8 @@ MIN_CONFIDENT_SHARE = 0.2  # ... and a depth map with fewer is reported as unrel
 @dataclass(frozen=True)
 class PipelineConfig:
     track: TrackConfig = field(default_factory=TrackConfig)
+    calibrate: Literal["none", "focal"] = "none"  # self-calibrate the focal length before the bundle adjustment
+    focal_calibration: FocalCalibrationConfig = field(default_factory=FocalCalibrationConfig)
     bundle_adjust: BundleAdjustConfig = field(default_factory=BundleAdjustConfig)
     initial_depth: InitialDepthConfig = field(default_factory=InitialDepthConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
@@ -36,11 +39,16 @@ class PipelineConfig:
 
 @dataclass(frozen=True)
 class MotionResult:
-    """Structure from small motion: tracks, cameras, sparse points, seconds per stage."""
+    """Structure from small motion: tracks, cameras, sparse points, the intrinsics used (3, 3), seconds per stage.
+
+    ``calibration`` holds the focal-length search when it ran (PipelineConfig.calibrate), else None.
+    """
 
     tracks: Tracks
     reconstruction: Reconstruction
     timings_s: dict[str, float]
+    K: np.ndarray
+    calibration: FocalCalibration | None = None
 
 
 @dataclass(frozen=True)
@@ -82,9 +90,14 @@ def structure_from_small_motion(burst: Burst, config: PipelineConfig = PipelineC
     timings_s: dict[str, float] = {}
     with _timed(timings_s, "track"):
         tracks = track(burst, config.track)
+    K, calibration = burst.K, None
+    if config.calibrate == "focal":
+        with _timed(timings_s, "calibrate"):
+            calibration = calibrate_focal(tracks, burst.K, config.bundle_adjust, config.focal_calibration)
+        K = calibration.K
     with _timed(timings_s, "bundle_adjust"):
-        reconstruction = bundle_adjust(tracks, burst.K, config.bundle_adjust)
-    return MotionResult(tracks, reconstruction, timings_s)
+        reconstruction = bundle_adjust(tracks, K, config.bundle_adjust)
+    return MotionResult(tracks, reconstruction, timings_s, K, calibration)
 
 
 def estimate_depth(
@@ -114,6 +127,7 @@ def estimate_depth(
         raise ValueError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
     progress("tracking features and adjusting the cameras")
     motion = structure_from_small_motion(burst, config)
+    burst = replace(burst, K=motion.K)  # the self-calibrated intrinsics, if calibrated
     timings_s = dict(motion.timings_s)
     progress("triangulating depth samples and propagating them")
     with _timed(timings_s, "sample_depths"):

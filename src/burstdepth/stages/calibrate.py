@@ -1,0 +1,85 @@
+"""Self-calibration of the focal length from the tracks (Ha et al. 2016 calibrate too).
+
+Small hand-held motion turns the camera by a fraction of a degree, and a wrong
+focal length cannot explain both the rotational and the translational image
+motion at once: the bundle adjustment's reprojection error is smallest at the
+true focal length (measured on generated bursts: benchmarks/bench_calibration.py).
+The focal length (fx and fy scaled together, principal point kept) is found by a
+golden-section search on its logarithm, each candidate scored by the robust
+reprojection RMS of a bundle adjustment of a fixed subset of the tracks without
+outlier rounds, so that every candidate is judged on the same observations.
+"""
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..errors import ReconstructionError
+from ..types import Tracks
+from .bundle_adjust import BundleAdjustConfig, bundle_adjust
+
+_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+
+
+@dataclass(frozen=True)
+class FocalCalibrationConfig:
+    search_range: tuple[float, float] = (0.6, 1.6)  # focal lengths searched, times the starting one
+    tolerance: float = 0.002  # stop when the bracket is narrower than this (relative)
+    tracks: int = 400  # tracks the candidates are scored on (a fixed random subset)
+    seed: int = 0  # of the subset
+
+
+@dataclass(frozen=True)
+class FocalCalibration:
+    """The calibrated K (3, 3), the focal lengths tried (px) and their reprojection RMS (px)."""
+
+    K: np.ndarray
+    tried_px: tuple[float, ...]
+    rms_px: tuple[float, ...]
+
+
+def calibrate_focal(tracks: Tracks, K: np.ndarray, bundle_adjust_config: BundleAdjustConfig = BundleAdjustConfig(),
+                    config: FocalCalibrationConfig = FocalCalibrationConfig()) -> FocalCalibration:
+    """The focal length that the tracks fit best, starting from K's.
+
+    Raises:
+        ReconstructionError: no candidate focal length gives a reconstruction.
+    """
+    rng = np.random.default_rng(config.seed)
+    subset = np.sort(rng.permutation(tracks.n_points)[:config.tracks])
+    sample = Tracks(tracks.xy[:, subset], tracks.visible[:, subset], tracks.reference)
+    scoring = replace(bundle_adjust_config, outlier_rounds=0)
+    tried, scores = [], []
+
+    def score(log_scale: float) -> float:
+        candidate = np.array(K, np.float64)
+        candidate[0, 0] *= np.exp(log_scale)
+        candidate[1, 1] *= np.exp(log_scale)
+        try:
+            rms = bundle_adjust(sample, candidate, scoring).reprojection_rms_px
+        except ReconstructionError:
+            rms = np.inf
+        tried.append(float(candidate[0, 0]))
+        scores.append(float(rms))
+        return rms
+
+    low, high = np.log(config.search_range[0]), np.log(config.search_range[1])
+    inner_low, inner_high = high - _GOLDEN * (high - low), low + _GOLDEN * (high - low)
+    score_low, score_high = score(inner_low), score(inner_high)
+    while high - low > config.tolerance:
+        if score_low <= score_high:
+            high, inner_high, score_high = inner_high, inner_low, score_low
+            inner_low = high - _GOLDEN * (high - low)
+            score_low = score(inner_low)
+        else:
+            low, inner_low, score_low = inner_low, inner_high, score_high
+            inner_high = low + _GOLDEN * (high - low)
+            score_high = score(inner_high)
+    if not np.isfinite(min(scores)):
+        raise ReconstructionError("no focal length between "
+                                  f"{config.search_range[0]} and {config.search_range[1]} times the start fits the tracks")
+    best = int(np.argmin(scores))
+    calibrated = np.array(K, np.float64)
+    calibrated[0, 0] *= tried[best] / K[0, 0]
+    calibrated[1, 1] *= tried[best] / K[0, 0]
+    return FocalCalibration(calibrated, tuple(tried), tuple(scores))
