@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .geometry.camera import pixel_rays
 from .io import write_json
 
 PNG_MAX = 65535  # 16-bit depth.png: depth = value * scale
@@ -79,10 +80,9 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.
     """
     rows, cols = np.nonzero(keep & (depth > 0))
     z = depth[rows, cols].astype(np.float64)
-    x = (cols - K[0, 2]) / K[0, 0] * z
-    y = (rows - K[1, 2]) / K[1, 1] * z
+    points = pixel_rays(K, np.stack([cols, rows], axis=-1)) * z[:, None]
     vertex = np.empty(len(z), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    vertex["x"], vertex["y"], vertex["z"] = x, y, z
+    vertex["x"], vertex["y"], vertex["z"] = points[:, 0], points[:, 1], points[:, 2]
     rgb = np.clip(np.round(colours[rows, cols] * 255), 0, 255).astype(np.uint8)
     vertex["red"], vertex["green"], vertex["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
     header = (

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..geometry.camera import pixel_rays
 from ..types import Burst, Reconstruction
 
 
@@ -44,9 +45,8 @@ class AlignedBurst:
 def reference_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     """(H, W, 3) float64 points of the reference view, ``z K^-1 [x, y, 1]`` (z = depth, 0 where unknown)."""
     height, width = depth.shape
-    xs, ys = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
-    rays = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones_like(xs)], axis=-1)
-    return rays * depth[..., None]
+    grid = np.stack(np.meshgrid(np.arange(width), np.arange(height)), axis=-1)
+    return pixel_rays(K, grid) * depth[..., None]
 
 
 def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confidence: np.ndarray | None = None,
