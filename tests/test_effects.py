@@ -68,3 +68,14 @@ def test_refocus_and_stylize_commands(tmp_path, capsys):
     assert "outside the 80x60 image" in capsys.readouterr().err
     assert main(["refocus", str(tmp_path / "missing")]) == 1
     assert "not found" in capsys.readouterr().err
+
+
+def test_the_focus_is_taken_from_the_nearest_known_depth():
+    from burstdepth.stages.effects import focus_at
+
+    inverse_depth = np.zeros((5, 6))
+    inverse_depth[4, 5] = 0.5
+    inverse_depth[0, 0] = 2.0
+    assert focus_at(inverse_depth, 4, 3) == (0.5, (5, 4))
+    with pytest.raises(ValueError, match="unknown everywhere"):
+        focus_at(np.zeros((5, 6)), 2, 2)

@@ -190,26 +190,25 @@ def _read_result(out: Path) -> tuple[np.ndarray, int, np.ndarray]:
 
 
 def _refocus(args: argparse.Namespace) -> int:
-    from .stages.effects import RefocusConfig, refocus
+    from .stages.effects import RefocusConfig, focus_at, refocus
 
     image, bit_depth, depth = _read_result(args.out)
     height, width = depth.shape
+    inverse_depth = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-12), 0.0)
     if args.focus_depth is not None:
         if not args.focus_depth > 0:
             raise BurstInputError(f"--focus-depth must be positive, got {args.focus_depth}")
-        focus_depth, where = args.focus_depth, f"depth {args.focus_depth:g}"
+        focus, where = 1.0 / args.focus_depth, f"depth {args.focus_depth:g}"
     else:
         x, y = (width // 2, height // 2) if args.focus is None else args.focus
         if not (0 <= x < width and 0 <= y < height):
             raise BurstInputError(f"--focus {x},{y} lies outside the {width}x{height} image")
-        known = depth > 0
-        if not known.any():
-            raise BurstInputError("the depth map is unknown everywhere: nothing to focus on")
-        ys, xs = np.nonzero(known)  # the nearest pixel of known depth
-        nearest = int(np.argmin((xs - x) ** 2 + (ys - y) ** 2))
-        focus_depth, where = float(depth[ys[nearest], xs[nearest]]), f"pixel {x},{y} (depth {depth[ys[nearest], xs[nearest]]:.3f})"
-    inverse_depth = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-12), 0.0)
-    result = refocus(image, inverse_depth, 1.0 / focus_depth, RefocusConfig(aperture_px=args.aperture))
+        try:
+            focus, _ = focus_at(inverse_depth, x, y)
+        except ValueError as error:
+            raise BurstInputError(str(error)) from None
+        where = f"pixel {x},{y} (depth {1.0 / focus:.3f})"
+    result = refocus(image, inverse_depth, focus, RefocusConfig(aperture_px=args.aperture))
     cv2.imwrite(str(args.out / "refocus.png"), encode_image(result, bit_depth))
     _say(args.quiet, f"focused at {where}, aperture {args.aperture:g} px: wrote {args.out / 'refocus.png'}")
     return 0

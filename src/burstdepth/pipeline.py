@@ -12,7 +12,7 @@ from .stages.align import AlignConfig, AlignedBurst, align
 from .stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
 from .stages.calibrate import FocalCalibration, FocalCalibrationConfig, calibrate_focal
 from .stages.derotate import derotate
-from .stages.effects import refocus
+from .stages.effects import focus_at, refocus
 from .stages.init_depth import InitialDepth, InitialDepthConfig, propagate, sparse_points
 from .stages.merge import MergeConfig, MergedBurst, merge
 from .stages.refine import Predictor, RefineConfig, refine
@@ -176,7 +176,11 @@ class Photographs:
 
 def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = PipelineConfig(),
                      progress: Callable[[str], None] = lambda stage: None) -> Photographs:
-    """Align every frame to the reference with the depth, denoise, fuse (paper Sec. 2.3) and refocus at the centre."""
+    """Align every frame to the reference with the depth, denoise, fuse (paper Sec. 2.3) and refocus at the centre.
+
+    The frames are aligned with the intrinsics the depth was computed with (self-calibrated or not).
+    """
+    burst = replace(burst, K=depth.motion.K)
     timings_s: dict[str, float] = {}
     progress("aligning the frames with the depth")
     with _timed(timings_s, "align"):
@@ -187,6 +191,6 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
         merged = merge(aligned, config.merge, burst.exposure_times_s)
     with _timed(timings_s, "refocus"):
         height, width = depth.inverse_depth.shape
-        focus = float(depth.inverse_depth[height // 2, width // 2]) or float(np.median(depth.inverse_depth))
+        focus, _ = focus_at(depth.inverse_depth, width // 2, height // 2)  # as `burstdepth refocus` by default
         refocused = refocus(merged.denoised, depth.inverse_depth, focus)
     return Photographs(aligned, merged, refocused, timings_s)

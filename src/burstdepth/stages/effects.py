@@ -48,6 +48,22 @@ def _fill(colour: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
     return np.where(mask[..., None], colour, filled)
 
 
+def focus_at(inverse_depth: np.ndarray, x: int, y: int) -> tuple[float, tuple[int, int]]:
+    """The inverse depth to focus on at pixel (x, y): that of the nearest pixel of known (positive) depth.
+
+    Returns:
+        The inverse depth and the pixel (x, y) it was taken from.
+
+    Raises:
+        ValueError: no pixel has a known depth.
+    """
+    ys, xs = np.nonzero(inverse_depth > 0)
+    if len(xs) == 0:
+        raise ValueError("the depth map is unknown everywhere: nothing to focus on")
+    nearest = int(np.argmin((xs - x) ** 2 + (ys - y) ** 2))
+    return float(inverse_depth[ys[nearest], xs[nearest]]), (int(xs[nearest]), int(ys[nearest]))
+
+
 def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: float,
             config: RefocusConfig = RefocusConfig()) -> np.ndarray:
     """Thin-lens refocus of an (H, W, 3) float image in [0, 1] at inverse depth ``focus_inverse_depth``.
