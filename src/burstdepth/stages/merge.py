@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .align import AlignedBurst
+from .align import AlignedBurst, valid_mean
 
 GAMMA = 2.2
 _SAMPLE_STRIDE = 4  # px: gains and noise scales are medians over every 4th pixel of every 4th row
@@ -154,7 +154,7 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
     weights = usable * gains[:, None, None].astype(np.float32)
     reference_linear = linear[aligned.reference]
     denoised_linear = _robust_mean(normalised, weights, gains, reference_linear, config)
-    denoised = np.clip(denoised_linear, 0.0, 1.0) ** (1.0 / GAMMA)
+    denoised = (np.clip(denoised_linear, 0.0, 1.0) ** (1.0 / GAMMA)).astype(np.float32)
     radiance = None
     if exposure_times_s is not None:
         radiance = (denoised_linear / np.float32(exposure_times_s[aligned.reference])).astype(np.float32)
@@ -162,19 +162,17 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
     level_of = exposure_levels(gains, config.level_gap_ev)
     levels = sorted(set(level_of.tolist()))
     if len(levels) == 1:
-        return MergedBurst(gains, denoised.astype(np.float32), denoised.astype(np.float32), (0.0,), gain_source,
-                           radiance)
+        return MergedBurst(gains, denoised, denoised, (0.0,), gain_source, radiance)
     level_images = []
     for level in levels:
         members = np.flatnonzero(level_of == level)
-        # denoise within the level, at the level's own exposure (its clipped pixels stay clipped)
-        exposure = np.float32(2.0**level)
-        seen = aligned.valid[members][..., None]
-        own = np.clip((normalised[members] * seen).sum(axis=0) / np.maximum(seen.sum(axis=0), 1) * exposure, 0, 1)
-        own = np.where(seen.any(axis=0), own, np.clip(reference_linear * exposure, 0.0, 1.0))  # no member usable
-        merged = _robust_mean(normalised[members], weights[members], gains[members], own / exposure, config)
-        level_image = np.clip(merged * exposure, 0.0, 1.0) ** (1.0 / GAMMA)
+        # denoise within the level, then show it at the level's own exposure (its clipped pixels stay clipped);
+        # where no member is unclipped: the members' mean where they saw the pixel, else the reference
+        seen = aligned.valid[members]
+        fallback = np.where(seen.any(axis=0)[..., None], valid_mean(normalised[members], seen), reference_linear)
+        merged = _robust_mean(normalised[members], weights[members], gains[members], fallback, config)
+        level_image = np.clip(merged * np.float32(2.0**level), 0.0, 1.0) ** (1.0 / GAMMA)
         level_images.append(np.round(255.0 * level_image).astype(np.uint8))
     mertens = cv2.createMergeMertens(contrast_weight=1.0, saturation_weight=1.0, exposure_weight=1.0)
     fused = np.clip(mertens.process(level_images), 0.0, 1.0).astype(np.float32)
-    return MergedBurst(gains, denoised.astype(np.float32), fused, tuple(levels), gain_source, radiance)
+    return MergedBurst(gains, denoised, fused, tuple(levels), gain_source, radiance)
