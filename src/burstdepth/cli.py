@@ -44,7 +44,7 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
 
 
 def _write_results(out: Path, burst: Burst, result: DepthResult) -> None:
-    """Write cameras.json, reconstruction.npz, the depth files and timings.json into ``out``."""
+    """Write cameras.json, reconstruction.npz, the depth files and the point cloud into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     result.motion.reconstruction.save(out / "reconstruction.npz")
     write_depth(out, result.inverse_depth, result.confidence)
@@ -52,7 +52,11 @@ def _write_results(out: Path, burst: Burst, result: DepthResult) -> None:
     keep = np.ones(depth.shape, bool) if result.confidence is None else result.confidence >= PLY_MIN_CONFIDENCE
     write_point_cloud(out / "points.ply", depth, burst.K, burst.images[burst.reference], keep)
     write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction))
-    write_json(out / "timings.json", {"seconds": result.timings_s, "method": result.method})
+
+
+def _write_timings(out: Path, result: DepthResult, photographs_s: dict[str, float]) -> None:
+    """timings.json: seconds per stage, the depth's and then the photographs'."""
+    write_json(out / "timings.json", {"seconds": {**result.timings_s, **photographs_s}, "method": result.method})
 
 
 def _summary(result: DepthResult) -> str:
@@ -75,9 +79,13 @@ def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool, we
     return result
 
 
-def _write_photographs(out: Path, burst: Burst, result: DepthResult, config: PipelineConfig, quiet: bool,
-                       timings_s: dict[str, float]) -> None:
-    """Align, merge and refocus; write aligned/, denoised, fused, refocus (radiance.hdr), report.html, timings."""
+def _write_photographs(out: Path, burst: Burst, result: DepthResult, config: PipelineConfig,
+                       quiet: bool) -> dict[str, float]:
+    """Align, merge and refocus; write aligned/, denoised, fused, refocus (radiance.hdr) and report.html.
+
+    Returns:
+        Seconds per photographic stage.
+    """
     from .report import write_run_report
 
     photographs = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."))
@@ -86,13 +94,12 @@ def _write_photographs(out: Path, burst: Burst, result: DepthResult, config: Pip
     cv2.imwrite(str(out / "refocus.png"), encode_image(photographs.refocused, burst.bit_depth))
     if merged.radiance is not None:
         cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
-    timings_s.update(photographs.timings_s)
-    write_json(out / "timings.json", {"seconds": timings_s, "method": result.method})
-    write_run_report(out, burst, result, photographs, timings_s)
+    write_run_report(out, burst, result, photographs, {**result.timings_s, **photographs.timings_s})
     levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)
     _say(quiet, f"exposure levels (stops from the reference, {merged.gain_source}): {levels}; wrote "
          f"{out / 'denoised.png'}, {out / 'fused.png'}, {out / 'refocus.png'}, {len(aligned.images)} aligned frames "
          f"in {out / 'aligned'} and {out / 'report.html'}")
+    return photographs.timings_s
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -118,8 +125,8 @@ def _run(args: argparse.Namespace) -> int:
     _write_results(args.out, burst, result)
     _say(args.quiet, _summary(result))
     _say(args.quiet, f"wrote {args.out / 'depth.npy'}, {args.out / 'cameras.json'} and the previews in {args.out}")
-    if not args.depth_only:
-        _write_photographs(args.out, burst, result, config, args.quiet, dict(result.timings_s))
+    photographs_s = {} if args.depth_only else _write_photographs(args.out, burst, result, config, args.quiet)
+    _write_timings(args.out, result, photographs_s)
     return 0
 
 
@@ -153,7 +160,7 @@ def _demo(args: argparse.Namespace) -> int:
     burst = load_burst([burst_dir / "frames"], synthetic.K)
     result = _estimate(burst, PipelineConfig(), METHODS[0], quiet=False)
     _write_results(args.out, burst, result)
-    _write_photographs(args.out, burst, result, PipelineConfig(), False, dict(result.timings_s))
+    _write_timings(args.out, result, _write_photographs(args.out, burst, result, PipelineConfig(), False))
     denoised = cv2.cvtColor(cv2.imread(str(args.out / "denoised.png")), cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
     clean = synthetic.reference_at_exposure[0]
     rec = result.motion.reconstruction
