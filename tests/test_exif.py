@@ -33,7 +33,7 @@ def test_focal_length_from_the_35mm_equivalent(tmp_path):
     assert cv2.imread(str(path)).shape == (48, 64, 3)
     assert focal_35mm_from_exif(path) == 26.0
     assert exposure_time_from_exif(path) == pytest.approx(1 / 250)
-    K, source = guess_intrinsics(path, 64, 48)
+    K, source = guess_intrinsics(64, 48, focal_35mm_from_exif(path), path.name)
     assert K[0, 0] == pytest.approx(26.0 * 80.0 / FILM_DIAGONAL_MM)
     assert (K[0, 2], K[1, 2]) == (31.5, 23.5) and "EXIF" in source
 
@@ -42,7 +42,7 @@ def test_focal_length_from_the_35mm_equivalent(tmp_path):
 def test_absurd_exif_focal_lengths_fall_back_to_the_default_field_of_view(tmp_path, focal_mm):
     path = tmp_path / "frame.jpg"
     _jpeg_with_focal_35mm(path, focal_mm)
-    K, source = guess_intrinsics(path, 64, 48)
+    K, source = guess_intrinsics(64, 48, focal_35mm_from_exif(path), path.name)
     assert K[0, 0] == pytest.approx(32.0 / np.tan(np.radians(30.0))) and "field of view" in source
 
 

@@ -133,17 +133,22 @@ def exposure_time_from_exif(path: Path) -> float | None:
     return _exif_numbers(path).get("exposure_time")
 
 
-def guess_intrinsics(first_frame: Path, width: int, height: int) -> tuple[np.ndarray, str]:
-    """Intrinsics without a calibration: from the EXIF 35 mm focal length, else a default field of view.
+def guess_intrinsics(width: int, height: int, focal_35mm: float | None, source_name: str) -> tuple[np.ndarray, str]:
+    """Intrinsics without a calibration: from a 35 mm equivalent focal length (EXIF), else a default field of view.
 
-    The principal point is the image centre. Returns K (3, 3) and a sentence
-    saying where the focal length came from.
+    Args:
+        width, height: image size, pixels.
+        focal_35mm: the 35 mm equivalent focal length in mm, or None.
+        source_name: the file it was read from, for the sentence.
+
+    Returns:
+        K (3, 3) with the principal point at the image centre, and a sentence
+        saying where the focal length came from.
     """
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
-    focal_35mm = None if first_frame.suffix.lower() in VIDEO_SUFFIXES else focal_35mm_from_exif(first_frame)
     if focal_35mm is not None:
         f = focal_35mm * float(np.hypot(width, height)) / FILM_DIAGONAL_MM
-        source = f"focal length {f:.1f} px from the EXIF 35 mm equivalent ({focal_35mm:g} mm) of {first_frame.name}"
+        source = f"focal length {f:.1f} px from the EXIF 35 mm equivalent ({focal_35mm:g} mm) of {source_name}"
     else:
         f = (width / 2.0) / np.tan(np.radians(DEFAULT_HORIZONTAL_FOV_DEG) / 2.0)
         source = (f"no intrinsics and no EXIF focal length: assuming a {DEFAULT_HORIZONTAL_FOV_DEG:g} degree "
@@ -188,7 +193,7 @@ def load_burst(
     Args:
         frames: a folder, image files in capture order, or a video (.avi, .mp4, .mov, .mkv, .m4v).
         K: (3, 3) calibration matrix of the images, pixels; None: guessed (see
-            :func:`guess_intrinsics`), and ``Burst.intrinsics_source`` says how.
+            :func:`guess_intrinsics` from the first file's EXIF), and ``Burst.intrinsics_source`` says how.
         video_frames, video_every: from a video, read frames 0, every, 2 every, ... up to this many.
         reference: index of the reference frame in that order.
 
@@ -220,13 +225,12 @@ def load_burst(
             )
     if len(set(bit_depths)) > 1:
         raise BurstInputError("frames mix 8-bit and 16-bit files")
+    exif = [{}] if first_file.suffix.lower() in VIDEO_SUFFIXES else [_exif_numbers(path) for path in files]
     source = "given"
     if K is None:
-        K, source = guess_intrinsics(first_file, first_shape[1], first_shape[0])
-    exposure_times = None
-    if first_file.suffix.lower() not in VIDEO_SUFFIXES:
-        times = [exposure_time_from_exif(path) for path in files]
-        exposure_times = tuple(times) if all(t is not None for t in times) else None
+        K, source = guess_intrinsics(first_shape[1], first_shape[0], exif[0].get("focal_35mm"), first_file.name)
+    times = [numbers.get("exposure_time") for numbers in exif]
+    exposure_times = tuple(times) if all(t is not None for t in times) else None
     return Burst(
         images=np.stack(images),
         K=np.asarray(K, dtype=np.float64),
