@@ -43,13 +43,13 @@ def calibrate_focal(tracks: Tracks, K: np.ndarray, bundle_adjust_config: BundleA
     """The focal length that the tracks fit best, starting from K's.
 
     Raises:
-        ReconstructionError: no candidate focal length gives a reconstruction.
+        ReconstructionError: no candidate focal length gives a reconstruction (the bundle adjustment's reason).
     """
     rng = np.random.default_rng(config.seed)
     subset = np.sort(rng.permutation(tracks.n_points)[:config.tracks])
     sample = Tracks(tracks.xy[:, subset], tracks.visible[:, subset], tracks.reference)
     scoring = replace(bundle_adjust_config, outlier_rounds=0)
-    tried, scores = [], []
+    tried, scores, failures = [], [], []
 
     def score(log_scale: float) -> float:
         candidate = np.array(K, np.float64)
@@ -57,8 +57,9 @@ def calibrate_focal(tracks: Tracks, K: np.ndarray, bundle_adjust_config: BundleA
         candidate[1, 1] *= np.exp(log_scale)
         try:
             rms = bundle_adjust(sample, candidate, scoring).reprojection_rms_px
-        except ReconstructionError:
+        except ReconstructionError as error:
             rms = np.inf
+            failures.append(error)
         tried.append(float(candidate[0, 0]))
         scores.append(float(rms))
         return rms
@@ -76,8 +77,7 @@ def calibrate_focal(tracks: Tracks, K: np.ndarray, bundle_adjust_config: BundleA
             inner_high = low + _GOLDEN * (high - low)
             score_high = score(inner_high)
     if not np.isfinite(min(scores)):
-        raise ReconstructionError("no focal length between "
-                                  f"{config.search_range[0]} and {config.search_range[1]} times the start fits the tracks")
+        raise failures[-1]  # every candidate failed alike (e.g. the camera did not move): the reason is the solver's
     best = int(np.argmin(scores))
     calibrated = np.array(K, np.float64)
     calibrated[0, 0] *= tried[best] / K[0, 0]
