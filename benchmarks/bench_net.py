@@ -48,6 +48,7 @@ from burstdepth.nets import (
 )
 from burstdepth.nets.data import GAMMA
 from burstdepth.nets.model import FLOW_SCALE_PX, bfloat16_is_fast
+from plotting import dashed_line, nice_ticks
 
 REPO = Path(__file__).resolve().parent.parent
 DOCS = REPO / "docs"
@@ -209,24 +210,6 @@ def log_summary(rows: list[dict]) -> dict:
             "stages": stages}
 
 
-def _nice_ticks(low: float, high: float, count: int = 6) -> np.ndarray:
-    """Round tick values (1, 2 or 5 times a power of ten apart) covering [low, high]."""
-    raw = (high - low) / count
-    magnitude = 10.0 ** np.floor(np.log10(raw))
-    step = next(m * magnitude for m in (1.0, 2.0, 5.0, 10.0) if m * magnitude >= raw)
-    return np.arange(np.ceil(low / step) * step, high + 1e-9 * (high - low), step)
-
-
-def _dashed(image: np.ndarray, start: tuple[int, int], end: tuple[int, int], colour, dash_px: int = 8) -> None:
-    """A dashed straight line (drawn into ``image``)."""
-    a, b = np.array(start, float), np.array(end, float)
-    length = np.linalg.norm(b - a)
-    for s in np.arange(0.0, length, 2 * dash_px):
-        p = a + (b - a) * s / length
-        q = a + (b - a) * min(s + dash_px, length) / length
-        cv2.line(image, tuple(int(v) for v in np.round(p)), tuple(int(v) for v in np.round(q)), colour, 1, cv2.LINE_AA)
-
-
 def plot_curves(rows: list[dict], path: Path) -> None:
     """Train EPE and validation EPEs (constant, bracketed, initial) against the step; stage boundary marked.
 
@@ -253,11 +236,11 @@ def plot_curves(rows: list[dict], path: Path) -> None:
         y = bottom - value / y_high * (bottom - top)
         return np.stack([x, y], axis=-1)
 
-    for tick in _nice_ticks(0.0, y_high, count=8):
+    for tick in nice_ticks(0.0, y_high, count=8):
         y = int(round(bottom - tick / y_high * (bottom - top)))
         cv2.line(image, (left, y), (right, y), (235, 235, 235), 1)
         cv2.putText(image, f"{tick:.2f}", (left - 48, y + 5), font, scale, black, 1, cv2.LINE_AA)
-    for tick in _nice_ticks(0.0, x_high):
+    for tick in nice_ticks(0.0, x_high):
         x = int(round(left + tick / x_high * (right - left)))
         cv2.line(image, (x, bottom), (x, bottom + 5), black, 1)
         label = f"{tick:.0f}"
@@ -269,7 +252,7 @@ def plot_curves(rows: list[dict], path: Path) -> None:
     pretrain = [row["step"] for row in rows if row["stage"] == PRETRAIN]
     if finetune and pretrain:
         x = int(round(left + max(pretrain) / x_high * (right - left)))
-        _dashed(image, (x, top), (x, bottom), grey)
+        dashed_line(image, (x, top), (x, bottom), grey)
         cv2.putText(image, "pre-training", (x - 110, top + 18), font, scale, grey, 1, cv2.LINE_AA)
         cv2.putText(image, "fine-tuning", (x + 8, top + 18), font, scale, grey, 1, cv2.LINE_AA)
 
@@ -279,7 +262,7 @@ def plot_curves(rows: list[dict], path: Path) -> None:
         points = to_px(steps[keep], value[keep])
         if dashed:
             for p, q in zip(points[:-1], points[1:]):
-                _dashed(image, tuple(int(v) for v in p), tuple(int(v) for v in q), colour)
+                dashed_line(image, tuple(int(v) for v in p), tuple(int(v) for v in q), colour)
         elif len(points) > 1:
             cv2.polylines(image, [np.round(points * 16).astype(np.int32)], False, colour, 2, cv2.LINE_AA, 4)
         if markers:
@@ -294,7 +277,7 @@ def plot_curves(rows: list[dict], path: Path) -> None:
     for i, (label, _, colour, markers, dashed) in enumerate(series):
         y = legend_y + 22 * i
         if dashed:
-            _dashed(image, (legend_x, y - 4), (legend_x + 30, y - 4), colour, dash_px=5)
+            dashed_line(image, (legend_x, y - 4), (legend_x + 30, y - 4), colour, dash_px=5)
         else:
             cv2.line(image, (legend_x, y - 4), (legend_x + 30, y - 4), colour, 2, cv2.LINE_AA)
         if markers:

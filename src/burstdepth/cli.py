@@ -20,6 +20,7 @@ from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, 
 from .outputs import depth_from_inverse_depth, encode_image, write_depth, write_photographs, write_point_cloud
 from .pipeline import METHODS, DepthResult, PipelineConfig, estimate_depth, make_photographs
 from .stages.bundle_adjust import BundleAdjustConfig
+from .stages.plane_sweep import PlaneSweepConfig
 from .stages.refine import RefineConfig
 from .stages.track import TrackConfig
 from .types import Burst
@@ -40,6 +41,9 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
         calibrate=calibrate,
         bundle_adjust=BundleAdjustConfig(rotation_model=args.rotation_model),
         refine=RefineConfig(order=args.order, transform=args.transform),
+        plane_sweep=PlaneSweepConfig(labels=args.labels, scale=args.scale),
+        equalize_input=args.equalize_input,
+        working_long_side=args.working_size or None,
     )
 
 
@@ -62,8 +66,8 @@ def _write_timings(out: Path, result: DepthResult, photographs_s: dict[str, floa
 def _summary(result: DepthResult) -> str:
     rec = result.motion.reconstruction
     stages = ", ".join(f"{name} {seconds:.2f} s" for name, seconds in result.timings_s.items())
-    return (f"{rec.n_points} tracks, reprojection RMS {rec.reprojection_rms_px:.3f} px, "
-            f"{len(result.initial.points.xy)} sparse depths; {stages}")
+    sparse = "" if result.initial is None else f"{len(result.initial.points.xy)} sparse depths; "
+    return f"{rec.n_points} tracks, reprojection RMS {rec.reprojection_rms_px:.3f} px, {sparse}{stages}"
 
 
 def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool, weights: Path | None = None) -> DepthResult:
@@ -243,6 +247,29 @@ def _focus_pixel(text: str) -> tuple[int, int]:
     return x, y
 
 
+def _label_count(text: str) -> int:
+    value = int(text) if text.lstrip("-").isdigit() else None
+    if value is None or value < 2:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 2, got {text!r}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"expected a whole number of pixels (0 or more), got {text!r}")
+    return int(text)
+
+
+def _unit_scale(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}") from None
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
+    return value
+
+
 def _train(args: argparse.Namespace) -> int:
     from .nets import DataConfig, TrainConfig, train
 
@@ -275,7 +302,19 @@ def _parser() -> argparse.ArgumentParser:
                      help="self-calibrate the focal length from the tracks (auto: only without --intrinsics)")
     run.add_argument("--method", choices=METHODS, default=METHODS[0],
                      help="dmvs (default): refine with the residual-flow network, the paper's method; "
-                          "propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline)")
+                          "propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline); "
+                          "planesweep: plane sweep with a colour-variance cost (the Ha et al. 2016 baseline)")
+    run.add_argument("--labels", type=_label_count, default=PlaneSweepConfig.labels,
+                     help=f"planesweep: number of planes (default {PlaneSweepConfig.labels}; Ha et al.'s paper: 256)")
+    run.add_argument("--scale", type=_unit_scale, default=PlaneSweepConfig.scale,
+                     help=f"planesweep: working scale in (0, 1] (default {PlaneSweepConfig.scale}; Ha et al.'s paper: 1)")
+    run.add_argument("--working-size", type=_non_negative_int, default=PipelineConfig.working_long_side,
+                     help="estimate the depth of larger frames at this long side, then upsample it guided by the "
+                          f"reference (default {PipelineConfig.working_long_side}; 0: at the input resolution); "
+                          "alignment and fusion always run at the input resolution")
+    run.add_argument("--equalize-input", action="store_true",
+                     help="histogram-equalise every frame before estimating the depth (how the paper fed the "
+                          "baselines bracketed frames; the photographs still use the frames as given)")
     run.add_argument("--order", choices=("baseline", "capture"), default="baseline",
                      help="dmvs frame order: by increasing baseline with fusion (default), or the paper's capture order")
     run.add_argument("--transform", choices=("exact", "paper"), default="exact",

@@ -1,7 +1,8 @@
 """Reading bursts and intrinsics, writing results.
 
-Images are read with OpenCV, which applies EXIF orientation; intrinsics refer
-to the images as oriented on screen.
+Images are read with OpenCV, which applies EXIF orientation, and camera RAW
+files with rawpy (LibRaw), which applies the RAW's orientation; intrinsics
+refer to the images as oriented on screen.
 """
 
 import json
@@ -17,7 +18,8 @@ from .errors import BurstInputError
 from .geometry.camera import intrinsics_matrix
 from .types import Burst, Reconstruction
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+RAW_SUFFIXES = (".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", *RAW_SUFFIXES)
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".m4v")
 DEFAULT_VIDEO_FRAMES = 30  # a burst is 10-30 frames; a clip's first ones are used
 MIN_FRAMES = 3
@@ -49,14 +51,43 @@ def list_frame_files(frames: Sequence[str | Path]) -> list[Path]:
     return paths
 
 
+def read_raw(path: Path) -> np.ndarray:
+    """A camera RAW file (DNG, CR2, NEF, ...) as float32 RGB in [0, 1], gamma-encoded like the other inputs.
+
+    LibRaw demosaics it to linear 16-bit with the camera's white balance,
+    without auto-brightening and without its default "maximum adjustment"
+    (which rescales a frame whose brightest pixel is within 75 % of the white
+    level): both would change the exposure ratios of a bracket by a factor
+    per frame. The result is encoded with the pipeline's
+    assumed gamma (stages.merge.GAMMA), so that linearising it gives back the
+    sensor's linear values.
+
+    Raises:
+        BurstInputError: the file is not a RAW file LibRaw can decode.
+    """
+    import rawpy
+
+    from .stages.merge import GAMMA
+
+    try:
+        with rawpy.imread(os.fspath(path)) as raw:
+            linear = raw.postprocess(gamma=(1, 1), no_auto_bright=True, output_bps=16, use_camera_wb=True,
+                                     adjust_maximum_thr=0.0)
+    except (rawpy.LibRawError, OSError, ValueError) as exc:
+        raise BurstInputError(f"cannot read {path} as a camera RAW file: {exc or type(exc).__name__}") from None
+    return (linear.astype(np.float32) / np.float32(65535.0)) ** np.float32(1.0 / GAMMA)
+
+
 def read_image(path: Path) -> tuple[np.ndarray, int]:
-    """One image as float32 RGB in [0, 1] and its bit depth (8 or 16).
+    """One image as float32 RGB in [0, 1] and its bit depth (8 or 16; 16 for RAW files).
 
     Grey images are expanded to three channels; alpha is dropped.
 
     Raises:
-        BurstInputError: the file cannot be decoded as an 8- or 16-bit image.
+        BurstInputError: the file cannot be decoded as an 8- or 16-bit image or a camera RAW file.
     """
+    if Path(path).suffix.lower() in RAW_SUFFIXES:
+        return read_raw(path), 16
     image = cv2.imread(os.fspath(path), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)
     if image is None:
         raise BurstInputError(f"cannot read {path} as an image (PNG, JPEG or TIFF)")
@@ -68,6 +99,25 @@ def read_image(path: Path) -> tuple[np.ndarray, int]:
         raise BurstInputError(f"{path}: unsupported pixel type {image.dtype} (8- or 16-bit images only)")
     rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
     return rgb.astype(np.float32) * np.float32(scale), bit_depth
+
+
+def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, list[int]]:
+    """All frames into one preallocated (F, H, W, 3) float32 array (no second copy), and their bit depths.
+
+    Raises:
+        BurstInputError: a file cannot be read, or it differs in size from the first.
+    """
+    first, bit_depth = read_image(files[0])
+    images = np.empty((len(files), *first.shape), np.float32)
+    images[0], bit_depths = first, [bit_depth]
+    for i, path in enumerate(files[1:], start=1):
+        image, bit_depth = read_image(path)
+        if image.shape != first.shape:
+            raise BurstInputError(f"frames differ in size: {files[0].name} is {first.shape[1]}x{first.shape[0]}, "
+                                  f"{path.name} is {image.shape[1]}x{image.shape[0]}")
+        images[i] = image
+        bit_depths.append(bit_depth)
+    return images, bit_depths
 
 
 def load_intrinsics(path: str | Path) -> np.ndarray:
@@ -111,9 +161,9 @@ def _exif_numbers(path: Path) -> dict[str, float]:
     except Exception:  # exifread raises assorted errors on malformed EXIF; EXIF is optional
         return {}
     numbers = {}
-    for name, key, low, high in (("focal_35mm", "EXIF FocalLengthIn35mmFilm", 4.0, 2000.0),
-                                 ("exposure_time", "EXIF ExposureTime", 1e-6, 3600.0)):
-        tag = tags.get(key)
+    for name, key, low, high in (("focal_35mm", "FocalLengthIn35mmFilm", 4.0, 2000.0),
+                                 ("exposure_time", "ExposureTime", 1e-6, 3600.0)):
+        tag = tags.get(f"EXIF {key}", tags.get(f"Image {key}"))  # "Image": in IFD0, as DNG files may store it
         try:
             value = float(tag.values[0]) if tag is not None else None
         except (TypeError, ValueError, IndexError, ZeroDivisionError):
@@ -215,14 +265,8 @@ def load_burst(
     if not -len(files) <= reference < len(files):
         raise BurstInputError(f"reference frame {reference} is out of range: the burst has {len(files)} frames")
     if images is None:
-        images, bit_depths = zip(*(read_image(p) for p in files))
-    first_shape = images[0].shape
-    for path, image in zip(files, images):
-        if image.shape != first_shape:
-            raise BurstInputError(
-                f"frames differ in size: {files[0].name} is {first_shape[1]}x{first_shape[0]}, "
-                f"{path.name} is {image.shape[1]}x{image.shape[0]}"
-            )
+        images, bit_depths = _read_frames(files)
+    first_shape = images[0].shape  # every frame's (_read_frames checks; a video's frames share one size)
     if len(set(bit_depths)) > 1:
         raise BurstInputError("frames mix 8-bit and 16-bit files")
     exif = [{}] if first_file.suffix.lower() in VIDEO_SUFFIXES else [_exif_numbers(path) for path in files]
@@ -232,7 +276,7 @@ def load_burst(
     times = [numbers.get("exposure_time") for numbers in exif]
     exposure_times = tuple(times) if all(t is not None for t in times) else None
     return Burst(
-        images=np.stack(images),
+        images=images if isinstance(images, np.ndarray) else np.stack(images),
         K=np.asarray(K, dtype=np.float64),
         files=tuple(p.name for p in files),
         reference=reference % len(files),

@@ -5,8 +5,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Callable, Literal, get_args
 
+import cv2
 import numpy as np
 
+from .geometry.camera import scaled_intrinsics
 from .outputs import depth_from_inverse_depth
 from .stages.align import AlignConfig, AlignedBurst, align
 from .stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
@@ -15,11 +17,19 @@ from .stages.derotate import derotate
 from .stages.effects import focus_at, refocus
 from .stages.init_depth import InitialDepth, InitialDepthConfig, propagate, sparse_points
 from .stages.merge import MergeConfig, MergedBurst, merge
+from .stages.plane_sweep import PlaneSweepConfig, refine_sweep, sweep, sweep_labels
 from .stages.refine import Predictor, RefineConfig, refine
-from .stages.track import TrackConfig, track
+from .stages.track import TrackConfig, equalized_frames, track
+from .stages.upsample import (
+    downscaled_burst,
+    guided_upsample,
+    rescaled_reconstruction,
+    rescaled_tracks,
+    working_size,
+)
 from .types import Burst, Reconstruction, Tracks
 
-Method = Literal["dmvs", "propagation"]
+Method = Literal["dmvs", "propagation", "planesweep"]
 METHODS: tuple[str, ...] = get_args(Method)  # the first is the default
 CONFIDENT_LEVEL = 0.3  # pixels of at least this confidence count as confident ...
 MIN_CONFIDENT_SHARE = 0.2  # ... and a depth map with fewer is reported as unreliable
@@ -35,6 +45,9 @@ class PipelineConfig:
     refine: RefineConfig = field(default_factory=RefineConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
     merge: MergeConfig = field(default_factory=MergeConfig)
+    plane_sweep: PlaneSweepConfig = field(default_factory=PlaneSweepConfig)
+    equalize_input: bool = False  # histogram-equalise every frame before the depth (the paper's baselines on brackets)
+    working_long_side: int | None = 1024  # larger frames: depth at this long side, then guided upsampling (None: off)
 
 
 @dataclass(frozen=True)
@@ -57,21 +70,25 @@ class DepthResult:
 
     Attributes:
         motion: tracks and cameras.
-        initial: the propagated initial depth and its sparse points.
-        inverse_depth: (H, W) float32 final inverse depth, gauge of the reconstruction.
+        initial: the propagated initial depth and its sparse points (None for "planesweep", which has none),
+            at the working resolution.
+        inverse_depth: (H, W) float32 final inverse depth at the input resolution, gauge of the reconstruction.
         confidence: (H, W) float32 in [0, 1], or None where the method gives none.
         method: which method made ``inverse_depth``.
         timings_s: seconds per stage, in the order run.
         warnings: sentences for the user about a degraded result (empty when all is well).
+        working_size: (width, height) the depth stages ran at (the input size unless it was larger than
+            PipelineConfig.working_long_side). ``motion`` is given at the input resolution either way.
     """
 
     motion: MotionResult
-    initial: InitialDepth
+    initial: InitialDepth | None
     inverse_depth: np.ndarray
     confidence: np.ndarray | None
     method: Method
     timings_s: dict[str, float]
     warnings: tuple[str, ...] = ()
+    working_size: tuple[int, int] | None = None
 
 
 @contextmanager
@@ -114,7 +131,8 @@ def estimate_depth(
         config: settings of every stage.
         method: "dmvs" refines the propagated depth with the residual-flow
             network (the paper's method); "propagation" stops after the
-            colour-guided propagation of the sparse points (the Im et al. 2015 baseline).
+            colour-guided propagation of the sparse points (the Im et al. 2015 baseline);
+            "planesweep" is the Ha et al. 2016 baseline (stages.plane_sweep).
         predictor: the residual-flow network; default: the shipped one
             (burstdepth.nets.load_default()), loaded only for "dmvs".
         progress: called with a short description before each stage.
@@ -125,10 +143,47 @@ def estimate_depth(
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
+    timings_s: dict[str, float] = {}
+    if config.equalize_input:
+        with _timed(timings_s, "equalize"):
+            burst = replace(burst, images=equalized_frames(burst.images))
+    size = working_size(burst.size, config.working_long_side)
+    if size == burst.size:
+        return replace(_estimate_depth_as_given(burst, config, method, predictor, progress, timings_s),
+                       working_size=size)
+    progress(f"working at {size[0]}x{size[1]}")
+    with _timed(timings_s, "downscale"):
+        working, scale = downscaled_burst(burst, size)
+    result = _estimate_depth_as_given(working, config, method, predictor, progress, timings_s)
+    progress(f"upsampling the depth to {burst.size[0]}x{burst.size[1]}")
+    with _timed(timings_s, "upsample"):
+        inverse_depth = guided_upsample(result.inverse_depth, burst.images[burst.reference])
+        confidence = None if result.confidence is None else cv2.resize(
+            result.confidence, burst.size, interpolation=cv2.INTER_LINEAR)
+    return replace(result, motion=_motion_at_input_resolution(result.motion, scale), inverse_depth=inverse_depth,
+                   confidence=confidence, working_size=size)
+
+
+def _motion_at_input_resolution(motion: MotionResult, scale: tuple[float, float]) -> MotionResult:
+    """The structure from small motion of a burst downscaled by ``scale``, in the input's pixels."""
+    back = (1.0 / scale[0], 1.0 / scale[1])
+    calibration = motion.calibration
+    if calibration is not None:
+        calibration = replace(calibration, K=scaled_intrinsics(calibration.K, back),
+                              tried_px=tuple(back[0] * f for f in calibration.tried_px))
+    return replace(motion, tracks=rescaled_tracks(motion.tracks, back), K=scaled_intrinsics(motion.K, back),
+                   reconstruction=rescaled_reconstruction(motion.reconstruction, back), calibration=calibration)
+
+
+def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Method, predictor: Predictor | None,
+                             progress: Callable[[str], None], timings_s: dict[str, float]) -> DepthResult:
+    """estimate_depth at the burst's own resolution; stage times are added to ``timings_s``."""
     progress("tracking features and adjusting the cameras")
     motion = structure_from_small_motion(burst, config)
     burst = replace(burst, K=motion.K)  # the self-calibrated intrinsics, if calibrated
-    timings_s = dict(motion.timings_s)
+    timings_s.update(motion.timings_s)
+    if method == "planesweep":
+        return _plane_sweep_depth(burst, motion, config, timings_s, progress)
     progress("triangulating depth samples and propagating them")
     with _timed(timings_s, "sample_depths"):
         points, n_tracks = sparse_points(burst, motion.reconstruction, config.initial_depth, config.track.equalization)
@@ -162,6 +217,23 @@ def estimate_depth(
             "little motion, blur or a wrong focal length?)"
         )
     return DepthResult(motion, initial, inverse_depth, confidence, method, timings_s, tuple(warnings))
+
+
+def _plane_sweep_depth(burst: Burst, motion: MotionResult, config: PipelineConfig, timings_s: dict[str, float],
+                       progress: Callable[[str], None]) -> DepthResult:
+    """The Ha et al. 2016 baseline after structure from small motion: de-rotate, sweep, refine."""
+    sweep_config = config.plane_sweep
+    progress("de-rotating the frames")
+    with _timed(timings_s, "derotate"):
+        derotated = derotate(burst, motion.reconstruction)
+    progress(f"sweeping {sweep_config.labels} planes at scale {sweep_config.scale:g}")
+    with _timed(timings_s, "plane_sweep"):
+        labels = sweep_labels(motion.reconstruction.inverse_depth, sweep_config)
+        swept = sweep(derotated, burst.K, labels, sweep_config)
+    progress("refining the plane-sweep depth")
+    with _timed(timings_s, "sweep_refine"):
+        inverse_depth, confidence = refine_sweep(burst.images[burst.reference], swept, sweep_config)
+    return DepthResult(motion, None, inverse_depth, confidence, "planesweep", timings_s)
 
 
 @dataclass(frozen=True)

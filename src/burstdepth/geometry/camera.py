@@ -12,6 +12,25 @@ def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
+def scaled_intrinsics(K: np.ndarray, scale: float | tuple[float, float]) -> np.ndarray:
+    """(3, 3) intrinsics of the image resized by ``scale``, one factor or (x, y) factors.
+
+    Pixel centres map as x' = scale (x + 0.5) - 0.5.
+
+    >>> scaled_intrinsics(intrinsics_matrix(100.0, 100.0, 49.5, 39.5), 0.5)[0].tolist()
+    [50.0, 0.0, 24.5]
+    """
+    sx, sy = np.broadcast_to(np.asarray(scale, np.float64), (2,))
+    S = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    return S @ K
+
+
+def scaled_pixels(xy: np.ndarray, scale: float | tuple[float, float]) -> np.ndarray:
+    """Pixel positions (..., 2) in the image resized by ``scale``, same convention as :func:`scaled_intrinsics`."""
+    factors = np.broadcast_to(np.asarray(scale, np.float64), (2,))
+    return factors * (np.asarray(xy, np.float64) + 0.5) - 0.5
+
+
 def pixel_rays(K: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Rays through pixels, normalised to z = 1.
 

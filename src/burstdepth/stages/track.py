@@ -64,6 +64,26 @@ def tracking_copy(image: np.ndarray, equalization: str) -> np.ndarray:
     raise ValueError(f"unknown equalization {equalization!r}: use 'global' or 'clahe'")
 
 
+def equalized_frames(images: np.ndarray) -> np.ndarray:
+    """Every frame with each colour channel histogram-equalised (cv2.equalizeHist on 8 bits).
+
+    The paper fed its baselines such frames on bracketed input (Sec. 3.2): a
+    monotone tone curve per frame that maps every exposure to a flat histogram.
+
+    Args:
+        images: (F, H, W, 3) float32 RGB in [0, 1].
+
+    Returns:
+        (F, H, W, 3) float32 in [0, 1].
+    """
+    equalized = np.empty_like(images, dtype=np.float32)
+    for i, image in enumerate(images):
+        image_u8 = np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        for channel in range(image.shape[-1]):
+            equalized[i, ..., channel] = cv2.equalizeHist(np.ascontiguousarray(image_u8[..., channel])) / np.float32(255)
+    return equalized
+
+
 def detect_corners(grey: np.ndarray, config: TrackConfig) -> np.ndarray:
     """Harris corners of the reference, (P, 2) float32 pixel positions.
 
