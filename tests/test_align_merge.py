@@ -76,3 +76,22 @@ def test_exposure_times_give_the_gains_and_a_radiance_map(bracketed_burst, truly
     scale = np.median(ratio[bright])
     assert scale == pytest.approx(bracketed_burst.base_gain / 0.01, rel=0.02)  # linear value per second
     assert np.median(np.abs(ratio[bright] / scale - 1.0)) < 0.03
+
+
+def test_occluded_pixels_are_invalid(bracketed_burst, truly_aligned):
+    from burstdepth.stages.align import AlignConfig
+
+    n = bracketed_burst.n_frames
+    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
+                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.0, 0)
+    untested = align(bracketed_burst.to_burst(), truth, bracketed_burst.depth,
+                     config=AlignConfig(occlusion_tolerance=np.inf))
+    hidden = untested.valid & ~truly_aligned.valid  # what the occlusion test removed
+    assert 0.0 < hidden[1:].mean() < 0.02  # thin bands at depth edges
+    errors_hidden, errors_kept = [], []
+    for i in range(1, n):
+        error = np.abs(truly_aligned.images[i] - bracketed_burst.reference_at_exposure[i]).mean(axis=-1)
+        errors_hidden.append(error[hidden[i]])
+        errors_kept.append(error[truly_aligned.valid[i]])
+    # the removed pixels show something else than the reference saw there (the occluder)
+    assert np.median(np.concatenate(errors_hidden)) > 3 * np.median(np.concatenate(errors_kept))

@@ -6,9 +6,12 @@ there (bicubic). Unlike a homography this is right at every depth, so parallax
 does not break it.
 
 A pixel of an aligned frame is invalid where x_i falls outside frame i, where
-the depth is unknown, or where the depth's confidence is low (except where the
-reference itself clips: there the confidence is 0 by construction). Occlusions are
-not tested geometrically; the robust merge (stages.merge) down-weights them.
+the depth is unknown, where the depth's confidence is low (except where the
+reference itself clips: there the confidence is 0 by construction), or where
+it is occluded in frame i: a nearer reference pixel lands on the same pixel of
+frame i (a z-buffer of the reference's own points; the parts of frame i that
+the reference does not see cannot occlude and are not tested). The robust
+merge (stages.merge) down-weights what these tests miss.
 """
 
 from dataclasses import dataclass
@@ -25,6 +28,7 @@ class AlignConfig:
     min_confidence: float = 0.1  # pixels of lower depth confidence are invalid in every frame but the reference
     margin_px: float = 1.5  # x_i this close to frame i's border is invalid (the bicubic kernel's reach)
     clip_level: float = 0.02  # a reference channel within this of 0 or 1 is clipped
+    occlusion_tolerance: float = 0.03  # occluded: farther than this share of depth behind the nearest point there
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,27 @@ def reference_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     height, width = depth.shape
     grid = np.stack(np.meshgrid(np.arange(width), np.arange(height)), axis=-1)
     return pixel_rays(K, grid) * depth[..., None]
+
+
+def occluded(map_x: np.ndarray, map_y: np.ndarray, z: np.ndarray, candidates: np.ndarray,
+             tolerance: float) -> np.ndarray:
+    """Reference pixels hidden in frame i behind nearer reference pixels, (H, W) bool.
+
+    Args:
+        map_x, map_y: (H, W) where each reference pixel lands in frame i, pixels.
+        z: (H, W) its depth in frame i's camera.
+        candidates: (H, W) bool, the pixels to rasterise and test (inside frame i, depth known).
+        tolerance: a pixel is occluded when its z exceeds the nearest z landing on the same
+            (rounded) pixel of frame i by more than this share.
+    """
+    height, width = z.shape
+    cells = np.rint(map_y[candidates]).astype(np.intp) * width + np.rint(map_x[candidates]).astype(np.intp)
+    depths = z[candidates]
+    nearest = np.full(height * width, np.inf)
+    np.minimum.at(nearest, cells, depths)
+    hidden = np.zeros((height, width), bool)
+    hidden[candidates] = depths > nearest[cells] * (1.0 + tolerance)
+    return hidden
 
 
 def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confidence: np.ndarray | None = None,
@@ -81,6 +106,7 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         m = config.margin_px
         inside = (map_x >= m) & (map_x <= width - 1 - m) & (map_y >= m) & (map_y <= height - 1 - m)
         valid[i] = trusted & inside & (camera[..., 2] > 0)
+        valid[i] &= ~occluded(map_x, map_y, camera[..., 2], valid[i], config.occlusion_tolerance)
         warped = cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
         images[i] = np.clip(warped, 0.0, 1.0)  # bicubic overshoots
     return AlignedBurst(images, valid, burst.reference)
