@@ -272,6 +272,14 @@ def write_report(rows: list[dict], docs: Path, command: str, wall_s: float) -> l
         "paper's 256 labels at full scale. **On bracketed bursts both baselines get histogram-equalised frames** "
         "(`--equalize-input`), as the paper fed them; ours gets the frames as captured.",
         "",
+        "The plane sweep follows the DfUSMC code (cost = RGB variance over all frames + 3 × gradient variance, 3×3 "
+        "box filter, winner takes all, the 10 % least confident pixels by its `1 − Σ Var/Mean` confidence "
+        "removed, an edge-aware refinement). Where it differs, it is to keep it as good as its description allows: "
+        "the planes span the tracks' inverse-depth range (±10 %) instead of infinity to 1.1 × the nearest track, "
+        "samples outside a frame take its border's value instead of black, and the refinement is this project's "
+        "colour-guided solve in a smoothing setting (data weight 0.1, smoothness 10, colour scale 0.1; the best of "
+        "five settings on a burst outside this benchmark) in place of Yang's tree filter.",
+        "",
         "## Bad-pixel rate (%)",
         "",
         *bad_lines,
@@ -308,7 +316,8 @@ def write_report(rows: list[dict], docs: Path, command: str, wall_s: float) -> l
         "## Wall time",
         "",
         "Seconds per 28-frame VGA burst including structure from small motion, one thread per burst (two bursts ran "
-        "at once on the two cores; `burstdepth run` itself uses both).",
+        "at once on the two cores, and other work shared the machine at times: indicative, not a timing benchmark; "
+        "`burstdepth run` itself uses both cores, see docs/depth.md).",
         "",
         *time_lines,
         "",

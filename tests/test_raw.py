@@ -18,7 +18,9 @@ def _write_dng(path, linear_rgb: np.ndarray, exposure_s: tuple[int, int]) -> Non
     cfa = np.empty((height, width), np.uint16)
     for (row, col), channel in {(0, 0): 0, (0, 1): 1, (1, 0): 1, (1, 1): 2}.items():
         cfa[row::2, col::2] = np.round(WHITE * linear_rgb[row::2, col::2, channel])
-    identity = (1, 1, 0, 1, 0, 1, 0, 1, 1, 1, 0, 1, 0, 1, 0, 1, 1, 1)  # ColorMatrix1, SRATIONAL pairs
+    # ColorMatrix1 (XYZ to camera) = XYZ to linear sRGB: the camera's channels are linear sRGB
+    xyz_to_srgb = ((32406, -15372, -4986), (-9689, 18758, 415), (557, -2040, 10570))
+    colour_matrix = tuple(v for row in xyz_to_srgb for value in row for v in (value, 10000))
     tags = [
         (50706, "B", 4, (1, 4, 0, 0), True),  # DNGVersion
         (50708, "s", 0, "burstdepth test camera", True),  # UniqueCameraModel
@@ -26,7 +28,7 @@ def _write_dng(path, linear_rgb: np.ndarray, exposure_s: tuple[int, int]) -> Non
         (33422, "B", 4, (0, 1, 1, 2), True),  # CFAPattern: RGGB
         (50714, "I", 1, 0, True),  # BlackLevel
         (50717, "I", 1, WHITE, True),  # WhiteLevel
-        (50721, "2i", 9, identity, True),
+        (50721, "2i", 9, colour_matrix, True),
         (50728, "2I", 3, (1, 1, 1, 1, 1, 1), True),  # AsShotNeutral
         (33434, "2I", 1, exposure_s, True),  # ExposureTime
     ]
@@ -68,3 +70,22 @@ def test_a_corrupt_raw_file_fails_in_one_line(tmp_path, capsys):
     assert main(["run", str(tmp_path), "--out", str(tmp_path / "out")]) == 1
     error = capsys.readouterr().err.strip().splitlines()
     assert "camera RAW file" in error[-1] and "Traceback" not in "".join(error)
+
+
+def test_a_raw_bracket_runs_end_to_end_with_its_exif_exposures(tmp_path, bracketed_burst, capsys):
+    folder = tmp_path / "raw"
+    folder.mkdir()
+    linear = (bracketed_burst.frames.astype(np.float64) / 255.0) ** GAMMA
+    for i, (frame, gain) in enumerate(zip(linear, bracketed_burst.exposure_gain)):
+        _write_dng(folder / f"{i:03d}.dng", np.clip(frame, 0.0, 1.0), (int(round(1000 * gain)), 100000))
+    intrinsics = tmp_path / "K.json"
+    K = bracketed_burst.K
+    intrinsics.write_text(f'{{"fx": {K[0, 0]}, "fy": {K[1, 1]}, "cx": {K[0, 2]}, "cy": {K[1, 2]}}}')
+    out = tmp_path / "out"
+    assert main(["run", str(folder), "--intrinsics", str(intrinsics), "--out", str(out), "--method", "propagation"]) == 0
+    assert "exif" in capsys.readouterr().err  # the gains came from the DNGs' exposure times
+    assert (out / "radiance.hdr").is_file()
+    from burstdepth.evaluation import depth_errors
+
+    # 31 % measured (the same burst's PNGs: 20 %): a Bayer mosaic of 320x240 keeps less detail after demosaicing
+    assert depth_errors(np.load(out / "depth.npy"), bracketed_burst.depth).bad_pixel_rate < 0.4
