@@ -231,7 +231,7 @@ def plot(rows: list[dict], path: Path) -> None:
     cv2.imwrite(str(path), image)
 
 
-def write_report(rows: list[dict], docs: Path, command: str, wall_s: float) -> list[str]:
+def write_report(rows: list[dict], docs: Path, command: str) -> list[str]:
     """docs/results.md; returns the cells ours does not win (both metrics)."""
     bad_lines, bad_lost = _results_table(rows, "bad_pixel_rate", 100.0, 1)
     rmse_lines, rmse_lost = _results_table(rows, "rmse", 1.0, 3)
@@ -256,7 +256,9 @@ def write_report(rows: list[dict], docs: Path, command: str, wall_s: float) -> l
         "# Results: the paper's evaluation, reproduced",
         "",
         f"{date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores, {platform.python_version()}. "
-        f"Reproduce with `{command}` ({wall_s / 60:.0f} min here, two bursts at a time).",
+        f"Reproduce with `{command}`; the methods' seconds summed over all bursts come to "
+        f"{sum(r[m]['seconds'] for r in rows for m in METHODS) / 60:.0f} min here (the ablations add to that; two "
+        "bursts run at a time).",
         "",
         "Protocol (paper Sec. 3.1): 28-frame 640x480 generated bursts (10 scenes, `burstdepth.synth`, seeds "
         f"{SCENES[0]}–{SCENES[-1]}) and the 14 real 7-Scenes kitchen frames re-exposed with simulated noise and "
@@ -333,7 +335,6 @@ def main() -> None:
     parser.add_argument("--fresh", action="store_true", help=f"ignore the rows cached in {CACHE}")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    start = time.perf_counter()
     cases = _cases(args.quick)
     cache = {}
     if CACHE.is_file() and not args.fresh:
@@ -353,7 +354,7 @@ def main() -> None:
     plot(rows, args.docs / "results.png")
     picture(PICTURE_CASE, args.docs / "results_depths.png")
     command = "python benchmarks/bench_paper.py" + (" --quick" if args.quick else "")
-    lost = write_report(rows, args.docs, command, time.perf_counter() - start)
+    lost = write_report(rows, args.docs, command)
     print("cells where ours is not best:", lost or "none")
 
 

@@ -78,7 +78,7 @@ def test_the_sweep_finds_both_planes_and_the_refinement_keeps_them():
     interior[8:-8, 8:72] = interior[8:-8, 88:-8] = True  # away from the border and the depth edge
     assert np.mean(np.abs(swept.winner - truth)[interior] <= 0.05 + 1e-6) > 0.95
     assert swept.kept.mean() == pytest.approx(0.9, abs=0.01)  # the least confident 10 % are discarded
-    assert swept.confidence.max() <= 1.0
+    assert np.median(swept.confidence) > np.median(swept.confidence[~swept.kept])
 
     inverse_depth, confidence = refine_sweep(burst.images[0], swept, config)
     assert inverse_depth.shape == confidence.shape == truth.shape

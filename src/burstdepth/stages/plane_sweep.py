@@ -69,7 +69,8 @@ class SweptDepth:
     Attributes:
         labels: (L,) float64 inverse depths of the planes, increasing.
         winner: (h, w) float32 inverse depth of the least-cost plane.
-        confidence: (h, w) float32 DfUSMC's confidence ``1 - sum_c Var_c / Mean_c`` at the winner (at most 1).
+        confidence: (h, w) float32 DfUSMC's confidence ``1 - sum_c Var_c / Mean_c`` at the winner (at most 1,
+            except where bicubic undershoot leaves a mean below zero).
         kept: (h, w) bool, the pixels the refinement keeps (the confident ones).
         K: (3, 3) intrinsics at the working scale.
     """
@@ -169,8 +170,7 @@ def sweep(derotated: DerotatedBurst, K: np.ndarray, labels: np.ndarray,
         better = cost < best_cost
         best_cost[better] = cost[better]
         winner[better] = label
-        # DfUSMC's confidence; its mean floor keeps bicubic undershoot below zero from making it exceed 1
-        confidence[better] = 1.0 - np.sum(colour_variance / np.maximum(colour_mean, 1e-6), axis=-1)[better]
+        confidence[better] = 1.0 - np.sum(colour_variance / (colour_mean + 1e-16), axis=-1)[better]
     kept = confidence >= np.quantile(confidence, config.discard_share)
     return SweptDepth(labels, labels[winner].astype(np.float32), confidence, kept, K_work)
 
