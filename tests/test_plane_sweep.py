@@ -99,7 +99,7 @@ def test_the_working_scale_returns_full_resolution_depth():
 
 def test_a_sweep_that_kept_nothing_fails_clearly():
     swept = SweptDepth(np.array([1.0, 2.0]), np.ones((4, 4), np.float32), np.zeros((4, 4), np.float32),
-                       np.zeros((4, 4), bool), K)
+                       np.zeros((4, 4), bool))
     with pytest.raises(ReconstructionError, match="kept no pixel"):
         refine_sweep(np.zeros((4, 4, 3), np.float32), swept)
 

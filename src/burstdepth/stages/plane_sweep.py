@@ -72,14 +72,12 @@ class SweptDepth:
         confidence: (h, w) float32 DfUSMC's confidence ``1 - sum_c Var_c / Mean_c`` at the winner (at most 1,
             except where bicubic undershoot leaves a mean below zero).
         kept: (h, w) bool, the pixels the refinement keeps (the confident ones).
-        K: (3, 3) intrinsics at the working scale.
     """
 
     labels: np.ndarray
     winner: np.ndarray
     confidence: np.ndarray
     kept: np.ndarray
-    K: np.ndarray
 
 
 def sweep_labels(track_inverse_depth: np.ndarray, config: PlaneSweepConfig = PlaneSweepConfig()) -> np.ndarray:
@@ -172,7 +170,7 @@ def sweep(derotated: DerotatedBurst, K: np.ndarray, labels: np.ndarray,
         winner[better] = label
         confidence[better] = 1.0 - np.sum(colour_variance / (colour_mean + 1e-16), axis=-1)[better]
     kept = confidence >= np.quantile(confidence, config.discard_share)
-    return SweptDepth(labels, labels[winner].astype(np.float32), confidence, kept, K_work)
+    return SweptDepth(labels, labels[winner].astype(np.float32), confidence, kept)
 
 
 def refine_sweep(reference: np.ndarray, swept: SweptDepth, config: PlaneSweepConfig = PlaneSweepConfig()
