@@ -126,6 +126,10 @@ def estimate_depth(
 ) -> DepthResult:
     """Depth of the reference view: structure from small motion, then the dense stages.
 
+    Frames with a long side above ``config.working_long_side`` are processed
+    downscaled to it; the depth comes back at the input resolution (guided
+    upsampling, stages.upsample) and the cameras in the input's pixels.
+
     Args:
         burst: the frames and intrinsics.
         config: settings of every stage.
