@@ -113,8 +113,9 @@ def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, list[int]]:
     for i, path in enumerate(files[1:], start=1):
         image, bit_depth = read_image(path)
         if image.shape != first.shape:
+            turned = " (turned by its EXIF orientation?)" if image.shape[:2] == first.shape[1::-1] else ""
             raise BurstInputError(f"frames differ in size: {files[0].name} is {first.shape[1]}x{first.shape[0]}, "
-                                  f"{path.name} is {image.shape[1]}x{image.shape[0]}")
+                                  f"{path.name} is {image.shape[1]}x{image.shape[0]}{turned}")
         images[i] = image
         bit_depths.append(bit_depth)
     return images, bit_depths
