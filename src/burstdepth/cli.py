@@ -294,7 +294,7 @@ def _parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     run = commands.add_parser("run", help="depth and camera motion of a burst")
-    run.add_argument("frames", nargs="+", type=Path, help="a folder of images (sorted by name) or image files")
+    run.add_argument("frames", nargs="+", type=Path, help="a folder of images or camera RAW files (sorted by name), image files in capture order, or one video")
     run.add_argument("--out", type=Path, required=True, help="output folder")
     run.add_argument("--intrinsics", type=Path,
                      help="JSON file with fx, fy, cx, cy in pixels (default: from EXIF, else a 60 degree field of view)")
