@@ -78,18 +78,24 @@ def _worker_init() -> None:
     torch.set_num_threads(1)
 
 
+def method_config(method: str, labels: int | None, scale: float | None, bracketed: bool):
+    """The PipelineConfig of one METHODS entry: equalised input for the baselines on brackets, the sweep's setting."""
+    from burstdepth.pipeline import PipelineConfig
+    from burstdepth.stages.plane_sweep import PlaneSweepConfig
+
+    sweep = PlaneSweepConfig() if labels is None else PlaneSweepConfig(labels=labels, scale=scale)
+    return PipelineConfig(equalize_input=bracketed and method != "dmvs", plane_sweep=sweep)
+
+
 def run_case(case) -> dict:
     """Errors and seconds of every method and ablation on one burst."""
-    import dataclasses
-
     from bench_depth import PRETRAINED, kitchen_burst
     from burstdepth.evaluation import depth_errors
     from burstdepth.nets import load_weights
     from burstdepth.nets.loading import SHIPPED_WEIGHTS
     from burstdepth.outputs import depth_from_inverse_depth
-    from burstdepth.pipeline import PipelineConfig, estimate_depth
+    from burstdepth.pipeline import estimate_depth
     from burstdepth.stages.derotate import derotate
-    from burstdepth.stages.plane_sweep import PlaneSweepConfig
     from burstdepth.stages.refine import RefineConfig, refine
     from burstdepth.synth import generate_burst
 
@@ -107,9 +113,7 @@ def run_case(case) -> dict:
     row = {"name": _case_name(case), "source": source, "seed": seed, "sigma": sigma, "bracketed": bracketed}
     shipped = load_weights(SHIPPED_WEIGHTS)
     for name, (method, labels, scale) in METHODS.items():
-        config = PipelineConfig(equalize_input=bracketed and method != "dmvs")
-        if labels is not None:
-            config = dataclasses.replace(config, plane_sweep=PlaneSweepConfig(labels=labels, scale=scale))
+        config = method_config(method, labels, scale, bracketed)
         start = time.perf_counter()
         result = estimate_depth(burst, config, method, predictor=shipped if method == "dmvs" else None)
         row[name] = {**errors(result.inverse_depth), "seconds": time.perf_counter() - start,
@@ -130,11 +134,8 @@ def run_case(case) -> dict:
 
 def picture(case, path: Path) -> None:
     """One row of tiles for one generated burst: reference, true inverse depth, then every method's (one colour scale)."""
-    import dataclasses
-
     from burstdepth.outputs import inverse_depth_preview
-    from burstdepth.pipeline import PipelineConfig, estimate_depth
-    from burstdepth.stages.plane_sweep import PlaneSweepConfig
+    from burstdepth.pipeline import estimate_depth
     from burstdepth.synth import generate_burst
 
     _, seed, sigma, bracketed = case
@@ -147,10 +148,7 @@ def picture(case, path: Path) -> None:
 
     tiles = [cv2.cvtColor(np.round(255 * burst.images[0]).astype(np.uint8), cv2.COLOR_RGB2BGR), tile(true_w)]
     for method, labels, scale in METHODS.values():
-        config = PipelineConfig(equalize_input=bracketed and method != "dmvs")
-        if labels is not None:
-            config = dataclasses.replace(config, plane_sweep=PlaneSweepConfig(labels=labels, scale=scale))
-        w = estimate_depth(burst, config, method).inverse_depth
+        w = estimate_depth(burst, method_config(method, labels, scale, bracketed), method).inverse_depth
         known = w > 0
         tiles.append(tile(w * np.median(true_w[known] / w[known])))
     cv2.imwrite(str(path), np.hstack([cv2.resize(t, (320, 240), interpolation=cv2.INTER_AREA) for t in tiles]))

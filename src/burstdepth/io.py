@@ -256,7 +256,7 @@ def load_burst(
         video = Path(frames[0])
         decoded = read_video(video, video_frames, video_every)
         names = [f"{video.name}#{i * video_every}" for i in range(len(decoded))]
-        images, bit_depths, first_file = decoded, [8] * len(decoded), video
+        images, bit_depths, first_file = np.stack(decoded), [8] * len(decoded), video
         files = [Path(name) for name in names]
     else:
         files = list_frame_files(frames)
@@ -277,7 +277,7 @@ def load_burst(
     times = [numbers.get("exposure_time") for numbers in exif]
     exposure_times = tuple(times) if all(t is not None for t in times) else None
     return Burst(
-        images=images if isinstance(images, np.ndarray) else np.stack(images),
+        images=images,
         K=np.asarray(K, dtype=np.float64),
         files=tuple(p.name for p in files),
         reference=reference % len(files),
