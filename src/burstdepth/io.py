@@ -74,7 +74,10 @@ def read_raw(path: Path) -> np.ndarray:
             linear = raw.postprocess(gamma=(1, 1), no_auto_bright=True, output_bps=16, use_camera_wb=True,
                                      adjust_maximum_thr=0.0)
     except (rawpy.LibRawError, OSError, ValueError) as exc:
-        raise BurstInputError(f"cannot read {path} as a camera RAW file: {exc or type(exc).__name__}") from None
+        reason = exc.args[0] if exc.args else type(exc).__name__
+        if isinstance(reason, bytes):  # LibRaw's messages arrive as bytes
+            reason = reason.decode(errors="replace")
+        raise BurstInputError(f"cannot read {path} as a camera RAW file: {reason}") from None
     return (linear.astype(np.float32) / np.float32(65535.0)) ** np.float32(1.0 / GAMMA)
 
 
