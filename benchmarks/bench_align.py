@@ -134,9 +134,9 @@ def measure(seed: int, sigma: float, bracketed: bool) -> tuple[dict, dict]:
     for i in range(1, burst.n_frames):
         mask = crop & aligned.valid[i]
         truth = synthetic.reference_at_exposure[i]
-        ours.append(psnr_db(aligned.images[i], truth, mask))
+        ours.append(psnr_db(aligned.image(i), truth, mask))
         baseline.append(psnr_db(homography[i], truth, mask))
-        ours_clean.append(psnr_db(aligned_clean.images[i], truth, mask))
+        ours_clean.append(psnr_db(aligned_clean.image(i), truth, mask))
         baseline_clean.append(psnr_db(homography_clean[i], truth, mask))
     hugin = {}
     if hugin_available():
@@ -155,7 +155,7 @@ def measure(seed: int, sigma: float, bracketed: bool) -> tuple[dict, dict]:
         "gain_error_stops": float(np.median(np.abs(np.log2(photographs.merged.gains) - synthetic.ev))),
         "seconds": seconds, "stage_seconds": photographs.timings_s, "hugin": hugin,
     }
-    pictures = {"raw_mean": burst.images.mean(axis=0), "aligned_mean": valid_mean(aligned.images, aligned.valid),
+    pictures = {"raw_mean": burst.images.mean(axis=0), "aligned_mean": valid_mean(aligned.images(), aligned.valid),
                 "denoised": photographs.merged.denoised, "fused": photographs.merged.fused,
                 "reference": burst.images[0]}
     return row, pictures

@@ -22,7 +22,7 @@ def test_aligned_frames_show_the_reference_view_at_their_own_exposure(bracketed_
     for i in range(1, bracketed_burst.n_frames):
         truth = bracketed_burst.reference_at_exposure[i]
         frame_itself = psnr_db(bracketed_burst.clean[i], truth)  # unaligned, noise-free: parallax only
-        aligned = psnr_db(truly_aligned.images[i], truth, truly_aligned.valid[i])
+        aligned = psnr_db(truly_aligned.image(i), truth, truly_aligned.valid[i])
         assert aligned > 36.0 and aligned > frame_itself + 3.0  # noise-limited (sigma 0.02), parallax gone
         assert truly_aligned.valid[i].mean() > 0.9
 
@@ -51,9 +51,9 @@ def test_gains_denoising_and_fusion(bracketed_burst, truly_aligned):
 
 
 def test_occluding_garbage_in_one_frame_is_rejected(bracketed_burst, truly_aligned):
-    images = truly_aligned.images.copy()
-    images[3, 50:100, 50:100] = 1.0 - images[3, 50:100, 50:100]  # a wrong patch in frame 3
-    spoiled = type(truly_aligned)(images, truly_aligned.valid, truly_aligned.reference)
+    codes = truly_aligned.codes.copy()
+    codes[3, 50:100, 50:100] = 255 - codes[3, 50:100, 50:100]  # a wrong patch in frame 3
+    spoiled = type(truly_aligned)(codes, truly_aligned.valid, truly_aligned.reference)
     clean = bracketed_burst.reference_at_exposure[0]
     patch = np.zeros(clean.shape[:2], bool)
     patch[50:100, 50:100] = True
@@ -90,7 +90,7 @@ def test_occluded_pixels_are_invalid(bracketed_burst, truly_aligned):
     assert 0.0 < hidden[1:].mean() < 0.02  # thin bands at depth edges
     errors_hidden, errors_kept = [], []
     for i in range(1, n):
-        error = np.abs(truly_aligned.images[i] - bracketed_burst.reference_at_exposure[i]).mean(axis=-1)
+        error = np.abs(truly_aligned.image(i) - bracketed_burst.reference_at_exposure[i]).mean(axis=-1)
         errors_hidden.append(error[hidden[i]])
         errors_kept.append(error[truly_aligned.valid[i]])
     # the removed pixels show something else than the reference saw there (the occluder)

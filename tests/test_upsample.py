@@ -69,5 +69,5 @@ def test_depth_at_a_working_size_comes_back_at_the_input_resolution(bracketed_bu
     assert bad < depth_errors(1.0 / full.inverse_depth, bracketed_burst.depth).bad_pixel_rate + 0.05
 
     photographs = make_photographs(burst, result)  # alignment at the input resolution with the upsampled depth
-    assert photographs.aligned.images.shape == (12, 240, 320, 3)
+    assert photographs.aligned.codes.shape == (12, 240, 320, 3)
     assert photographs.aligned.valid[1:].mean() > 0.8

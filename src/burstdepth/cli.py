@@ -94,14 +94,14 @@ def _write_photographs(out: Path, burst: Burst, result: DepthResult, config: Pip
 
     photographs = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."))
     aligned, merged = photographs.aligned, photographs.merged
-    write_photographs(out, aligned.images, aligned.valid, merged.denoised, merged.fused, burst.bit_depth)
+    write_photographs(out, aligned, merged.denoised, merged.fused, burst.bit_depth)
     cv2.imwrite(str(out / "refocus.png"), encode_image(photographs.refocused, burst.bit_depth))
     if merged.radiance is not None:
         cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
     write_run_report(out, burst, result, photographs, {**result.timings_s, **photographs.timings_s})
     levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)
     _say(quiet, f"exposure levels (stops from the reference, {merged.gain_source}): {levels}; wrote "
-         f"{out / 'denoised.png'}, {out / 'fused.png'}, {out / 'refocus.png'}, {len(aligned.images)} aligned frames "
+         f"{out / 'denoised.png'}, {out / 'fused.png'}, {out / 'refocus.png'}, {aligned.n_frames} aligned frames "
          f"in {out / 'aligned'} and {out / 'report.html'}")
     return photographs.timings_s
 

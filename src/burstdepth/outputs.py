@@ -5,6 +5,7 @@ Depth is the z-depth of the reference view in the gauge of cameras.json
 """
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -12,6 +13,7 @@ import numpy as np
 
 from .geometry.camera import pixel_rays
 from .io import write_json
+from .stages.align import AlignedBurst
 
 PNG_MAX = 65535  # 16-bit depth.png: depth = value * scale
 
@@ -103,19 +105,29 @@ def encode_image(image: np.ndarray, bit_depth: int) -> np.ndarray:
     return cv2.cvtColor(encoded, cv2.COLOR_RGBA2BGRA if image.shape[-1] == 4 else cv2.COLOR_RGB2BGR)
 
 
-def write_photographs(out: Path, images: np.ndarray, valid: np.ndarray, denoised: np.ndarray, fused: np.ndarray,
+def write_photographs(out: Path, aligned: AlignedBurst, denoised: np.ndarray, fused: np.ndarray,
                       bit_depth: int) -> None:
     """Write aligned/NNN.png (RGBA, alpha = validity; NNN = input index), denoised.png and fused.png.
 
+    The aligned frames are encoded two at a time (PNG compression is most of the cost and OpenCV
+    releases the interpreter while it compresses).
+
     Args:
-        images: (F, H, W, 3) aligned frames in [0, 1]; valid: (F, H, W) bool.
+        aligned: the aligned frames, as codes of the input's bit depth.
         denoised, fused: (H, W, 3) in [0, 1].
         bit_depth: 8 or 16, that of the input files.
     """
     folder = out / "aligned"
     folder.mkdir(parents=True, exist_ok=True)
-    for index, (image, mask) in enumerate(zip(images, valid)):
-        rgba = np.concatenate([image, mask[..., None].astype(np.float32)], axis=-1)
-        cv2.imwrite(str(folder / f"{index:03d}.png"), encode_image(rgba, bit_depth))
+
+    def write_aligned(index: int) -> None:
+        alpha = aligned.valid[index].astype(aligned.codes.dtype) * aligned.codes.dtype.type(aligned.peak)
+        bgra = cv2.cvtColor(aligned.codes[index], cv2.COLOR_RGB2BGRA)
+        bgra[..., 3] = alpha
+        if not cv2.imwrite(str(folder / f"{index:03d}.png"), bgra):
+            raise OSError(f"could not write {folder / f'{index:03d}.png'}")
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        list(pool.map(write_aligned, range(aligned.n_frames)))
     cv2.imwrite(str(out / "denoised.png"), encode_image(denoised, bit_depth))
     cv2.imwrite(str(out / "fused.png"), encode_image(fused, bit_depth))

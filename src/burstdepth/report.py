@@ -7,6 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+REPORT_WIDTH_PX = 800  # figures are shown 400 px wide: twice that for high-density screens
+
 _STYLE = """
 body { font-family: sans-serif; margin: 2em; color: #222; }
 figure { display: inline-block; margin: 0 1em 1.5em 0; vertical-align: top; }
@@ -53,29 +55,54 @@ def write_report(out: Path, figures: list[tuple[str, np.ndarray]], timings_s: di
     return path
 
 
+def _small(image: np.ndarray) -> np.ndarray:
+    """The image area-downscaled to at most REPORT_WIDTH_PX wide (unchanged if narrower)."""
+    height, width = image.shape[:2]
+    if width <= REPORT_WIDTH_PX:
+        return image
+    size = (REPORT_WIDTH_PX, max(1, round(height * REPORT_WIDTH_PX / width)))
+    return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+
+
+def _aligned_mean(aligned) -> np.ndarray:
+    """Report-sized mean (h, w, 3) float32 in [0, 1] of the aligned frames where they are valid.
+
+    Frames and masks are downscaled first: at a block straddling a mask edge this weighs the block's
+    mean colour by its valid share, close enough for a figure and cheap at 12 megapixels.
+    """
+    total = weights = 0.0
+    for i in range(aligned.n_frames):
+        share = _small(aligned.valid[i].astype(np.float32))[..., None]
+        total = total + _small(aligned.codes[i]).astype(np.float32) * share
+        weights = weights + share
+    return total / np.maximum(weights, 1e-6) / aligned.peak
+
+
 def write_run_report(out: Path, burst, depth, photographs, timings_s: dict[str, float]) -> Path:
     """report.html of a ``burstdepth run``: the reference, depth preview (out/depth_preview.png), confidence,
     raw and aligned averages, denoised, fused and refocused images, and what the run found.
+
+    Figures are at most REPORT_WIDTH_PX wide.
 
     Args:
         burst: the Burst; depth: its pipeline.DepthResult; photographs: its pipeline.Photographs.
     """
     from .outputs import encode_image
-    from .stages.align import valid_mean
 
     aligned, merged = photographs.aligned, photographs.merged
     height, width = depth.inverse_depth.shape
-    confidence = np.zeros((height, width)) if depth.confidence is None else depth.confidence
+    confidence = np.zeros((height, width), np.float32) if depth.confidence is None else depth.confidence
+    raw_mean = np.mean([_small(frame) for frame in burst.images], axis=0)
     figures = [
-        ("reference frame " + burst.files[burst.reference], encode_image(burst.images[burst.reference], 8)),
-        ("inverse depth (near = red)", cv2.imread(str(out / "depth_preview.png"))),
+        ("reference frame " + burst.files[burst.reference], encode_image(_small(burst.images[burst.reference]), 8)),
+        ("inverse depth (near = red)", _small(cv2.imread(str(out / "depth_preview.png")))),
         ("confidence (white = 1)" if depth.confidence is not None else "no confidence (--method propagation)",
-         np.round(255 * confidence).astype(np.uint8)),
-        ("average of the raw frames", encode_image(burst.images.mean(axis=0), 8)),
-        ("average of the aligned frames", encode_image(valid_mean(aligned.images, aligned.valid), 8)),
-        ("denoised, at the reference exposure", encode_image(merged.denoised, 8)),
-        ("exposure fusion", encode_image(merged.fused, 8)),
-        ("refocused at the centre", encode_image(photographs.refocused, 8)),
+         np.round(255 * _small(confidence)).astype(np.uint8)),
+        ("average of the raw frames", encode_image(raw_mean, 8)),
+        ("average of the aligned frames", encode_image(_aligned_mean(aligned), 8)),
+        ("denoised, at the reference exposure", encode_image(_small(merged.denoised), 8)),
+        ("exposure fusion", encode_image(_small(merged.fused), 8)),
+        ("refocused at the centre", encode_image(_small(photographs.refocused), 8)),
     ]
     reconstruction = depth.motion.reconstruction
     levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)

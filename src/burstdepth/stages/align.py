@@ -3,7 +3,9 @@
 A reference pixel p with depth z is the point ``X = z K^-1 p``; frame i sees it
 at ``x_i = pi(K (R_i X + t_i))``, and the aligned frame takes frame i's colour
 there (bicubic). Unlike a homography this is right at every depth, so parallax
-does not break it.
+does not break it. With the inverse depth w = 1/z this is the plane-induced form
+``x_i ~ H_i p + e_i w`` (H_i = K R_i K^-1, e_i = K t_i), a few float32 passes per
+frame.
 
 A pixel of an aligned frame is invalid where x_i falls outside frame i, where
 the depth is unknown, where the depth's confidence is low (except where the
@@ -12,6 +14,10 @@ it is occluded in frame i: a nearer reference pixel lands on the same pixel of
 frame i (a z-buffer of the reference's own points; the parts of frame i that
 the reference does not see cannot occlude and are not tested). The robust
 merge (stages.merge) down-weights what these tests miss.
+
+Aligned frames are stored as the input's integer codes (8 or 16 bit): what is
+merged is exactly what is written to aligned/NNN.png, and a 12-megapixel burst
+of 28 frames takes 1 GB instead of 4.
 """
 
 from dataclasses import dataclass
@@ -19,7 +25,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..geometry.camera import pixel_rays
 from ..types import Burst, Reconstruction
 
 
@@ -31,47 +36,101 @@ class AlignConfig:
     occlusion_tolerance: float = 0.03  # occluded: farther than this share of depth behind the nearest point there
 
 
+def to_codes(image: np.ndarray, bit_depth: int) -> np.ndarray:
+    """Float values in [0, 1] (clipped) -> uint8 (bit_depth 8) or uint16 (16) codes, rounded; any shape."""
+    peak, dtype = (255, np.uint8) if bit_depth == 8 else (65535, np.uint16)
+    scaled = np.clip(image, 0.0, 1.0) * np.float32(peak)
+    scaled += np.float32(0.5)
+    return scaled.astype(dtype)
+
+
 @dataclass(frozen=True)
 class AlignedBurst:
     """Frames in the reference view.
 
     Attributes:
-        images: (F, H, W, 3) float32 RGB in [0, 1], gamma-encoded as the input; the reference unchanged.
+        codes: (F, H, W, 3) uint8 or uint16 RGB codes, gamma-encoded as the input (``code / peak`` in [0, 1]);
+            the reference is the input frame itself.
         valid: (F, H, W) bool, True where frame i saw the reference pixel; the reference all True.
         reference: index of the reference frame.
     """
 
-    images: np.ndarray
+    codes: np.ndarray
     valid: np.ndarray
     reference: int
 
+    @property
+    def n_frames(self) -> int:
+        return self.codes.shape[0]
 
-def reference_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W, 3) float64 points of the reference view, ``z K^-1 [x, y, 1]`` (z = depth, 0 where unknown)."""
-    height, width = depth.shape
-    grid = np.stack(np.meshgrid(np.arange(width), np.arange(height)), axis=-1)
-    return pixel_rays(K, grid) * depth[..., None]
+    @property
+    def peak(self) -> int:
+        """The code of full scale: 255 or 65535."""
+        return int(np.iinfo(self.codes.dtype).max)
+
+    @property
+    def bit_depth(self) -> int:
+        return 8 * self.codes.dtype.itemsize
+
+    def image(self, i: int) -> np.ndarray:
+        """Frame i, (H, W, 3) float32 RGB in [0, 1]."""
+        return self.codes[i].astype(np.float32) * np.float32(1.0 / self.peak)
+
+    def images(self) -> np.ndarray:
+        """All frames, (F, H, W, 3) float32 RGB in [0, 1] (four times the memory of the codes)."""
+        return self.codes.astype(np.float32) * np.float32(1.0 / self.peak)
 
 
-def occluded(map_x: np.ndarray, map_y: np.ndarray, z: np.ndarray, candidates: np.ndarray,
-             tolerance: float) -> np.ndarray:
-    """Reference pixels hidden in frame i behind nearer reference pixels, (H, W) bool.
+_BAND_PIXELS = 2**17  # reference pixels whose landing places are computed at a time (their arrays stay in cache)
 
-    Args:
-        map_x, map_y: (H, W) where each reference pixel lands in frame i, pixels.
-        z: (H, W) its depth in frame i's camera.
-        candidates: (H, W) bool, the pixels to rasterise and test (inside frame i, depth known).
-        tolerance: a pixel is occluded when its z exceeds the nearest z landing on the same
-            (rounded) pixel of frame i by more than this share.
+
+def _landing(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndarray, top: int
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where reference pixels of rows ``top, top + 1, ...`` land in frame i: u, v and d, (rows, W) float32 each.
+
+    ``[u d, v d, d] = H p + e w``; the pixel is (u, v) and its z-depth in frame i is d / w.
     """
-    height, width = z.shape
-    cells = np.rint(map_y[candidates]).astype(np.intp) * width + np.rint(map_x[candidates]).astype(np.intp)
-    depths = z[candidates]
-    nearest = np.full(height * width, np.inf)
-    np.minimum.at(nearest, cells, depths)
-    hidden = np.zeros((height, width), bool)
-    hidden[candidates] = depths > nearest[cells] * (1.0 + tolerance)
-    return hidden
+    rows, width = inverse_depth.shape
+    xs = np.arange(width, dtype=np.float64)
+    ys = np.arange(top, top + rows, dtype=np.float64)[:, None]
+    u, v, d = [((row[0] * xs + (row[1] * ys + row[2])).astype(np.float32) + np.float32(shift) * inverse_depth)
+               for row, shift in zip(homography, epipole)]
+    u /= d
+    v /= d
+    return u, v, d
+
+
+def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndarray, trusted: np.ndarray,
+               config: AlignConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frame i's remap coordinates and validity: map_x, map_y (H, W) float32 and valid (H, W) bool.
+
+    Valid: trusted, landing inside frame i (by the margin), in front of it and not occluded there. The
+    occlusion test is a z-buffer of the reference's own points: a pixel is hidden when its z-depth in
+    frame i exceeds the nearest z-depth landing on the same (rounded) pixel by the tolerance.
+    """
+    height, width = inverse_depth.shape
+    map_x, map_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
+    z = np.empty((height, width), np.float32)
+    cells = np.empty((height, width), np.int64)  # the rounded landing pixel; height * width where not tested
+    valid = np.empty((height, width), bool)
+    m = config.margin_px
+    rows_per_band = max(1, _BAND_PIXELS // width)
+    for top in range(0, height, rows_per_band):
+        rows = slice(top, top + rows_per_band)
+        w = inverse_depth[rows]
+        u, v, d = _landing(homography, epipole, w, top)
+        inside = (u >= m) & (u <= width - 1 - m) & (v >= m) & (v <= height - 1 - m)
+        valid[rows] = candidates = trusted[rows] & inside & (d > 0)
+        map_x[rows], map_y[rows] = u, v
+        z[rows] = np.divide(d, w, out=np.full_like(d, np.inf), where=candidates)
+        cells[rows] = np.where(candidates, np.rint(v).astype(np.int64) * width + np.rint(u).astype(np.int64),
+                               height * width)
+    nearest = np.full(height * width + 1, np.inf, np.float32)
+    np.minimum.at(nearest, cells.ravel(), z.ravel())
+    for top in range(0, height, rows_per_band):
+        rows = slice(top, top + rows_per_band)
+        valid[rows] &= z[rows] <= nearest[cells[rows]] * np.float32(1.0 + config.occlusion_tolerance)
+    return map_x, map_y, valid
 
 
 def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confidence: np.ndarray | None = None,
@@ -79,37 +138,34 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     """Warp every frame into the reference view with the depth and the full poses.
 
     Args:
-        burst: the frames (F, H, W, 3) and K.
+        burst: the frames (F, H, W, 3), K and the input's bit depth (that of the aligned codes).
         reconstruction: cam_from_world of every frame (gauge of ``depth``).
         depth: (H, W) z-depth of the reference view, 0 where unknown.
         confidence: (H, W) in [0, 1], or None (all trusted).
     """
     n_frames, height, width, _ = burst.images.shape
-    points = reference_points(depth, burst.K)
     trusted = depth > 0
+    inverse_depth = np.zeros(depth.shape, np.float32)
+    inverse_depth[trusted] = 1.0 / depth[trusted]
     if confidence is not None:
         # where the reference clips, the confidence is 0 for lack of evidence, not for evidence against the
         # depth; the other exposures are all there is to see there, so the depth is used as it is
         reference = burst.images[burst.reference]
         clipped = np.any((reference <= config.clip_level) | (reference >= 1.0 - config.clip_level), axis=-1)
         trusted &= (confidence >= config.min_confidence) | clipped
-    images = np.empty_like(burst.images)
+    codes = np.empty(burst.images.shape, np.uint8 if burst.bit_depth == 8 else np.uint16)
     valid = np.empty((n_frames, height, width), bool)
+    K_inverse = np.linalg.inv(burst.K)
     for i in range(n_frames):
         if i == burst.reference:
-            images[i], valid[i] = burst.images[i], True
+            codes[i], valid[i] = to_codes(burst.images[i], burst.bit_depth), True
             continue
-        camera = points @ reconstruction.cam_from_world_R[i].T + reconstruction.cam_from_world_t[i]
-        z = np.where(trusted, camera[..., 2], 1.0)
-        map_x = (burst.K[0, 0] * camera[..., 0] / z + burst.K[0, 2]).astype(np.float32)
-        map_y = (burst.K[1, 1] * camera[..., 1] / z + burst.K[1, 2]).astype(np.float32)
-        m = config.margin_px
-        inside = (map_x >= m) & (map_x <= width - 1 - m) & (map_y >= m) & (map_y <= height - 1 - m)
-        valid[i] = trusted & inside & (camera[..., 2] > 0)
-        valid[i] &= ~occluded(map_x, map_y, camera[..., 2], valid[i], config.occlusion_tolerance)
+        homography = burst.K @ reconstruction.cam_from_world_R[i] @ K_inverse
+        map_x, map_y, valid[i] = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i],
+                                            inverse_depth, trusted, config)
         warped = cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-        images[i] = np.clip(warped, 0.0, 1.0)  # bicubic overshoots
-    return AlignedBurst(images, valid, burst.reference)
+        codes[i] = to_codes(warped, burst.bit_depth)  # clipped: bicubic overshoots
+    return AlignedBurst(codes, valid, burst.reference)
 
 
 def valid_mean(images: np.ndarray, valid: np.ndarray) -> np.ndarray:

@@ -15,8 +15,13 @@ so frame i weighs g_i; clipped and invalid pixels weigh 0; a pixel far from the
 current mean, in units of its expected noise, is down-weighted (Cauchy), which
 removes occlusions and the remaining misalignments.
 
-Exposure fusion: frames of one exposure level are denoised together first,
-then the levels are fused by Mertens et al.'s method (noise-free exposure fusion,
+The frames are merged a band of rows at a time, so that a 12-megapixel burst
+needs no float copy of all its frames. The robust scale of each round (the
+median scaled residual) is a whole-image statistic: it is taken from every 4th
+pixel of every 4th row before the bands are merged, and the bands use it.
+
+Exposure fusion: frames of one exposure level are denoised together first
+(their robust mean with the weights of the denoising), then the levels are fused by Mertens et al.'s method (noise-free exposure fusion,
 as the paper's Fig. 10). OpenCV's MergeMertens wants 8-bit input and has the
 well-exposedness weight off by default (see ../shared/NOTES.md); both are set here.
 """
@@ -25,11 +30,13 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import torch
 
-from .align import AlignedBurst, valid_mean
+from .align import AlignedBurst
 
 GAMMA = 2.2
-_SAMPLE_STRIDE = 4  # px: gains and noise scales are medians over every 4th pixel of every 4th row
+_SAMPLE_STRIDE = 4  # px: gains and robust scales are taken from every 4th pixel of every 4th row
+_BAND_VALUES = 2**24  # frame-pixel-channel values merged at a time (64 MB of float32 per array)
 
 
 @dataclass(frozen=True)
@@ -60,61 +67,77 @@ class MergedBurst:
     radiance: np.ndarray | None
 
 
-def _usable(images: np.ndarray, valid: np.ndarray, level: float) -> np.ndarray:
-    """(F, H, W) bool: valid and no channel clipped."""
-    unclipped = np.all((images > level) & (images < 1.0 - level), axis=-1)
-    return valid & unclipped
+def _linear(codes: np.ndarray, peak: int) -> torch.Tensor:
+    """Linear light ``(code / peak) ** GAMMA`` of (..., 3) uint8/uint16 codes, float32, by a look-up table."""
+    table = (np.arange(peak + 1) / peak) ** GAMMA
+    if codes.dtype == np.uint8:  # cv2.LUT: 8-bit codes only, much faster than indexing
+        flat = cv2.LUT(codes.reshape(-1, codes.shape[-1]), table.astype(np.float32)[:, None])
+        return torch.from_numpy(flat.reshape(codes.shape))
+    return torch.from_numpy(table.astype(np.float32)[codes])
 
 
-def exposure_gains(linear: np.ndarray, usable: np.ndarray, reference: int) -> np.ndarray:
+def _usable(codes: np.ndarray, valid: np.ndarray, level: float, peak: int) -> torch.Tensor:
+    """(F, ...) bool: valid and no channel clipped (within ``level`` of 0 or 1)."""
+    darkest = np.minimum(np.minimum(codes[..., 0], codes[..., 1]), codes[..., 2])
+    brightest = np.maximum(np.maximum(codes[..., 0], codes[..., 1]), codes[..., 2])
+    return torch.from_numpy(valid & (darkest > level * peak) & (brightest < (1.0 - level) * peak))
+
+
+def exposure_gains(linear: torch.Tensor, usable: torch.Tensor, reference: int) -> np.ndarray:
     """(F,) linear gain of every frame relative to the reference (1 for the reference itself).
 
     Args:
-        linear: (F, H, W, 3) aligned frames in linear light.
+        linear: (F, H, W, 3) aligned frames in linear light (a sample of their pixels will do).
         usable: (F, H, W) bool, valid and unclipped.
         reference: index of the reference frame.
 
     A frame with too few pixels usable in both it and the reference (under 1 %)
     gets the gain of its nearest neighbour in capture order that has one.
     """
-    sample = (slice(None, None, _SAMPLE_STRIDE), slice(None, None, _SAMPLE_STRIDE))
     gains = np.full(len(linear), np.nan)
     for i in range(len(linear)):
-        both = usable[i][sample] & usable[reference][sample]
+        both = usable[i] & usable[reference]
         if i == reference:
             gains[i] = 1.0
-        elif both.mean() >= 0.01:
-            ratio = linear[i][sample][both] / np.maximum(linear[reference][sample][both], 1e-6)
-            gains[i] = float(np.median(ratio))
+        elif both.float().mean() >= 0.01:
+            ratio = linear[i][both] / linear[reference][both].clamp(min=1e-6)
+            gains[i] = float(np.median(ratio.numpy()))
     known = np.flatnonzero(np.isfinite(gains))
     for i in np.flatnonzero(~np.isfinite(gains)):
         gains[i] = gains[known[np.argmin(np.abs(known - i))]]
     return gains
 
 
-def _robust_mean(normalised: np.ndarray, weights: np.ndarray, gains: np.ndarray, fallback: np.ndarray,
-                 config: MergeConfig) -> np.ndarray:
-    """Per-pixel robust weighted mean (H, W, 3) of normalised linear frames (F, H, W, 3).
+def _weighted_mean(weights: torch.Tensor, normalised: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-pixel weighted mean (H, W, 3) of (F, H, W, 3) frames with (F, H, W) weights, and the weights' sum."""
+    total = weights.sum(dim=0)
+    return torch.einsum("fhw,fhwc->hwc", weights, normalised) / total.clamp(min=1e-12)[..., None], total
+
+
+def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.ndarray, config: MergeConfig,
+                    scales: tuple[float, ...] | None = None) -> tuple[torch.Tensor, tuple[float, ...]]:
+    """The robust weights (F, H, W) of the frames' last round, and the robust scale of every round.
 
     Args:
+        normalised: (F, H, W, 3) normalised linear frames.
         weights: (F, H, W) prior weights (g_i where usable, else 0).
         gains: (F,) exposure gains (for each frame's expected noise).
-        fallback: (H, W, 3) used where no frame has weight.
+        scales: the robust scale of every round, or None: each the median scaled residual of these pixels.
     """
-    gains = gains.astype(np.float32)
-    total = weights.sum(axis=0)
-    mean = np.einsum("fhw,fhwc->hwc", weights, normalised) / np.maximum(total, 1e-12)[..., None]
-    for _ in range(config.rounds):
+    root_gains = torch.from_numpy(np.sqrt(gains).astype(np.float32))[:, None, None]
+    robust, used = weights, []
+    for round_index in range(config.rounds):
+        mean, _ = _weighted_mean(robust, normalised)
         # residual in units of the expected shot noise: sqrt(N / g_i) up to the unknown sigma
-        noise = np.sqrt(np.maximum(mean.mean(axis=-1), 1e-4))  # (H, W), for g = 1
-        difference = np.sqrt(np.sum((normalised - mean[None]) ** 2, axis=-1))  # (F, H, W)
-        scaled = difference * np.sqrt(gains)[:, None, None] / noise[None]
-        sample = scaled[:, ::_SAMPLE_STRIDE, ::_SAMPLE_STRIDE][weights[:, ::_SAMPLE_STRIDE, ::_SAMPLE_STRIDE] > 0]
-        typical = float(np.median(sample)) if sample.size else 1.0
-        robust = weights / (1.0 + (scaled / (config.robust_scale * max(typical, 1e-12))) ** 2)
-        total = robust.sum(axis=0)
-        mean = np.einsum("fhw,fhwc->hwc", robust, normalised) / np.maximum(total, 1e-12)[..., None]
-    return np.where(total[..., None] > 0, mean, fallback)
+        noise = mean.mean(dim=-1).clamp(min=1e-4).sqrt()  # (H, W), for g = 1
+        scaled = (normalised - mean).square_().sum(dim=-1).sqrt_().mul_(root_gains).div_(noise)  # (F, H, W)
+        if scales is None:
+            sample = scaled[weights > 0]
+            used.append(float(sample.median()) if sample.numel() else 1.0)
+        else:
+            used.append(scales[round_index])
+        robust = weights / (1.0 + (scaled / (config.robust_scale * max(used[-1], 1e-12))).square_())
+    return robust, tuple(used)
 
 
 def exposure_levels(gains: np.ndarray, gap_ev: float) -> np.ndarray:
@@ -135,6 +158,21 @@ def exposure_levels(gains: np.ndarray, gap_ev: float) -> np.ndarray:
     return levels
 
 
+def _level_image(robust: torch.Tensor, normalised: torch.Tensor, seen: torch.Tensor, reference_linear: torch.Tensor,
+                 level_ev: float) -> np.ndarray:
+    """One exposure level's members merged and shown at the level's exposure, (H, W, 3) uint8 gamma-encoded.
+
+    Its clipped pixels stay clipped; where no member is unclipped: the members' mean where they saw the
+    pixel, else the reference.
+    """
+    merged, total = _weighted_mean(robust, normalised)
+    seen_mean, seen_count = _weighted_mean(seen.float(), normalised)
+    fallback = torch.where(seen_count[..., None] > 0, seen_mean, reference_linear)
+    merged = torch.where(total[..., None] > 0, merged, fallback)
+    image = (merged * 2.0**level_ev).clamp_(0.0, 1.0).pow_(1.0 / GAMMA)
+    return (255.0 * image).round_().to(torch.uint8).numpy()
+
+
 def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
           exposure_times_s: tuple[float, ...] | None = None) -> MergedBurst:
     """Exposure gains, the denoised reference, the exposure fusion and (with exposure times) the radiance.
@@ -143,36 +181,50 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
         aligned: the aligned frames.
         exposure_times_s: every frame's exposure time (EXIF), or None: the gains are then estimated.
     """
-    linear = aligned.images.astype(np.float32) ** np.float32(GAMMA)
-    usable = _usable(aligned.images, aligned.valid, config.clip_level)
+    n_frames, height, width = aligned.valid.shape
+    peak, reference = aligned.peak, aligned.reference
+
+    sample = (slice(None), slice(None, None, _SAMPLE_STRIDE), slice(None, None, _SAMPLE_STRIDE))
+    sample_codes, sample_valid = np.ascontiguousarray(aligned.codes[sample]), aligned.valid[sample]
+    sample_linear = _linear(sample_codes, peak)
+    sample_usable = _usable(sample_codes, sample_valid, config.clip_level, peak)
     if exposure_times_s is not None:
         times = np.asarray(exposure_times_s, np.float64)
-        gains, gain_source = times / times[aligned.reference], "exif"
+        gains, gain_source = times / times[reference], "exif"
     else:
-        gains, gain_source = exposure_gains(linear, usable, aligned.reference), "estimated"
-    normalised = linear / gains[:, None, None, None].astype(np.float32)
-    weights = usable * gains[:, None, None].astype(np.float32)
-    reference_linear = linear[aligned.reference]
-    denoised_linear = _robust_mean(normalised, weights, gains, reference_linear, config)
-    denoised = (np.clip(denoised_linear, 0.0, 1.0) ** (1.0 / GAMMA)).astype(np.float32)
-    radiance = None
-    if exposure_times_s is not None:
-        radiance = (denoised_linear / np.float32(exposure_times_s[aligned.reference])).astype(np.float32)
+        gains, gain_source = exposure_gains(sample_linear, sample_usable, reference), "estimated"
+    gains_column = torch.from_numpy(gains.astype(np.float32))[:, None, None]
+    _, scales = _robust_weights(sample_linear / gains_column[..., None], sample_usable * gains_column, gains, config)
+
+    def band(rows: slice) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Linear frames, normalised frames and prior weights of some rows (every frame)."""
+        codes = aligned.codes[:, rows]
+        linear = _linear(codes, peak)
+        usable = _usable(codes, aligned.valid[:, rows], config.clip_level, peak)
+        return linear, linear / gains_column[..., None], usable * gains_column
 
     level_of = exposure_levels(gains, config.level_gap_ev)
     levels = sorted(set(level_of.tolist()))
-    if len(levels) == 1:
+    members = [torch.from_numpy(np.flatnonzero(level_of == level)) for level in levels] if len(levels) > 1 else []
+    denoised_linear = np.empty((height, width, 3), np.float32)
+    level_images = np.empty((len(members), height, width, 3), np.uint8)
+    rows_per_band = max(1, _BAND_VALUES // (n_frames * width * 3))
+    for top in range(0, height, rows_per_band):
+        rows = slice(top, top + rows_per_band)
+        linear, normalised, weights = band(rows)
+        robust, _ = _robust_weights(normalised, weights, gains, config, scales)
+        mean, total = _weighted_mean(robust, normalised)
+        denoised_linear[rows] = torch.where(total[..., None] > 0, mean, linear[reference]).numpy()
+        seen = torch.from_numpy(aligned.valid[:, rows])
+        for index, (level, level_members) in enumerate(zip(levels, members)):
+            level_images[index, rows] = _level_image(robust[level_members], normalised[level_members],
+                                                     seen[level_members], linear[reference], level)
+    denoised = (np.clip(denoised_linear, 0.0, 1.0) ** (1.0 / GAMMA)).astype(np.float32)
+    radiance = None
+    if exposure_times_s is not None:
+        radiance = denoised_linear / np.float32(exposure_times_s[reference])
+    if not members:
         return MergedBurst(gains, denoised, denoised, (0.0,), gain_source, radiance)
-    level_images = []
-    for level in levels:
-        members = np.flatnonzero(level_of == level)
-        # denoise within the level, then show it at the level's own exposure (its clipped pixels stay clipped);
-        # where no member is unclipped: the members' mean where they saw the pixel, else the reference
-        seen = aligned.valid[members]
-        fallback = np.where(seen.any(axis=0)[..., None], valid_mean(normalised[members], seen), reference_linear)
-        merged = _robust_mean(normalised[members], weights[members], gains[members], fallback, config)
-        level_image = np.clip(merged * np.float32(2.0**level), 0.0, 1.0) ** (1.0 / GAMMA)
-        level_images.append(np.round(255.0 * level_image).astype(np.uint8))
     mertens = cv2.createMergeMertens(contrast_weight=1.0, saturation_weight=1.0, exposure_weight=1.0)
-    fused = np.clip(mertens.process(level_images), 0.0, 1.0).astype(np.float32)
+    fused = np.clip(mertens.process(list(level_images)), 0.0, 1.0).astype(np.float32)
     return MergedBurst(gains, denoised, fused, tuple(levels), gain_source, radiance)
