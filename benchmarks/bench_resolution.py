@@ -1,10 +1,10 @@
 """Large frames: depth at the working size with guided upsampling against depth at the input resolution.
 
-Generated bracketed bursts (28 frames, noise sigma 0.02) at 640x480, 1280x960
-and 1920x1440 run through the whole ``burstdepth run`` (depth, alignment,
-denoising, fusion at the input resolution) twice: with the default working
-size (long side 1024) and with ``--working-size 0`` (depth at the input
-resolution). Measured: wall seconds of the command, its peak resident memory,
+Generated bracketed bursts (28 frames, noise sigma 0.02) at 640x480, 1280x960,
+1920x1440 and 4000x3000 (12 megapixels) run through the whole ``burstdepth run``
+(depth, alignment, denoising, fusion at the input resolution): with the default
+working size (long side 1024) and, up to 1920x1440, with ``--working-size 0``
+(depth at the input resolution). Measured: wall seconds of the command, its peak resident memory,
 the stage times and the depth's bad-pixel rate against the generator's truth
 at the input resolution.
 
@@ -22,6 +22,7 @@ import time
 from datetime import date
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from burstdepth.evaluation import depth_errors
@@ -29,8 +30,9 @@ from burstdepth.synth import generate_burst
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
-SIZES = ((640, 480), (1280, 960), (1920, 1440))
+SIZES = ((640, 480), (1280, 960), (1920, 1440), (4000, 3000))
 SEED = 5
+MAX_INPUT_RESOLUTION_DEPTH = 1920  # px: the depth stages at a larger input size take minutes (skipped)
 # runs the CLI in a fresh interpreter and prints its peak resident memory (kB) last
 _RUNNER = ("import resource, sys; from burstdepth.cli import main; code = main(sys.argv[1:]); "
            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(code)")
@@ -50,39 +52,61 @@ def run_cli(frames: Path, intrinsics: Path, out: Path, working_size: int | None)
             "stages_s": json.loads((out / "timings.json").read_text())["seconds"]}
 
 
+def cached_burst(width: int, height: int, cache: Path) -> Path:
+    """The folder of the generated burst of this size (frames/, intrinsics.json, depth.npy), generated once."""
+    folder = cache / f"{width}x{height}"
+    if not (folder / "depth.npy").exists():
+        start = time.perf_counter()
+        synthetic = generate_burst(seed=SEED, n_frames=28, width=width, height=height, sigma=0.02, bracketed=True)
+        frames = folder / "frames"
+        frames.mkdir(parents=True, exist_ok=True)
+        for index, frame in enumerate(synthetic.frames):
+            cv2.imwrite(str(frames / f"{index:03d}.png"), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+        K = synthetic.K
+        (folder / "intrinsics.json").write_text(json.dumps(
+            {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": width, "height": height}))
+        np.save(folder / "depth.npy", synthetic.depth)
+        print(f"{width}x{height}: generated in {time.perf_counter() - start:.0f} s", flush=True)
+    return folder
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--docs", type=Path, default=DOCS)
+    parser.add_argument("--cache", type=Path, default=ROOT / "out" / "bench_resolution",
+                        help="generated bursts are kept here (the 12-megapixel one takes about 20 min to render)")
     args = parser.parse_args()
     rows = []
     for width, height in SIZES:
-        start = time.perf_counter()
-        synthetic = generate_burst(seed=SEED, n_frames=28, width=width, height=height, sigma=0.02, bracketed=True)
-        generated_s = time.perf_counter() - start
-        with tempfile.TemporaryDirectory() as folder:
-            synthetic.save(folder)
-            frames, intrinsics = Path(folder) / "frames", Path(folder) / "intrinsics.json"
+        folder = cached_burst(width, height, args.cache)
+        truth = np.load(folder / "depth.npy")
+        with tempfile.TemporaryDirectory() as out_folder:
             for label, working_size in (("working size 1024", None), ("input resolution", 0)):
-                if label == "input resolution" and max(width, height) <= 1024:
-                    continue  # the same run as the default
-                out = Path(folder) / label.replace(" ", "_")
-                row = {"size": f"{width}x{height}", "depth at": label, **run_cli(frames, intrinsics, out, working_size)}
-                row["bad_pixel_rate"] = depth_errors(np.load(out / "depth.npy"), synthetic.depth).bad_pixel_rate
+                if label == "input resolution" and not 1024 < max(width, height) <= MAX_INPUT_RESOLUTION_DEPTH:
+                    continue  # the same run as the default, or beyond what the depth stages can do at full size
+                out = Path(out_folder) / label.replace(" ", "_")
+                row = {"size": f"{width}x{height}", "depth at": label,
+                       **run_cli(folder / "frames", folder / "intrinsics.json", out, working_size)}
+                row["bad_pixel_rate"] = depth_errors(np.load(out / "depth.npy"), truth).bad_pixel_rate
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-        print(f"{width}x{height}: generated in {generated_s:.0f} s", flush=True)
     (args.docs / "resolution_results.json").write_text(json.dumps(rows, indent=1))
+    write_report(rows, args.docs)
+
+
+def write_report(rows: list[dict], docs: Path) -> None:
     lines = [
         "# Large frames: working size and guided upsampling",
         "",
         f"{date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores. Reproduce with "
         "`python benchmarks/bench_resolution.py`.",
         "",
-        f"Generated bracketed bursts (seed {SEED}, 28 frames, σ = 0.02) through the whole `burstdepth run` "
+        f"Generated bracketed bursts (seed {SEED}, 28 frames, σ = 0.02, 8-bit PNG) through the whole `burstdepth run` "
         "(depth, then alignment, denoising and fusion at the input resolution). *Working size 1024*: the default, "
         "depth at a long side of 1024 px and guided upsampling to the input size; *input resolution*: "
-        "`--working-size 0`. Wall time of the command (Python start-up and writing every output included), its peak "
-        "resident memory, and the bad-pixel rate of depth.npy against the truth at the input resolution.",
+        f"`--working-size 0` (not run above {MAX_INPUT_RESOLUTION_DEPTH} px). Wall time of the command (Python "
+        "start-up, reading the frames and writing every output included), its peak resident memory, and the "
+        "bad-pixel rate of depth.npy against the truth at the input resolution.",
         "",
         "| frames | depth at | wall s | peak memory GB | depth stages s | photographs s | bad pixels % |",
         "|---|---|---|---|---|---|---|",
@@ -94,8 +118,15 @@ def main() -> None:
         depth = sum(v for k, v in stages.items() if k not in photographic)
         lines.append(f"| {row['size']} | {row['depth at']} | {row['wall_s']:.1f} | {row['peak_gb']:.2f} | "
                      f"{depth:.1f} | {photographs:.1f} | {100 * row['bad_pixel_rate']:.1f} |")
+    stage_names = list(dict.fromkeys(name for row in rows for name in row["stages_s"]))
+    lines += ["", "Seconds per stage (timings.json; the rest of the wall time is start-up, reading and writing):", "",
+              "| frames | depth at | " + " | ".join(stage_names) + " |",
+              "|---|---|" + "---|" * len(stage_names)]
+    for row in rows:
+        cells = [f"{row['stages_s'][name]:.1f}" if name in row["stages_s"] else "–" for name in stage_names]
+        lines.append(f"| {row['size']} | {row['depth at']} | " + " | ".join(cells) + " |")
     lines.append("")
-    (args.docs / "resolution.md").write_text("\n".join(lines))
+    (docs / "resolution.md").write_text("\n".join(lines))
 
 
 if __name__ == "__main__":

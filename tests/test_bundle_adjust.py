@@ -97,36 +97,50 @@ def test_first_order_model_leaves_a_model_error(true_tracks, bracketed_burst):
     assert errors.rotation_deg.max() < 0.01
 
 
-@pytest.mark.parametrize("refine_reference", [False, True])
-def test_schur_step_solves_the_full_damped_system(true_tracks, bracketed_burst, refine_reference):
+@pytest.mark.parametrize("refine_reference, calibrate_lens", [(False, False), (True, False), (True, True)])
+def test_schur_step_solves_the_full_damped_system(true_tracks, bracketed_burst, refine_reference, calibrate_lens):
     tracks, _ = true_tracks
     rng = np.random.default_rng(2)
-    problem = ba._Problem(bracketed_burst.K, tracks.xy, 0, "exact", refine_reference)
+    problem = ba._Problem(bracketed_burst.K, tracks.xy, 0, "exact", refine_reference, calibrate_lens)
     n_frames, n_points, n_params = tracks.xy.shape[0], tracks.n_points, problem.n_point_params
     rotations, translations = rng.normal(0, 1e-3, (n_frames, 3)), rng.normal(0, 1e-2, (n_frames, 3))
     rotations[0] = translations[0] = 0.0
-    state = ba._State(rotations, translations, rng.uniform(0.3, 1.0, n_points), rng.normal(0, 0.1, (n_points, 2)))
+    state = ba._State(rotations, translations, rng.uniform(0.3, 1.0, n_points), rng.normal(0, 0.1, (n_points, 2)),
+                      np.array([0.01, 0.05, -0.02]))
     residuals = ba._residuals(problem, state)
     blocks = ba._normal_equations(problem, state, residuals, np.ones((n_frames, n_points)))
-    H_cc, H_cp, H_pp, g_c, g_p = blocks
+    H_cc, H_cp, H_pp, g_c, g_p, lens_blocks = blocks
     damping = 1e-3
-    camera_step, point_step = ba._damped_step(blocks, damping)
+    camera_step, point_step, lens_step = ba._damped_step(blocks, damping)
 
-    n_camera, n_point = 6 * (n_frames - 1), n_params * n_points
-    H = np.zeros((n_camera + n_point, n_camera + n_point))
+    n_camera, n_lens, n_point = 6 * (n_frames - 1), 3 if calibrate_lens else 0, n_params * n_points
+    first_point = n_camera + n_lens
+    H = np.zeros((first_point + n_point, first_point + n_point))
     for f in range(n_frames - 1):
         H[6 * f : 6 * f + 6, 6 * f : 6 * f + 6] = H_cc[f]
     for p in range(n_points):
-        block = slice(n_camera + n_params * p, n_camera + n_params * p + n_params)
+        block = slice(first_point + n_params * p, first_point + n_params * p + n_params)
         H[block, block] = H_pp[p]
-    H[:n_camera, n_camera:] = H_cp.reshape(n_camera, n_point)
-    H[n_camera:, :n_camera] = H[:n_camera, n_camera:].T
+    H[:n_camera, first_point:] = H_cp.reshape(n_camera, n_point)
+    gradient = [g_c.ravel()]
+    if calibrate_lens:
+        H_ll, H_lc, H_lp, g_l = lens_blocks
+        H[n_camera:first_point, n_camera:first_point] = H_ll
+        H[:n_camera, n_camera:first_point] = H_lc.transpose(1, 0, 2).reshape(3, n_camera).T
+        H[n_camera:first_point, first_point:] = H_lp.reshape(3, n_point)
+        gradient.append(g_l)
+    else:
+        assert lens_blocks is None and not lens_step.any()
+    H = np.triu(H) + np.triu(H, 1).T  # the cross blocks, filled above the diagonal, mirrored below
     diagonal = np.diag(H).copy()
     camera_floor = 1e-9 + 1e-6 * diagonal[:n_camera].mean()
-    point_floor = np.tile(1e-9 + 1e-6 * diagonal[n_camera:].reshape(n_points, n_params).mean(axis=0), n_points)
-    damped = H + damping * np.diag(np.r_[diagonal[:n_camera] + camera_floor, diagonal[n_camera:] + point_floor])
-    full_step = np.linalg.solve(damped, np.r_[g_c.ravel(), g_p.ravel()])
-    np.testing.assert_allclose(np.r_[camera_step.ravel(), point_step.ravel()], full_step, rtol=1e-6, atol=1e-12)
+    lens_floor = 1e-9 + 1e-6 * diagonal[n_camera:first_point].mean() if calibrate_lens else 0.0
+    point_floor = np.tile(1e-9 + 1e-6 * diagonal[first_point:].reshape(n_points, n_params).mean(axis=0), n_points)
+    floors = np.r_[np.full(n_camera, camera_floor), np.full(n_lens, lens_floor), point_floor]
+    damped = H + damping * np.diag(diagonal + floors)
+    full_step = np.linalg.solve(damped, np.r_[np.concatenate(gradient), g_p.ravel()])
+    np.testing.assert_allclose(np.r_[camera_step.ravel(), lens_step[:n_lens], point_step.ravel()], full_step,
+                               rtol=1e-6, atol=1e-12)
 
 
 def test_a_burst_without_motion_is_refused(true_tracks, bracketed_burst):

@@ -18,7 +18,7 @@ from .errors import BurstDepthError, BurstInputError
 from .evaluation import depth_errors, motion_errors, psnr_db
 from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, load_intrinsics, write_json
 from .outputs import depth_from_inverse_depth, encode_image, write_depth, write_photographs, write_point_cloud
-from .pipeline import METHODS, DepthResult, PipelineConfig, estimate_depth, make_photographs
+from .pipeline import METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
 from .stages.bundle_adjust import BundleAdjustConfig
 from .stages.plane_sweep import PlaneSweepConfig
 from .stages.refine import RefineConfig
@@ -55,7 +55,7 @@ def _write_results(out: Path, burst: Burst, result: DepthResult) -> None:
     depth = depth_from_inverse_depth(result.inverse_depth)
     keep = np.ones(depth.shape, bool) if result.confidence is None else result.confidence >= PLY_MIN_CONFIDENCE
     write_point_cloud(out / "points.ply", depth, burst.K, burst.images[burst.reference], keep)
-    write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction))
+    write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction, result.motion.distortion))
 
 
 def _write_timings(out: Path, result: DepthResult, photographs_s: dict[str, float]) -> None:
@@ -120,12 +120,18 @@ def _run(args: argparse.Namespace) -> int:
              f"fewer than the {args.video_frames} asked for; using them")
     config = _pipeline_config(args)
     result = _estimate(burst, config, args.method, args.quiet, args.weights)
-    calibration = result.motion.calibration
-    if calibration is not None:
-        focal = calibration.K[0, 0]
-        _say(False, f"self-calibrated focal length: {focal:.1f} px (started from {burst.K[0, 0]:.1f} px)")
-        burst = dataclasses.replace(burst, K=calibration.K, intrinsics_source=(
-            f"{burst.intrinsics_source}; then self-calibrated in the bundle adjustment: focal length {focal:.1f} px"))
+    motion = result.motion
+    if motion.calibration is not None:
+        focal = motion.K[0, 0]
+        lens = f"focal length {focal:.1f} px"
+        if config.calibrate == "focal+distortion":
+            k1, k2 = motion.distortion
+            lens += (f", radial distortion k1 {k1:+.4f}, k2 {k2:+.4f} (the depth, aligned frames and photographs "
+                     "are of the undistorted frames)")
+        _say(False, f"self-calibrated {lens} (started from a focal length of {burst.K[0, 0]:.1f} px)")
+        burst = dataclasses.replace(burst, intrinsics_source=(
+            f"{burst.intrinsics_source}; then self-calibrated in the bundle adjustment: {lens}"))
+    burst = depth_view(burst, result)
     _write_results(args.out, burst, result)
     _say(args.quiet, _summary(result))
     _say(args.quiet, f"wrote {args.out / 'depth.npy'}, {args.out / 'cameras.json'} and the previews in {args.out}")
@@ -298,8 +304,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, required=True, help="output folder")
     run.add_argument("--intrinsics", type=Path,
                      help="JSON file with fx, fy, cx, cy in pixels (default: from EXIF, else a 60 degree field of view)")
-    run.add_argument("--calibrate", choices=("auto", "focal", "none"), default="auto",
-                     help="self-calibrate the focal length from the tracks (auto: only without --intrinsics)")
+    run.add_argument("--calibrate", choices=("auto", "focal", "focal+distortion", "none"), default="auto",
+                     help="self-calibrate the focal length from the tracks, and with focal+distortion also radial "
+                          "distortion k1, k2 (the outputs are then of the undistorted frames); auto: focal, only "
+                          "without --intrinsics")
     run.add_argument("--method", choices=METHODS, default=METHODS[0],
                      help="dmvs (default): refine with the residual-flow network, the paper's method; "
                           "propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline); "

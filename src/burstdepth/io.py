@@ -290,13 +290,22 @@ def load_burst(
     )
 
 
-def cameras_json(burst: Burst, reconstruction: Reconstruction) -> dict:
-    """The content of ``cameras.json``: frames in input order, ``R``, ``t`` = cam_from_world."""
+def cameras_json(burst: Burst, reconstruction: Reconstruction, distortion: tuple[float, float] = (0.0, 0.0)) -> dict:
+    """The content of ``cameras.json``: frames in input order, ``R``, ``t`` = cam_from_world; the input
+    frames' radial distortion when it was calibrated (K and the depth are then the pinhole view's)."""
     width, height = burst.size
+    lens = {}
+    if any(distortion):
+        lens = {"radial_distortion": {
+            "k1": distortion[0], "k2": distortion[1],
+            "model": "x_u = x_d (1 + k1 r_d^2 + k2 r_d^4), x_d = K^-1 p of an input frame's pixel p, r_d = |x_d|",
+            "meaning": "K, depth and aligned frames are of the frames undistorted by this model",
+        }}
     return {
         "width": width,
         "height": height,
         "K": burst.K.tolist(),
+        **lens,
         "intrinsics_source": burst.intrinsics_source,
         "reference": burst.reference,
         "frames": [

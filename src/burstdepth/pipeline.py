@@ -9,10 +9,11 @@ import cv2
 import numpy as np
 
 from .geometry.camera import scaled_intrinsics
+from .geometry.distortion import NO_DISTORTION, Distortion, undistort_frames
 from .outputs import depth_from_inverse_depth
 from .stages.align import AlignConfig, AlignedBurst, align
-from .stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
-from .stages.calibrate import FocalCalibration, FocalCalibrationConfig, calibrate_focal
+from .stages.bundle_adjust import BundleAdjustConfig, bundle_adjust, bundle_adjust_lens
+from .stages.calibrate import FocalCalibration, FocalCalibrationConfig, calibrate_focal, undistorted_tracks
 from .stages.derotate import derotate
 from .stages.effects import focus_at, refocus
 from .stages.init_depth import InitialDepth, InitialDepthConfig, propagate, sparse_points
@@ -38,7 +39,8 @@ MIN_CONFIDENT_SHARE = 0.2  # ... and a depth map with fewer is reported as unrel
 @dataclass(frozen=True)
 class PipelineConfig:
     track: TrackConfig = field(default_factory=TrackConfig)
-    calibrate: Literal["none", "focal"] = "none"  # self-calibrate the focal length before the bundle adjustment
+    # self-calibrate the focal length before the bundle adjustment ("focal"), and then radial distortion in it
+    calibrate: Literal["none", "focal", "focal+distortion"] = "none"
     focal_calibration: FocalCalibrationConfig = field(default_factory=FocalCalibrationConfig)
     bundle_adjust: BundleAdjustConfig = field(default_factory=BundleAdjustConfig)
     initial_depth: InitialDepthConfig = field(default_factory=InitialDepthConfig)
@@ -55,6 +57,9 @@ class MotionResult:
     """Structure from small motion: tracks, cameras, sparse points, the intrinsics used (3, 3), seconds per stage.
 
     ``calibration`` holds the focal-length search when it ran (PipelineConfig.calibrate), else None.
+    ``distortion`` is the frames' radial distortion (k1, k2, geometry.distortion) when it was calibrated:
+    then the tracks, the reconstruction and every later stage are in the pinhole image, the frames
+    undistorted (depth_view).
     """
 
     tracks: Tracks
@@ -62,6 +67,7 @@ class MotionResult:
     timings_s: dict[str, float]
     K: np.ndarray
     calibration: FocalCalibration | None = None
+    distortion: Distortion = NO_DISTORTION
 
 
 @dataclass(frozen=True)
@@ -107,14 +113,27 @@ def structure_from_small_motion(burst: Burst, config: PipelineConfig = PipelineC
     timings_s: dict[str, float] = {}
     with _timed(timings_s, "track"):
         tracks = track(burst, config.track)
-    K, calibration = burst.K, None
-    if config.calibrate == "focal":
+    K, calibration, distortion = burst.K, None, NO_DISTORTION
+    if config.calibrate in ("focal", "focal+distortion"):
         with _timed(timings_s, "calibrate"):
             calibration = calibrate_focal(tracks, burst.K, config.bundle_adjust, config.focal_calibration)
         K = calibration.K
     with _timed(timings_s, "bundle_adjust"):
-        reconstruction = bundle_adjust(tracks, K, config.bundle_adjust)
-    return MotionResult(tracks, reconstruction, timings_s, K, calibration)
+        if config.calibrate == "focal+distortion":
+            reconstruction, K, distortion = bundle_adjust_lens(tracks, K, config.bundle_adjust)
+            tracks = undistorted_tracks(tracks, K, distortion)
+        else:
+            reconstruction = bundle_adjust(tracks, K, config.bundle_adjust)
+    return MotionResult(tracks, reconstruction, timings_s, K, calibration, distortion)
+
+
+def depth_view(burst: Burst, depth: "DepthResult") -> Burst:
+    """The burst as its depth sees it: the intrinsics the depth was computed with and, where radial
+    distortion was calibrated, the frames undistorted (the depth is that of the pinhole reference view)."""
+    view = replace(burst, K=depth.motion.K)
+    if depth.motion.distortion != NO_DISTORTION:
+        view = replace(view, images=undistort_frames(burst.images, depth.motion.K, depth.motion.distortion))
+    return view
 
 
 def estimate_depth(
@@ -161,11 +180,14 @@ def estimate_depth(
     result = _estimate_depth_as_given(working, config, method, predictor, progress, timings_s)
     progress(f"upsampling the depth to {burst.size[0]}x{burst.size[1]}")
     with _timed(timings_s, "upsample"):
-        inverse_depth = guided_upsample(result.inverse_depth, burst.images[burst.reference])
+        motion = _motion_at_input_resolution(result.motion, scale)
+        reference = burst.images[burst.reference]
+        if motion.distortion != NO_DISTORTION:
+            reference = undistort_frames(reference[None], motion.K, motion.distortion)[0]
+        inverse_depth = guided_upsample(result.inverse_depth, reference)
         confidence = None if result.confidence is None else cv2.resize(
             result.confidence, burst.size, interpolation=cv2.INTER_LINEAR)
-    return replace(result, motion=_motion_at_input_resolution(result.motion, scale), inverse_depth=inverse_depth,
-                   confidence=confidence, working_size=size)
+    return replace(result, motion=motion, inverse_depth=inverse_depth, confidence=confidence, working_size=size)
 
 
 def _motion_at_input_resolution(motion: MotionResult, scale: tuple[float, float]) -> MotionResult:
@@ -186,6 +208,10 @@ def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Metho
     motion = structure_from_small_motion(burst, config)
     burst = replace(burst, K=motion.K)  # the self-calibrated intrinsics, if calibrated
     timings_s.update(motion.timings_s)
+    if motion.distortion != NO_DISTORTION:
+        progress("undistorting the frames")
+        with _timed(timings_s, "undistort"):
+            burst = replace(burst, images=undistort_frames(burst.images, motion.K, motion.distortion))
     if method == "planesweep":
         return _plane_sweep_depth(burst, motion, config, timings_s, progress)
     progress("triangulating depth samples and propagating them")
@@ -254,7 +280,10 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
                      progress: Callable[[str], None] = lambda stage: None) -> Photographs:
     """Align every frame to the reference with the depth, denoise, fuse (paper Sec. 2.3) and refocus at the centre.
 
-    The frames are aligned with the intrinsics the depth was computed with (self-calibrated or not).
+    Args:
+        burst: the frames as the depth sees them, ``depth_view(burst, depth)`` of the burst given to
+            estimate_depth (the same frames unless radial distortion was calibrated). They are aligned with
+            the intrinsics the depth was computed with (self-calibrated or not).
     """
     burst = replace(burst, K=depth.motion.K)
     timings_s: dict[str, float] = {}

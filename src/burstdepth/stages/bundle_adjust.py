@@ -33,13 +33,14 @@ sparse depth is 1 (re-imposed after every step; the residuals do not change
 under ``w -> w s, t -> t / s``).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 
 from ..errors import ReconstructionError
 from ..geometry.camera import pixel_rays, project
+from ..geometry.distortion import NO_DISTORTION, Distortion, undistort_pixels
 from ..geometry.rotation import first_order_rotation, skew, so3_exp, so3_log
 from ..types import Reconstruction, Tracks
 
@@ -78,6 +79,7 @@ class _Problem:
     reference: int
     rotation_model: str
     refine_reference: bool
+    calibrate_lens: bool = False  # the focal length and radial distortion are unknowns too
 
     @property
     def n_point_params(self) -> int:
@@ -90,6 +92,35 @@ class _State:
     translations: np.ndarray  # (F, 3); the reference's stays zero
     inverse_depths: np.ndarray  # (P,)
     reference_offsets: np.ndarray  # (P, 2) pixels added to the detected reference positions
+    lens: np.ndarray = field(default_factory=lambda: np.zeros(_LENS_PARAMS))  # log focal scale, k1, k2
+
+
+_LENS_PARAMS = 3
+_LENS_STEPS = np.array([1e-6, 1e-6, 1e-6])  # central-difference steps of the lens parameters
+# Small motion barely tells a focal length from radial distortion (they bend the image motion alike), so
+# the lens parameters have a weak Gaussian prior around the start (focal length) and no distortion. It is
+# weighed against tracks of this noise: a deviation of one sigma costs as much as one such track error.
+_LENS_PRIOR_SIGMAS = np.array([0.05, 0.05, 0.05])  # log focal scale, k1, k2
+_TRACK_NOISE_PX = 0.1
+_LENS_PRIOR_WEIGHTS = (_TRACK_NOISE_PX / _LENS_PRIOR_SIGMAS) ** 2  # px^2 per squared parameter
+
+
+def _prior_cost(problem: _Problem, state: _State) -> float:
+    """The lens prior's cost, px^2 (0 without lens calibration)."""
+    return 0.5 * float(np.sum(_LENS_PRIOR_WEIGHTS * state.lens**2)) if problem.calibrate_lens else 0.0
+
+
+def _intrinsics(problem: _Problem, state: _State) -> tuple[np.ndarray, Distortion]:
+    """The state's K (the problem's, focal lengths scaled by exp(lens[0])) and distortion (k1, k2)."""
+    K = problem.K.copy()
+    K[0, 0] *= np.exp(state.lens[0])
+    K[1, 1] *= np.exp(state.lens[0])
+    return K, (float(state.lens[1]), float(state.lens[2]))
+
+
+def _pinhole(problem: _Problem, state: _State, K: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Observed pixel positions (..., 2) in the pinhole image of the state's lens (unchanged without lens)."""
+    return undistort_pixels(K, _intrinsics(problem, state)[1], xy) if problem.calibrate_lens else xy
 
 
 def rotation_matrices(rotation_vectors: np.ndarray, model: str) -> np.ndarray:
@@ -103,7 +134,8 @@ def rotation_matrices(rotation_vectors: np.ndarray, model: str) -> np.ndarray:
 
 def _rays(problem: _Problem, state: _State) -> np.ndarray:
     """(P, 3) reference rays x_j, z = 1."""
-    return pixel_rays(problem.K, problem.observed[problem.reference] + state.reference_offsets)
+    K, _ = _intrinsics(problem, state)
+    return pixel_rays(K, _pinhole(problem, state, K, problem.observed[problem.reference] + state.reference_offsets))
 
 
 def _camera_points(problem: _Problem, state: _State):
@@ -115,9 +147,23 @@ def _camera_points(problem: _Problem, state: _State):
 
 
 def _residuals(problem: _Problem, state: _State) -> np.ndarray:
-    """Observed minus predicted pixels, (F, P, 2); the reference row is minus the offsets."""
+    """Observed minus predicted pixels (in the pinhole image of the state's lens), (F, P, 2); the reference
+    row is minus the offsets."""
     _, _, points = _camera_points(problem, state)
-    return problem.observed - project(problem.K, points)
+    K, _ = _intrinsics(problem, state)
+    return _pinhole(problem, state, K, problem.observed) - project(K, points)
+
+
+def _lens_jacobian(problem: _Problem, state: _State) -> np.ndarray:
+    """d predicted / d lens parameters, (F, P, 2, 3), by central differences of the residuals."""
+    columns = []
+    for index, step in enumerate(_LENS_STEPS):
+        shift = np.zeros(_LENS_PARAMS)
+        shift[index] = step
+        ahead = _residuals(problem, replace(state, lens=state.lens + shift))
+        behind = _residuals(problem, replace(state, lens=state.lens - shift))
+        columns.append((behind - ahead) / (2.0 * step))  # residual = observed - predicted
+    return np.stack(columns, axis=-1)
 
 
 def _huber(error_px: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
@@ -139,7 +185,7 @@ def _normal_equations(problem: _Problem, state: _State, residuals: np.ndarray, w
     Returns H_cc (F', 6, 6), H_cp (F', 6, P, n), H_pp (P, n, n), g_c (F', 6), g_p (P, n),
     n = 1 (inverse depth) or 3 (inverse depth, reference offset x, y).
     """
-    K = problem.K
+    K, _ = _intrinsics(problem, state)
     R, rotated, points = _camera_points(problem, state)
     z = points[..., 2]
     d_pixel_d_point = np.zeros(points.shape[:2] + (2, 3))  # (F, P, 2, 3)
@@ -182,16 +228,27 @@ def _normal_equations(problem: _Problem, state: _State, residuals: np.ndarray, w
     H_pp = sum(weighted_point[:, :, k, :, None] * J_point[:, :, k, None, :] for k in range(2)).sum(axis=0)
     g_p = sum(weighted_point[:, :, k] * residuals[:, :, k, None] for k in range(2)).sum(axis=0)
     H_cp = H_cp.transpose(0, 2, 1, 3)  # (F', 6, P, n)
-    return H_cc, H_cp, H_pp, g_c, g_p
+    if not problem.calibrate_lens:
+        return H_cc, H_cp, H_pp, g_c, g_p, None
+    J_lens = _lens_jacobian(problem, state)  # (F, P, 2, 3)
+    weighted_lens = J_lens * weights[..., None, None]
+    H_ll = np.einsum("fpki,fpkj->ij", weighted_lens, J_lens) + np.diag(_LENS_PRIOR_WEIGHTS)
+    H_lc = np.einsum("fpki,fpkj->fij", weighted_lens[others], J_camera)  # (F', 3, 6)
+    H_lp = np.einsum("fpki,fpkj->ipj", weighted_lens, J_point)  # (3, P, n)
+    g_l = np.einsum("fpki,fpk->i", weighted_lens, residuals) - _LENS_PRIOR_WEIGHTS * state.lens
+    return H_cc, H_cp, H_pp, g_c, g_p, (H_ll, H_lc, H_lp, g_l)
 
 
 def _damped_step(blocks, damping: float) -> tuple[np.ndarray, np.ndarray]:
     """Solve the damped normal equations through the Schur complement.
 
-    Returns the camera step (F', 6) and the point step (P, n).
+    The lens parameters (when calibrated) join the cameras in the reduced system.
+
+    Returns the camera step (F', 6), the point step (P, n) and the lens step (3,) (zeros when not calibrated).
     """
-    H_cc, H_cp, H_pp, g_c, g_p = blocks
+    H_cc, H_cp, H_pp, g_c, g_p, lens_blocks = blocks
     n_frames, n_points, n_params = H_cc.shape[0], H_pp.shape[0], H_pp.shape[1]
+    n_cameras = 6 * n_frames
     camera_diag = np.einsum("fii->fi", H_cc)
     camera_floor = 1e-9 + 1e-6 * camera_diag.mean()
     H_cc_damped = H_cc + damping * (camera_diag + camera_floor)[..., None] * np.eye(6)
@@ -201,20 +258,33 @@ def _damped_step(blocks, damping: float) -> tuple[np.ndarray, np.ndarray]:
     H_pp_damped = H_pp + damping * (point_diag + point_floor)[..., None] * np.eye(n_params)
     H_pp_inverse = np.linalg.inv(H_pp_damped)  # (P, n, n)
 
-    H_cp_flat = H_cp.reshape(6 * n_frames, n_points, n_params)
+    H_cp_flat = H_cp.reshape(n_cameras, n_points, n_params)
+    gradient = g_c.ravel()
+    if lens_blocks is not None:
+        H_ll, H_lc, H_lp, g_l = lens_blocks
+        H_cp_flat = np.concatenate([H_cp_flat, H_lp])
+        gradient = np.concatenate([gradient, g_l])
     scaled = sum(H_cp_flat[:, :, i, None] * H_pp_inverse[None, :, i, :] for i in range(n_params))  # H_cp H_pp^-1
-    scaled = scaled.reshape(6 * n_frames, -1)
-    schur = -scaled @ H_cp_flat.reshape(6 * n_frames, -1).T
+    scaled = scaled.reshape(len(H_cp_flat), -1)
+    schur = -scaled @ H_cp_flat.reshape(len(H_cp_flat), -1).T
     frames = np.arange(n_frames)
-    schur.reshape(n_frames, 6, n_frames, 6)[frames, :, frames, :] += H_cc_damped  # the block diagonal
-    rhs = g_c.ravel() - scaled @ g_p.ravel()
-    camera_step = np.linalg.solve(schur, rhs)
-    point_rhs = g_p - np.tensordot(camera_step, H_cp_flat, axes=1)
+    schur[:n_cameras, :n_cameras].reshape(n_frames, 6, n_frames, 6)[frames, :, frames, :] += H_cc_damped
+    if lens_blocks is not None:
+        lens_diag = np.diag(H_ll)
+        schur[n_cameras:, n_cameras:] += H_ll + damping * np.diag(lens_diag + 1e-9 + 1e-6 * lens_diag.mean())
+        coupling = H_lc.transpose(1, 0, 2).reshape(_LENS_PARAMS, n_cameras)  # (3, F' * 6)
+        schur[n_cameras:, :n_cameras] += coupling
+        schur[:n_cameras, n_cameras:] += coupling.T
+    rhs = gradient - scaled @ g_p.ravel()
+    step = np.linalg.solve(schur, rhs)
+    point_rhs = g_p - np.tensordot(step, H_cp_flat, axes=1)
     point_step = sum(H_pp_inverse[:, :, j] * point_rhs[:, j, None] for j in range(n_params))
-    return camera_step.reshape(n_frames, 6), point_step
+    lens_step = step[n_cameras:] if lens_blocks is not None else np.zeros(_LENS_PARAMS)
+    return step[:n_cameras].reshape(n_frames, 6), point_step, lens_step
 
 
-def _apply_step(problem: _Problem, state: _State, camera_step: np.ndarray, point_step: np.ndarray) -> _State:
+def _apply_step(problem: _Problem, state: _State, camera_step: np.ndarray, point_step: np.ndarray,
+                lens_step: np.ndarray) -> _State:
     others = np.arange(len(state.rotation_vectors)) != problem.reference
     rotation_vectors = state.rotation_vectors.copy()
     if problem.rotation_model == "exact":
@@ -224,7 +294,8 @@ def _apply_step(problem: _Problem, state: _State, camera_step: np.ndarray, point
     translations = state.translations.copy()
     translations[others] += camera_step[:, 3:]
     offsets = state.reference_offsets + point_step[:, 1:] if problem.refine_reference else state.reference_offsets
-    return _State(rotation_vectors, translations, state.inverse_depths + point_step[:, 0], offsets)
+    return _State(rotation_vectors, translations, state.inverse_depths + point_step[:, 0], offsets,
+                  state.lens + lens_step)
 
 
 def _fix_scale(state: _State, alive: np.ndarray) -> _State:
@@ -237,27 +308,27 @@ def _fix_scale(state: _State, alive: np.ndarray) -> _State:
     if not np.isfinite(scale) or abs(scale) < 1e-12:
         return state
     return _State(state.rotation_vectors, state.translations * scale, state.inverse_depths / scale,
-                  state.reference_offsets)
+                  state.reference_offsets, state.lens)
 
 
 def _levenberg_marquardt(problem: _Problem, state: _State, mask: np.ndarray, config: BundleAdjustConfig) -> _State:
     """Minimise the Huber reprojection cost over the observations in ``mask`` (F, P)."""
     alive = mask.any(axis=0)
     residuals = _residuals(problem, state)
-    cost = _robust_cost(residuals, mask, config.huber_px)
+    cost = _robust_cost(residuals, mask, config.huber_px) + _prior_cost(problem, state)
     damping = 1e-4
     for _ in range(config.max_iterations):
         _, weights = _huber(np.linalg.norm(residuals, axis=-1), config.huber_px)
         blocks = _normal_equations(problem, state, residuals, weights * mask)
         while damping < 1e12:
             try:
-                camera_step, point_step = _damped_step(blocks, damping)
+                steps = _damped_step(blocks, damping)
             except np.linalg.LinAlgError:
                 damping *= 10.0
                 continue
-            candidate = _fix_scale(_apply_step(problem, state, camera_step, point_step), alive)
+            candidate = _fix_scale(_apply_step(problem, state, *steps), alive)
             candidate_residuals = _residuals(problem, candidate)
-            candidate_cost = _robust_cost(candidate_residuals, mask, config.huber_px)
+            candidate_cost = _robust_cost(candidate_residuals, mask, config.huber_px) + _prior_cost(problem, candidate)
             if np.isfinite(candidate_cost) and candidate_cost < cost:
                 break
             damping *= 10.0
@@ -326,6 +397,27 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
         ReconstructionError: too few points survive, the solve does not fit the
             tracks, or the camera did not move enough to see depth (no parallax).
     """
+    reconstruction, _, _ = _bundle_adjust(tracks, K, config, calibrate_lens=False)
+    return reconstruction
+
+
+def bundle_adjust_lens(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = BundleAdjustConfig()
+                       ) -> tuple[Reconstruction, np.ndarray, Distortion]:
+    """bundle_adjust with the focal length and radial distortion (k1, k2) as unknowns too (Ha et al. 2016).
+
+    The focal length starts at K's, the distortion at none. The tracks are those
+    of the frames as taken; the reconstruction's reference pixels are in the
+    pinhole image of the returned lens (geometry.distortion).
+
+    Returns:
+        The reconstruction, the calibrated K (3, 3) and the distortion (k1, k2).
+    """
+    return _bundle_adjust(tracks, K, config, calibrate_lens=True)
+
+
+def _bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig, calibrate_lens: bool
+                   ) -> tuple[Reconstruction, np.ndarray, Distortion]:
+    """bundle_adjust, optionally with the lens (bundle_adjust_lens); returns the lens too."""
     n_frames = tracks.xy.shape[0]
     ref = tracks.reference
     others = np.arange(n_frames) != ref
@@ -335,10 +427,13 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
         reference=ref,
         rotation_model=config.rotation_model,
         refine_reference=config.refine_reference,
+        calibrate_lens=calibrate_lens,
     )
     mask = tracks.visible.copy()
     mask[ref] = True
     state = _best_start(problem, mask, config)
+    if calibrate_lens:  # the lens is freed once the motion explains the tracks as far as a pinhole can
+        state = _levenberg_marquardt(replace(problem, calibrate_lens=False), state, mask, config)
 
     for round_index in range(config.outlier_rounds + 1):
         state = _levenberg_marquardt(problem, state, mask, config)
@@ -373,12 +468,13 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
     median_depth = np.median(1.0 / inverse_depths)
     inverse_depths = inverse_depths * median_depth
     translations = state.translations / median_depth
-    reference_xy = tracks.xy[ref, keep] + state.reference_offsets[keep]
+    K_solved, distortion = _intrinsics(problem, state) if calibrate_lens else (problem.K, NO_DISTORTION)
+    reference_xy = _pinhole(problem, state, K_solved, tracks.xy[ref, keep] + state.reference_offsets[keep])
 
-    rays = pixel_rays(problem.K, reference_xy)
+    rays = pixel_rays(K_solved, reference_xy)
     rotated = np.einsum("fij,pj->fpi", rotation_matrices(state.rotation_vectors, config.rotation_model), rays)
     moved = rotated + inverse_depths[None, :, None] * translations[:, None, :]
-    parallax_px = np.linalg.norm(project(problem.K, moved) - project(problem.K, rotated), axis=-1)
+    parallax_px = np.linalg.norm(project(K_solved, moved) - project(K_solved, rotated), axis=-1)
     largest_parallax_px = float(np.max(np.median(parallax_px, axis=1)))
     if largest_parallax_px < config.min_parallax_px:
         raise ReconstructionError(
@@ -386,7 +482,7 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
             "depth cannot be seen from this burst; hand-held motion is needed, a tripod or a pure rotation gives none"
         )
 
-    return Reconstruction(
+    reconstruction = Reconstruction(
         # first-order rotation vectors are reported as the rotations they approximate
         cam_from_world_R=rotation_matrices(state.rotation_vectors, "exact"),
         cam_from_world_t=translations,
@@ -397,3 +493,4 @@ def bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig = Bu
         reprojection_rms_px=reprojection_rms_px,
         reference=ref,
     )
+    return reconstruction, K_solved, distortion

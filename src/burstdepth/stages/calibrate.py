@@ -1,4 +1,4 @@
-"""Self-calibration of the focal length from the tracks (Ha et al. 2016 calibrate too).
+"""Self-calibration of the focal length and radial distortion from the tracks (Ha et al. 2016 calibrate too).
 
 Small hand-held motion turns the camera by a fraction of a degree, and a wrong
 focal length cannot explain both the rotational and the translational image
@@ -8,6 +8,10 @@ The focal length (fx and fy scaled together, principal point kept) is found by a
 golden-section search on its logarithm, each candidate scored by the robust
 reprojection RMS of a bundle adjustment of a fixed subset of the tracks without
 outlier rounds, so that every candidate is judged on the same observations.
+
+Radial distortion (k1, k2) is estimated inside the bundle adjustment, started
+from this focal length (stages.bundle_adjust.bundle_adjust_lens); the tracks are
+then carried into the pinhole image (undistorted_tracks).
 """
 
 from dataclasses import dataclass, replace
@@ -15,6 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import ReconstructionError
+from ..geometry.distortion import Distortion, undistort_pixels
 from ..types import Tracks
 from .bundle_adjust import BundleAdjustConfig, bundle_adjust
 
@@ -45,9 +50,7 @@ def calibrate_focal(tracks: Tracks, K: np.ndarray, bundle_adjust_config: BundleA
     Raises:
         ReconstructionError: no candidate focal length gives a reconstruction (the bundle adjustment's reason).
     """
-    rng = np.random.default_rng(config.seed)
-    subset = np.sort(rng.permutation(tracks.n_points)[:config.tracks])
-    sample = Tracks(tracks.xy[:, subset], tracks.visible[:, subset], tracks.reference)
+    sample = _scoring_sample(tracks, config.tracks, config.seed)
     scoring = replace(bundle_adjust_config, outlier_rounds=0)
     tried, scores, failures = [], [], []
 
@@ -83,3 +86,14 @@ def calibrate_focal(tracks: Tracks, K: np.ndarray, bundle_adjust_config: BundleA
     calibrated[0, 0] *= tried[best] / K[0, 0]
     calibrated[1, 1] *= tried[best] / K[0, 0]
     return FocalCalibration(calibrated, tuple(tried), tuple(scores))
+
+
+def _scoring_sample(tracks: Tracks, n_tracks: int, seed: int) -> Tracks:
+    """A fixed random subset of the tracks."""
+    subset = np.sort(np.random.default_rng(seed).permutation(tracks.n_points)[:n_tracks])
+    return Tracks(tracks.xy[:, subset], tracks.visible[:, subset], tracks.reference)
+
+
+def undistorted_tracks(tracks: Tracks, K: np.ndarray, distortion: Distortion) -> Tracks:
+    """The tracks with their positions in the pinhole image (geometry.distortion)."""
+    return Tracks(undistort_pixels(K, distortion, tracks.xy), tracks.visible, tracks.reference)
