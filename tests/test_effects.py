@@ -79,3 +79,21 @@ def test_the_focus_is_taken_from_the_nearest_known_depth():
     assert focus_at(inverse_depth, 4, 3) == (0.5, (5, 4))
     with pytest.raises(ValueError, match="unknown everywhere"):
         focus_at(np.zeros((5, 6)), 2, 2)
+
+
+def test_wide_blurs_rendered_coarser_match_the_full_resolution_render(monkeypatch):
+    from burstdepth.stages import effects
+
+    ys, xs = np.mgrid[0:240, 0:320]
+    pattern = 0.5 + 0.3 * np.sin(2 * np.pi * xs / 60) * np.cos(2 * np.pi * ys / 50)
+    image = np.repeat(pattern[..., None], 3, axis=-1).astype(np.float32)
+    inverse_depth = np.full((240, 320), 0.5, np.float32)
+    inverse_depth[:, 160:] = 1.0
+    config = RefocusConfig(aperture_px=24.0)  # the far half blurs by a disc of radius 16 px: a 4x coarser render
+    coarse = refocus(image, inverse_depth, focus_inverse_depth=1.0, config=config)
+    monkeypatch.setattr(effects, "_COARSE_BLUR_RADIUS_PX", np.inf)
+    full = refocus(image, inverse_depth, focus_inverse_depth=1.0, config=config)
+    np.testing.assert_allclose(coarse[:, 161:], image[:, 161:], atol=1e-5)  # the sharp half stays exact
+    far = (slice(20, -20), slice(20, 130))
+    assert np.abs(full[far] - image[far]).mean() > 0.05  # the blur is strong ...
+    assert np.abs(coarse[far] - full[far]).mean() < 0.01  # ... and the coarse render is close to the full one

@@ -7,6 +7,7 @@ import argparse
 import dataclasses
 import sys
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Sequence
 
@@ -17,7 +18,14 @@ from . import __version__
 from .errors import BurstDepthError, BurstInputError
 from .evaluation import depth_errors, motion_errors, psnr_db
 from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, load_intrinsics, write_json
-from .outputs import depth_from_inverse_depth, encode_image, write_depth, write_photographs, write_point_cloud
+from .outputs import (
+    depth_from_inverse_depth,
+    encode_image,
+    submit_aligned_frames,
+    write_depth,
+    write_photographs,
+    write_point_cloud,
+)
 from .pipeline import METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
 from .stages.bundle_adjust import BundleAdjustConfig
 from .stages.plane_sweep import PlaneSweepConfig
@@ -92,13 +100,18 @@ def _write_photographs(out: Path, burst: Burst, result: DepthResult, config: Pip
     """
     from .report import write_run_report
 
-    photographs = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."))
-    aligned, merged = photographs.aligned, photographs.merged
-    write_photographs(out, aligned, merged.denoised, merged.fused, burst.bit_depth)
-    cv2.imwrite(str(out / "refocus.png"), encode_image(photographs.refocused, burst.bit_depth))
-    if merged.radiance is not None:
-        cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
-    write_run_report(out, burst, result, photographs, {**result.timings_s, **photographs.timings_s})
+    with ThreadPoolExecutor(max_workers=2) as pool:  # the aligned frames are written while they are merged
+        writes: list[Future] = []
+        photographs = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."),
+                                       on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, pool)))
+        aligned, merged = photographs.aligned, photographs.merged
+        write_photographs(out, merged.denoised, merged.fused, burst.bit_depth)
+        cv2.imwrite(str(out / "refocus.png"), encode_image(photographs.refocused, burst.bit_depth))
+        if merged.radiance is not None:
+            cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
+        write_run_report(out, burst, result, photographs, {**result.timings_s, **photographs.timings_s})
+        for write in writes:
+            write.result()
     levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)
     _say(quiet, f"exposure levels (stops from the reference, {merged.gain_source}): {levels}; wrote "
          f"{out / 'denoised.png'}, {out / 'fused.png'}, {out / 'refocus.png'}, {aligned.n_frames} aligned frames "

@@ -5,7 +5,7 @@ Depth is the z-depth of the reference view in the gauge of cameras.json
 """
 
 import json
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor, Future
 from pathlib import Path
 
 import cv2
@@ -105,29 +105,25 @@ def encode_image(image: np.ndarray, bit_depth: int) -> np.ndarray:
     return cv2.cvtColor(encoded, cv2.COLOR_RGBA2BGRA if image.shape[-1] == 4 else cv2.COLOR_RGB2BGR)
 
 
-def write_photographs(out: Path, aligned: AlignedBurst, denoised: np.ndarray, fused: np.ndarray,
-                      bit_depth: int) -> None:
-    """Write aligned/NNN.png (RGBA, alpha = validity; NNN = input index), denoised.png and fused.png.
+def submit_aligned_frames(out: Path, aligned: AlignedBurst, pool: Executor) -> list[Future]:
+    """Queue the writing of aligned/NNN.png (RGBA at the input's bit depth, alpha = validity; NNN = input index).
 
-    The aligned frames are encoded two at a time (PNG compression is most of the cost and OpenCV
-    releases the interpreter while it compresses).
-
-    Args:
-        aligned: the aligned frames, as codes of the input's bit depth.
-        denoised, fused: (H, W, 3) in [0, 1].
-        bit_depth: 8 or 16, that of the input files.
+    PNG compression is most of the cost and OpenCV releases the interpreter while it compresses, so the
+    frames are written by ``pool``'s threads while the caller goes on; the futures raise what went wrong.
     """
     folder = out / "aligned"
     folder.mkdir(parents=True, exist_ok=True)
 
     def write_aligned(index: int) -> None:
-        alpha = aligned.valid[index].astype(aligned.codes.dtype) * aligned.codes.dtype.type(aligned.peak)
         bgra = cv2.cvtColor(aligned.codes[index], cv2.COLOR_RGB2BGRA)
-        bgra[..., 3] = alpha
+        bgra[..., 3] = aligned.valid[index] * aligned.codes.dtype.type(aligned.peak)
         if not cv2.imwrite(str(folder / f"{index:03d}.png"), bgra):
             raise OSError(f"could not write {folder / f'{index:03d}.png'}")
 
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        list(pool.map(write_aligned, range(aligned.n_frames)))
+    return [pool.submit(write_aligned, index) for index in range(aligned.n_frames)]
+
+
+def write_photographs(out: Path, denoised: np.ndarray, fused: np.ndarray, bit_depth: int) -> None:
+    """Write denoised.png and fused.png, (H, W, 3) in [0, 1], at the input's bit depth (8 or 16)."""
     cv2.imwrite(str(out / "denoised.png"), encode_image(denoised, bit_depth))
     cv2.imwrite(str(out / "fused.png"), encode_image(fused, bit_depth))

@@ -20,6 +20,7 @@ merged is exactly what is written to aligned/NNN.png, and a 12-megapixel burst
 of 28 frames takes 1 GB instead of 4.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -111,20 +112,21 @@ def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.nd
     height, width = inverse_depth.shape
     map_x, map_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
     z = np.empty((height, width), np.float32)
-    cells = np.empty((height, width), np.int64)  # the rounded landing pixel; height * width where not tested
+    cells = np.empty((height, width), np.int32)  # the rounded landing pixel; height * width where not tested
     valid = np.empty((height, width), bool)
     m = config.margin_px
     rows_per_band = max(1, _BAND_PIXELS // width)
     for top in range(0, height, rows_per_band):
         rows = slice(top, top + rows_per_band)
         w = inverse_depth[rows]
-        u, v, d = _landing(homography, epipole, w, top)
+        with np.errstate(divide="ignore", invalid="ignore"):  # points at or behind the camera plane: not candidates
+            u, v, d = _landing(homography, epipole, w, top)
+            landing = np.rint(v).astype(np.int32) * width + np.rint(u).astype(np.int32)
         inside = (u >= m) & (u <= width - 1 - m) & (v >= m) & (v <= height - 1 - m)
         valid[rows] = candidates = trusted[rows] & inside & (d > 0)
         map_x[rows], map_y[rows] = u, v
         z[rows] = np.divide(d, w, out=np.full_like(d, np.inf), where=candidates)
-        cells[rows] = np.where(candidates, np.rint(v).astype(np.int64) * width + np.rint(u).astype(np.int64),
-                               height * width)
+        cells[rows] = np.where(candidates, landing, height * width)
     nearest = np.full(height * width + 1, np.inf, np.float32)
     np.minimum.at(nearest, cells.ravel(), z.ravel())
     for top in range(0, height, rows_per_band):
@@ -155,16 +157,19 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         trusted &= (confidence >= config.min_confidence) | clipped
     codes = np.empty(burst.images.shape, np.uint8 if burst.bit_depth == 8 else np.uint16)
     valid = np.empty((n_frames, height, width), bool)
+    codes[burst.reference], valid[burst.reference] = to_codes(burst.images[burst.reference], burst.bit_depth), True
     K_inverse = np.linalg.inv(burst.K)
-    for i in range(n_frames):
-        if i == burst.reference:
-            codes[i], valid[i] = to_codes(burst.images[i], burst.bit_depth), True
-            continue
+
+    def align_frame(i: int) -> None:
         homography = burst.K @ reconstruction.cam_from_world_R[i] @ K_inverse
         map_x, map_y, valid[i] = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i],
                                             inverse_depth, trusted, config)
         warped = cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
         codes[i] = to_codes(warped, burst.bit_depth)  # clipped: bicubic overshoots
+
+    # two frames at a time: NumPy works on one core per call and releases the interpreter meanwhile
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        list(pool.map(align_frame, [i for i in range(n_frames) if i != burst.reference]))
     return AlignedBurst(codes, valid, burst.reference)
 
 

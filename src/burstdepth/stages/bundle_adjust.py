@@ -28,6 +28,13 @@ the paper's start competes with six others whose translations ramp along +-x,
 +-y, +-z over the burst. Each start is solved briefly on a subset of the
 tracks; the full solve starts from the motion with the lowest cost.
 
+**Beyond**, as Ha et al. 2016 do (bundle_adjust_lens): the focal length and
+radial distortion (k1, k2, geometry.distortion) as unknowns shared by all
+frames; observations and rays are then taken in the pinhole image of the
+current lens. Their Jacobian columns are central differences; they join the
+cameras in the Schur complement, with a weak prior towards the starting focal
+length and no distortion, and are freed only after a pinhole solve.
+
 Gauge: the reference camera is the identity (not a variable) and the median
 sparse depth is 1 (re-imposed after every step; the residuals do not change
 under ``w -> w s, t -> t / s``).
@@ -183,7 +190,10 @@ def _normal_equations(problem: _Problem, state: _State, residuals: np.ndarray, w
     """Blocks of J^T W J and J^T W e over the non-reference cameras (F' = F - 1) and the points.
 
     Returns H_cc (F', 6, 6), H_cp (F', 6, P, n), H_pp (P, n, n), g_c (F', 6), g_p (P, n),
-    n = 1 (inverse depth) or 3 (inverse depth, reference offset x, y).
+    n = 1 (inverse depth) or 3 (inverse depth, reference offset x, y), and with lens calibration the lens
+    blocks H_ll (3, 3) (with the prior), H_lc (F', 3, 6), H_lp (3, P, n), g_l (3,), else None. The offsets'
+    derivatives are the pinhole's (distortion changes them by a few per cent; the step is then only
+    approximately Gauss-Newton, which Levenberg-Marquardt tolerates).
     """
     K, _ = _intrinsics(problem, state)
     R, rotated, points = _camera_points(problem, state)
@@ -239,7 +249,7 @@ def _normal_equations(problem: _Problem, state: _State, residuals: np.ndarray, w
     return H_cc, H_cp, H_pp, g_c, g_p, (H_ll, H_lc, H_lp, g_l)
 
 
-def _damped_step(blocks, damping: float) -> tuple[np.ndarray, np.ndarray]:
+def _damped_step(blocks, damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Solve the damped normal equations through the Schur complement.
 
     The lens parameters (when calibrated) join the cameras in the reduced system.

@@ -12,7 +12,8 @@ smeared by the blur of the background (no halos). A layer covers its own pixels
 and the silhouette of everything in front of it; there the colour of the
 hidden surface is guessed by a normalised Gaussian fill from the layer's own
 pixels, so that the edge of a blurred near object reveals plausible background
-instead of black.
+instead of black. Layers blurred by wide discs are rendered at a coarser scale
+and upsampled, so that a 12-megapixel refocus costs seconds, not minutes.
 """
 
 from dataclasses import dataclass
@@ -30,6 +31,9 @@ class RefocusConfig:
     aperture_px: float = 12.0  # blur radius of a point one median inverse depth off the focus plane, px
     layers: int = 24  # inverse-depth layers
     max_radius_px: float = 40.0  # blur radii are capped at this
+
+
+_COARSE_BLUR_RADIUS_PX = 4.0  # discs of at least twice this radius are blurred at a coarser scale
 
 
 def _disc(radius_px: float) -> np.ndarray:
@@ -64,6 +68,36 @@ def focus_at(inverse_depth: np.ndarray, x: int, y: int) -> tuple[float, tuple[in
     return float(inverse_depth[ys[nearest], xs[nearest]]), (int(xs[nearest]), int(ys[nearest]))
 
 
+def _layer(image: np.ndarray, own: np.ndarray, covers: np.ndarray, radius: float, scaled: dict[int, np.ndarray]
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """One layer blurred by its disc: alpha (H, W) and premultiplied colour (H, W, 3), float32.
+
+    Discs wider than 2 * _COARSE_BLUR_RADIUS_PX are blurred at a coarser scale (by an integer factor that
+    brings the radius to about that size) and upsampled: what they blur has no fine detail left.
+    ``scaled`` caches the image at each coarser scale.
+    """
+    height, width = own.shape
+    factor = max(1, int(radius // _COARSE_BLUR_RADIUS_PX))
+    if factor > 1:
+        size = (-(-width // factor), -(-height // factor))
+        if factor not in scaled:
+            scaled[factor] = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        small_own = cv2.resize(own.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
+        small_covers = cv2.resize(covers.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+        alpha, premultiplied = _layer(scaled[factor], small_own, small_covers, radius / factor, {})
+        return (cv2.resize(alpha, (width, height), interpolation=cv2.INTER_LINEAR),
+                cv2.resize(premultiplied, (width, height), interpolation=cv2.INTER_LINEAR))
+    fill = (covers > own).any()  # the layer's silhouette covers pixels of other layers: guess their colour
+    colour = _fill(image, own, sigma_px=max(radius, 2.0)) if fill else image
+    alpha = covers.astype(np.float32)
+    premultiplied = colour * alpha[..., None]
+    if radius >= 0.5:
+        kernel = _disc(radius)
+        alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        premultiplied = cv2.filter2D(premultiplied, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+    return alpha, premultiplied
+
+
 def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: float,
             config: RefocusConfig = RefocusConfig()) -> np.ndarray:
     """Thin-lens refocus of an (H, W, 3) float image in [0, 1] at inverse depth ``focus_inverse_depth``.
@@ -80,9 +114,10 @@ def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: f
     w = np.where(known, inverse_depth, focus_inverse_depth).astype(np.float64)
     typical = float(np.median(w[known])) if known.any() else 1.0
     edges = np.quantile(w, np.linspace(0.0, 1.0, config.layers + 1))
-    layer = np.clip(np.searchsorted(edges, w, side="right") - 1, 0, config.layers - 1)
+    layer = np.clip(np.searchsorted(edges, w, side="right") - 1, 0, config.layers - 1).astype(np.uint16)
     image = image.astype(np.float32)
     result = np.zeros_like(image)
+    scaled: dict[int, np.ndarray] = {}
     for k in range(config.layers):  # far (small w) to near
         own = layer == k
         if not own.any():
@@ -90,14 +125,9 @@ def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: f
         radius = min(config.aperture_px * abs(float(np.median(w[own])) - focus_inverse_depth) / typical,
                      config.max_radius_px)
         covers = layer >= k  # the layer and the silhouette of everything in front of it
-        colour = _fill(image, own, sigma_px=max(radius, 2.0)) if (covers & ~own).any() else image
-        kernel = _disc(radius) if radius >= 0.5 else None
-        alpha = covers.astype(np.float32)
-        premultiplied = colour * alpha[..., None]
-        if kernel is not None:
-            alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-            premultiplied = cv2.filter2D(premultiplied, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-        result = premultiplied + (1.0 - alpha[..., None]) * result
+        alpha, premultiplied = _layer(image, own, covers, radius, scaled)
+        result *= (1.0 - alpha)[..., None]
+        result += premultiplied
     return np.clip(result, 0.0, 1.0)
 
 

@@ -109,9 +109,9 @@ def exposure_gains(linear: torch.Tensor, usable: torch.Tensor, reference: int) -
 
 
 def _weighted_mean(weights: torch.Tensor, normalised: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-pixel weighted mean (H, W, 3) of (F, H, W, 3) frames with (F, H, W) weights, and the weights' sum."""
+    """Per-pixel weighted mean (..., 3) of (F, ..., 3) frames with (F, ...) weights, and the weights' sum (...)."""
     total = weights.sum(dim=0)
-    return torch.einsum("fhw,fhwc->hwc", weights, normalised) / total.clamp(min=1e-12)[..., None], total
+    return torch.einsum("f...,f...c->...c", weights, normalised) / total.clamp(min=1e-12)[..., None], total
 
 
 def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.ndarray, config: MergeConfig,
@@ -130,7 +130,7 @@ def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.n
         mean, _ = _weighted_mean(robust, normalised)
         # residual in units of the expected shot noise: sqrt(N / g_i) up to the unknown sigma
         noise = mean.mean(dim=-1).clamp(min=1e-4).sqrt()  # (H, W), for g = 1
-        scaled = (normalised - mean).square_().sum(dim=-1).sqrt_().mul_(root_gains).div_(noise)  # (F, H, W)
+        scaled = torch.linalg.vector_norm(normalised - mean, dim=-1).mul_(root_gains).div_(noise)  # (F, H, W)
         if scales is None:
             sample = scaled[weights > 0]
             used.append(float(sample.median()) if sample.numel() else 1.0)
@@ -166,9 +166,10 @@ def _level_image(robust: torch.Tensor, normalised: torch.Tensor, seen: torch.Ten
     pixel, else the reference.
     """
     merged, total = _weighted_mean(robust, normalised)
-    seen_mean, seen_count = _weighted_mean(seen.float(), normalised)
-    fallback = torch.where(seen_count[..., None] > 0, seen_mean, reference_linear)
-    merged = torch.where(total[..., None] > 0, merged, fallback)
+    unmerged = total == 0
+    if unmerged.any():
+        seen_mean, seen_count = _weighted_mean(seen[:, unmerged].float(), normalised[:, unmerged])
+        merged[unmerged] = torch.where(seen_count[..., None] > 0, seen_mean, reference_linear[unmerged])
     image = (merged * 2.0**level_ev).clamp_(0.0, 1.0).pow_(1.0 / GAMMA)
     return (255.0 * image).round_().to(torch.uint8).numpy()
 
