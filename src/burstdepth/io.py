@@ -8,6 +8,7 @@ refer to the images as oriented on screen.
 import json
 import logging
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Sequence
 
@@ -81,10 +82,9 @@ def read_raw(path: Path) -> np.ndarray:
     return (linear.astype(np.float32) / np.float32(65535.0)) ** np.float32(1.0 / GAMMA)
 
 
-def read_image(path: Path) -> tuple[np.ndarray, int]:
-    """One image as float32 RGB in [0, 1] and its bit depth (8 or 16; 16 for RAW files).
-
-    Grey images are expanded to three channels; alpha is dropped.
+def _read_pixels(path: Path) -> tuple[np.ndarray, int]:
+    """One image as it is stored: (H, W, 3) RGB, uint8 or uint16 codes (float32 in [0, 1] for RAW files),
+    and its bit depth (8 or 16; 16 for RAW files).
 
     Raises:
         BurstInputError: the file cannot be decoded as an 8- or 16-bit image or a camera RAW file.
@@ -94,33 +94,54 @@ def read_image(path: Path) -> tuple[np.ndarray, int]:
     image = cv2.imread(os.fspath(path), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)
     if image is None:
         raise BurstInputError(f"cannot read {path} as an image (PNG, JPEG or TIFF)")
-    if image.dtype == np.uint8:
-        bit_depth, scale = 8, 1.0 / 255.0
-    elif image.dtype == np.uint16:
-        bit_depth, scale = 16, 1.0 / 65535.0
-    else:
+    if image.dtype not in (np.uint8, np.uint16):
         raise BurstInputError(f"{path}: unsupported pixel type {image.dtype} (8- or 16-bit images only)")
-    rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-    return rgb.astype(np.float32) * np.float32(scale), bit_depth
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB), 8 * image.dtype.itemsize
+
+
+def _to_unit(pixels: np.ndarray, out: np.ndarray) -> None:
+    """Write pixels (uint8/uint16 codes, or float32 already in [0, 1]) into ``out`` as float32 in [0, 1]."""
+    if pixels.dtype == np.float32:
+        out[...] = pixels
+    else:
+        np.multiply(pixels, np.float32(1.0 / np.iinfo(pixels.dtype).max), out=out, casting="unsafe")
+
+
+def read_image(path: Path) -> tuple[np.ndarray, int]:
+    """One image as float32 RGB in [0, 1] and its bit depth (8 or 16; 16 for RAW files).
+
+    Grey images are expanded to three channels; alpha is dropped.
+
+    Raises:
+        BurstInputError: the file cannot be decoded as an 8- or 16-bit image or a camera RAW file.
+    """
+    pixels, bit_depth = _read_pixels(path)
+    image = np.empty(pixels.shape, np.float32)
+    _to_unit(pixels, image)
+    return image, bit_depth
 
 
 def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, list[int]]:
     """All frames into one preallocated (F, H, W, 3) float32 array (no second copy), and their bit depths.
 
+    Two files are decoded at a time (OpenCV releases the interpreter while it decodes).
+
     Raises:
         BurstInputError: a file cannot be read, or it differs in size from the first.
     """
-    first, bit_depth = read_image(files[0])
-    images = np.empty((len(files), *first.shape), np.float32)
-    images[0], bit_depths = first, [bit_depth]
-    for i, path in enumerate(files[1:], start=1):
-        image, bit_depth = read_image(path)
-        if image.shape != first.shape:
-            turned = " (turned by its EXIF orientation?)" if image.shape[:2] == first.shape[1::-1] else ""
-            raise BurstInputError(f"frames differ in size: {files[0].name} is {first.shape[1]}x{first.shape[0]}, "
-                                  f"{path.name} is {image.shape[1]}x{image.shape[0]}{turned}")
-        images[i] = image
-        bit_depths.append(bit_depth)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        decoded = pool.map(_read_pixels, files)
+        first, bit_depth = next(decoded)
+        images = np.empty((len(files), *first.shape), np.float32)
+        _to_unit(first, images[0])
+        bit_depths = [bit_depth]
+        for i, (path, (pixels, bit_depth)) in enumerate(zip(files[1:], decoded), start=1):
+            if pixels.shape != first.shape:
+                turned = " (turned by its EXIF orientation?)" if pixels.shape[:2] == first.shape[1::-1] else ""
+                raise BurstInputError(f"frames differ in size: {files[0].name} is {first.shape[1]}x{first.shape[0]}, "
+                                      f"{path.name} is {pixels.shape[1]}x{pixels.shape[0]}{turned}")
+            _to_unit(pixels, images[i])
+            bit_depths.append(bit_depth)
     return images, bit_depths
 
 

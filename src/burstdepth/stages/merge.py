@@ -17,8 +17,9 @@ removes occlusions and the remaining misalignments.
 
 The frames are merged a band of rows at a time, so that a 12-megapixel burst
 needs no float copy of all its frames. The robust scale of each round (the
-median scaled residual) is a whole-image statistic: it is taken from every 4th
-pixel of every 4th row before the bands are merged, and the bands use it.
+median scaled residual) is a whole-image statistic: it is taken from a sample
+grid (every 4th pixel of every 4th row, sparser above 1 megapixel) before the
+bands are merged, and the bands use it.
 
 Exposure fusion: frames of one exposure level are denoised together first
 (their robust mean with the weights of the denoising), then the levels are fused by Mertens et al.'s method (noise-free exposure fusion,
@@ -35,7 +36,8 @@ import torch
 from .align import AlignedBurst
 
 GAMMA = 2.2
-_SAMPLE_STRIDE = 4  # px: gains and robust scales are taken from every 4th pixel of every 4th row
+_SAMPLE_STRIDE = 4  # px: gains and robust scales are taken from every 4th pixel of every 4th row ...
+_SAMPLE_PIXELS = 2**16  # ... or a sparser grid of about this many pixels per frame
 _BAND_VALUES = 2**24  # frame-pixel-channel values merged at a time (64 MB of float32 per array)
 
 
@@ -185,7 +187,8 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
     n_frames, height, width = aligned.valid.shape
     peak, reference = aligned.peak, aligned.reference
 
-    sample = (slice(None), slice(None, None, _SAMPLE_STRIDE), slice(None, None, _SAMPLE_STRIDE))
+    stride = max(_SAMPLE_STRIDE, int(np.ceil(np.sqrt(height * width / _SAMPLE_PIXELS))))
+    sample = (slice(None), slice(None, None, stride), slice(None, None, stride))
     sample_codes, sample_valid = np.ascontiguousarray(aligned.codes[sample]), aligned.valid[sample]
     sample_linear = _linear(sample_codes, peak)
     sample_usable = _usable(sample_codes, sample_valid, config.clip_level, peak)
