@@ -208,7 +208,8 @@ def write_report(rows: list[dict], real: list[str], docs: Path, command: str) ->
         "Each aligned frame keeps its own noise, so its PSNR cannot exceed that of a noisy frame (about 40 dB at "
         "σ = 0.02, 32 dB at σ = 0.05): the gap to the homography is what parallax costs the homography. The "
         "*noise-free frames* column applies the same warps to the generator's noise-free frames: the alignment "
-        "error alone.",
+        "error alone (our aligned frames are stored at the input's bit depth, here 8 bits, as aligned/NNN.png "
+        "is written; the homography's stay float).",
         "",
         "![seed 0](align_seed0.png)",
         "",

@@ -9,21 +9,7 @@ from burstdepth.geometry.camera import pixel_rays, project
 from burstdepth.geometry.rotation import so3_exp
 from burstdepth.stages import bundle_adjust as ba
 from burstdepth.stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
-from burstdepth.synth import project_reference_points, reference_point_visibility
-from burstdepth.types import Tracks
-
-
-@pytest.fixture(scope="module")
-def true_tracks(bracketed_burst):
-    """Exact correspondences of 400 random reference pixels seen in every frame, and their depths."""
-    rng = np.random.default_rng(0)
-    width, height = bracketed_burst.size
-    xy_ref = np.stack([rng.uniform(10, width - 10, 1500), rng.uniform(10, height - 10, 1500)], axis=1)
-    points, xy = project_reference_points(bracketed_burst, xy_ref)
-    seen = reference_point_visibility(bracketed_burst, points).all(axis=0)
-    keep = np.flatnonzero(seen)[:400]
-    tracks = Tracks(xy=xy[:, keep], visible=np.ones((xy.shape[0], len(keep)), bool), reference=0)
-    return tracks, 1.0 / points[keep, 2]
+from burstdepth.synth import project_reference_points
 
 
 def _errors(reconstruction, burst, true_inverse_depth):

@@ -10,7 +10,6 @@ from burstdepth.cli import main
 from burstdepth.evaluation import psnr_db
 from burstdepth.geometry.distortion import distort_frames, distort_pixels, undistort_frames, undistort_pixels
 from burstdepth.stages.bundle_adjust import bundle_adjust, bundle_adjust_lens
-from burstdepth.synth import project_reference_points, reference_point_visibility
 from burstdepth.types import Tracks
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
@@ -36,15 +35,10 @@ def test_undistorting_the_frames_of_a_lens_gives_the_pinhole_frames_back(bracket
 
 
 @pytest.fixture(scope="module")
-def lens_tracks(bracketed_burst):
-    """Exact correspondences of 400 reference pixels, as a lens with distortion (0.1, 0) would see them."""
-    rng = np.random.default_rng(0)
-    width, height = bracketed_burst.size
-    xy_ref = np.stack([rng.uniform(10, width - 10, 1500), rng.uniform(10, height - 10, 1500)], axis=1)
-    points, xy = project_reference_points(bracketed_burst, xy_ref)
-    keep = np.flatnonzero(reference_point_visibility(bracketed_burst, points).all(axis=0))[:400]
-    distorted = distort_pixels(bracketed_burst.K, (0.1, 0.0), xy[:, keep])
-    return Tracks(distorted, np.ones(distorted.shape[:2], bool), 0)
+def lens_tracks(true_tracks, bracketed_burst):
+    """The exact correspondences (conftest.true_tracks) as a lens with distortion (0.1, 0) would see them."""
+    tracks, _ = true_tracks
+    return Tracks(distort_pixels(bracketed_burst.K, (0.1, 0.0), tracks.xy), tracks.visible, tracks.reference)
 
 
 def test_exact_tracks_through_a_lens_recover_it(lens_tracks, bracketed_burst):
