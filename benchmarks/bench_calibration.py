@@ -89,6 +89,10 @@ def _lens_lines(rows: list[dict]) -> list[str]:
         "no calibration, no distortion model. *focal* and *focal+distortion*: `--calibrate` from each start; cells "
         "give the focal error %, the recovered (k1, k2) and the bad pixels %.",
         "",
+        "The lens found is a pair that undistorts the frames much as the true lens would, not the true parameters: "
+        "small motion barely tells a longer focal length from more barrel distortion, so compare the focal errors "
+        "and (k1, k2) with the truth, and the bad pixels with the true-K run.",
+        "",
         "| burst | seed | lens (k1, k2) | true K bad % | " + " | ".join(
             f"{c} start {s}" for c in ("focal", "focal+distortion") for s in STARTS) + " |",
         "|---|---|---|---|" + "---|" * (2 * len(STARTS)),

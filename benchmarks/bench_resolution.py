@@ -39,7 +39,7 @@ _RUNNER = ("import resource, sys; from burstdepth.cli import main; code = main(s
 
 
 def run_cli(frames: Path, intrinsics: Path, out: Path, working_size: int | None) -> dict:
-    """Wall seconds, peak memory (GB) and stage seconds of one ``burstdepth run``."""
+    """Wall seconds, peak resident memory (GiB, 2**30 bytes) and stage seconds of one ``burstdepth run``."""
     command = [sys.executable, "-c", _RUNNER, "run", str(frames), "--intrinsics", str(intrinsics),
                "--out", str(out), "--quiet"]
     if working_size is not None:
@@ -108,7 +108,7 @@ def write_report(rows: list[dict], docs: Path) -> None:
         "start-up, reading the frames and writing every output included), its peak resident memory, and the "
         "bad-pixel rate of depth.npy against the truth at the input resolution.",
         "",
-        "| frames | depth at | wall s | peak memory GB | depth stages s | photographs s | bad pixels % |",
+        "| frames | depth at | wall s | peak memory GiB | depth stages s | photographs s | bad pixels % |",
         "|---|---|---|---|---|---|---|",
     ]
     photographic = ("align", "merge", "refocus")
@@ -125,7 +125,9 @@ def write_report(rows: list[dict], docs: Path) -> None:
     for row in rows:
         cells = [f"{row['stages_s'][name]:.1f}" if name in row["stages_s"] else "–" for name in stage_names]
         lines.append(f"| {row['size']} | {row['depth at']} | " + " | ".join(cells) + " |")
-    lines.append("")
+    lines += ["", "Above 1024 px the depth stages cost about the same at every input size (they run at the working "
+              "size); what grows with the frames is reading them, alignment, the merge (denoising and the exposure "
+              "levels), the refocus and writing 28 aligned PNGs.", ""]
     (docs / "resolution.md").write_text("\n".join(lines))
 
 
