@@ -7,7 +7,7 @@ import argparse
 import dataclasses
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Sequence
 
@@ -100,17 +100,18 @@ def _write_photographs(out: Path, burst: Burst, result: DepthResult, config: Pip
     """
     from .report import write_run_report
 
-    photographs = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."))
-    aligned, merged = photographs.aligned, photographs.merged
-    # after the merge, not during it: the merge keeps both cores busy, and sharing them costs more than it saves
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        for write in submit_aligned_frames(out, aligned, pool):
+    with ThreadPoolExecutor(max_workers=2) as pool:  # the aligned frames are written while they are merged
+        writes: list[Future] = []
+        photographs = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."),
+                                       on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, pool)))
+        aligned, merged = photographs.aligned, photographs.merged
+        write_photographs(out, merged.denoised, merged.fused, burst.bit_depth)
+        cv2.imwrite(str(out / "refocus.png"), encode_image(photographs.refocused, burst.bit_depth))
+        if merged.radiance is not None:
+            cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
+        write_run_report(out, burst, result, photographs, {**result.timings_s, **photographs.timings_s})
+        for write in writes:
             write.result()
-    write_photographs(out, merged.denoised, merged.fused, burst.bit_depth)
-    cv2.imwrite(str(out / "refocus.png"), encode_image(photographs.refocused, burst.bit_depth))
-    if merged.radiance is not None:
-        cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
-    write_run_report(out, burst, result, photographs, {**result.timings_s, **photographs.timings_s})
     levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)
     _say(quiet, f"exposure levels (stops from the reference, {merged.gain_source}): {levels}; wrote "
          f"{out / 'denoised.png'}, {out / 'fused.png'}, {out / 'refocus.png'}, {aligned.n_frames} aligned frames "

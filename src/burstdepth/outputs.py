@@ -108,8 +108,8 @@ def encode_image(image: np.ndarray, bit_depth: int) -> np.ndarray:
 def submit_aligned_frames(out: Path, aligned: AlignedBurst, pool: Executor) -> list[Future]:
     """Queue the writing of aligned/NNN.png (RGBA at the input's bit depth, alpha = validity; NNN = input index).
 
-    PNG compression is most of the cost and OpenCV releases the interpreter while it compresses, so
-    ``pool``'s threads write frames side by side; the futures raise what went wrong.
+    PNG compression is most of the cost and OpenCV releases the interpreter while it compresses, so the
+    frames are written by ``pool``'s threads while the caller goes on; the futures raise what went wrong.
     """
     folder = out / "aligned"
     folder.mkdir(parents=True, exist_ok=True)

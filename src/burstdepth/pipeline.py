@@ -277,13 +277,15 @@ class Photographs:
 
 
 def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = PipelineConfig(),
-                     progress: Callable[[str], None] = lambda stage: None) -> Photographs:
+                     progress: Callable[[str], None] = lambda stage: None,
+                     on_aligned: Callable[[AlignedBurst], None] = lambda aligned: None) -> Photographs:
     """Align every frame to the reference with the depth, denoise, fuse (paper Sec. 2.3) and refocus at the centre.
 
     Args:
         burst: the frames as the depth sees them, ``depth_view(burst, depth)`` of the burst given to
             estimate_depth (the same frames unless radial distortion was calibrated). They are aligned with
             the intrinsics the depth was computed with (self-calibrated or not).
+        on_aligned: called with the aligned frames as soon as they are made (e.g. to start writing them).
     """
     burst = replace(burst, K=depth.motion.K)
     timings_s: dict[str, float] = {}
@@ -291,6 +293,7 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
     with _timed(timings_s, "align"):
         aligned = align(burst, depth.motion.reconstruction, depth_from_inverse_depth(depth.inverse_depth),
                         depth.confidence, config.align)
+    on_aligned(aligned)
     progress("normalising exposures, denoising and fusing")
     with _timed(timings_s, "merge"):
         merged = merge(aligned, config.merge, burst.exposure_times_s)
