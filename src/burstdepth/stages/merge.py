@@ -38,7 +38,7 @@ from .align import AlignedBurst
 GAMMA = 2.2
 _SAMPLE_STRIDE = 4  # px: gains and robust scales are taken from every 4th pixel of every 4th row ...
 _SAMPLE_PIXELS = 2**16  # ... or a sparser grid of about this many pixels per frame
-_BAND_VALUES = 2**24  # frame-pixel-channel values merged at a time (64 MB of float32 per array)
+_BAND_VALUES = 2**22  # frame-pixel-channel values merged at a time (16 MB of float32 per array: cache-friendly)
 
 
 @dataclass(frozen=True)
