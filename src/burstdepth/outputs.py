@@ -13,7 +13,7 @@ import numpy as np
 
 from .geometry.camera import pixel_rays
 from .io import write_json
-from .stages.align import AlignedBurst
+from .stages.align import AlignedBurst, to_codes
 
 PNG_MAX = 65535  # 16-bit depth.png: depth = value * scale
 
@@ -85,7 +85,7 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.
     points = pixel_rays(K, np.stack([cols, rows], axis=-1)) * z[:, None]
     vertex = np.empty(len(z), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
     vertex["x"], vertex["y"], vertex["z"] = points[:, 0], points[:, 1], points[:, 2]
-    rgb = np.clip(np.round(colours[rows, cols] * 255), 0, 255).astype(np.uint8)
+    rgb = to_codes(colours[rows, cols], 8)
     vertex["red"], vertex["green"], vertex["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment burstdepth: reference camera frame, gauge of cameras.json\n"
@@ -100,9 +100,7 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.
 
 def encode_image(image: np.ndarray, bit_depth: int) -> np.ndarray:
     """Float RGB(A) in [0, 1] -> uint8/uint16 BGR(A) for cv2.imwrite."""
-    peak, dtype = (255, np.uint8) if bit_depth == 8 else (65535, np.uint16)
-    encoded = np.round(np.clip(image, 0.0, 1.0) * peak).astype(dtype)
-    return cv2.cvtColor(encoded, cv2.COLOR_RGBA2BGRA if image.shape[-1] == 4 else cv2.COLOR_RGB2BGR)
+    return cv2.cvtColor(to_codes(image, bit_depth), cv2.COLOR_RGBA2BGRA if image.shape[-1] == 4 else cv2.COLOR_RGB2BGR)
 
 
 def submit_aligned_frames(out: Path, aligned: AlignedBurst, pool: Executor) -> list[Future]:

@@ -41,8 +41,7 @@ def to_codes(image: np.ndarray, bit_depth: int) -> np.ndarray:
     """Float values in [0, 1] (clipped) -> uint8 (bit_depth 8) or uint16 (16) codes, rounded; any shape."""
     peak, dtype = (255, np.uint8) if bit_depth == 8 else (65535, np.uint16)
     scaled = np.clip(image, 0.0, 1.0) * np.float32(peak)
-    scaled += np.float32(0.5)
-    return scaled.astype(dtype)
+    return np.rint(scaled, out=scaled).astype(dtype)
 
 
 @dataclass(frozen=True)
@@ -68,10 +67,6 @@ class AlignedBurst:
     def peak(self) -> int:
         """The code of full scale: 255 or 65535."""
         return int(np.iinfo(self.codes.dtype).max)
-
-    @property
-    def bit_depth(self) -> int:
-        return 8 * self.codes.dtype.itemsize
 
     def image(self, i: int) -> np.ndarray:
         """Frame i, (H, W, 3) float32 RGB in [0, 1]."""
