@@ -69,13 +69,17 @@ class MergedBurst:
     radiance: np.ndarray | None
 
 
-def _linear(codes: np.ndarray, peak: int) -> torch.Tensor:
-    """Linear light ``(code / peak) ** GAMMA`` of (..., 3) uint8/uint16 codes, float32, by a look-up table."""
-    table = (np.arange(peak + 1) / peak) ** GAMMA
+def _linear_table(peak: int) -> np.ndarray:
+    """(peak + 1,) float32 linear light ``(code / peak) ** GAMMA`` of every code."""
+    return ((np.arange(peak + 1) / peak) ** GAMMA).astype(np.float32)
+
+
+def _linear(codes: np.ndarray, table: np.ndarray) -> torch.Tensor:
+    """Linear light of (..., 3) uint8/uint16 codes by their look-up table (_linear_table), float32."""
     if codes.dtype == np.uint8:  # cv2.LUT: 8-bit codes only, much faster than indexing
-        flat = cv2.LUT(codes.reshape(-1, codes.shape[-1]), table.astype(np.float32)[:, None])
+        flat = cv2.LUT(codes.reshape(-1, codes.shape[-1]), table[:, None])
         return torch.from_numpy(flat.reshape(codes.shape))
-    return torch.from_numpy(table.astype(np.float32)[codes])
+    return torch.from_numpy(table[codes])
 
 
 def _usable(codes: np.ndarray, valid: np.ndarray, level: float, peak: int) -> torch.Tensor:
@@ -186,11 +190,12 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
     """
     n_frames, height, width = aligned.valid.shape
     peak, reference = aligned.peak, aligned.reference
+    table = _linear_table(peak)
 
     stride = max(_SAMPLE_STRIDE, int(np.ceil(np.sqrt(height * width / _SAMPLE_PIXELS))))
     sample = (slice(None), slice(None, None, stride), slice(None, None, stride))
     sample_codes, sample_valid = np.ascontiguousarray(aligned.codes[sample]), aligned.valid[sample]
-    sample_linear = _linear(sample_codes, peak)
+    sample_linear = _linear(sample_codes, table)
     sample_usable = _usable(sample_codes, sample_valid, config.clip_level, peak)
     if exposure_times_s is not None:
         times = np.asarray(exposure_times_s, np.float64)
@@ -203,7 +208,7 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
     def band(rows: slice) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Linear frames, normalised frames and prior weights of some rows (every frame)."""
         codes = aligned.codes[:, rows]
-        linear = _linear(codes, peak)
+        linear = _linear(codes, table)
         usable = _usable(codes, aligned.valid[:, rows], config.clip_level, peak)
         return linear, linear / gains_column[..., None], usable * gains_column
 
