@@ -245,7 +245,7 @@ def main() -> None:
     for name, frames in ({} if args.quick else REAL).items():
         if not frames[0].exists():
             continue
-        burst = load_burst(frames, None)
+        burst = load_burst(frames, None).as_float()
         photographs = make_photographs(burst, estimate_depth(burst), PipelineConfig())
         tiles = [burst.images[burst.reference], photographs.merged.denoised, photographs.merged.fused]
         if hugin_available():

@@ -108,7 +108,7 @@ def kitchen_burst(sigma: float, bracketed: bool) -> tuple[Burst, np.ndarray, np.
     """The 14 kitchen frames re-exposed (simulate_capture), the Kinect depth of the reference (m) and its validity."""
     files = sorted(KITCHEN.glob("frame-*.color.jpg"))
     real = load_burst(files, intrinsics_matrix(585.0, 585.0, 320.0, 240.0))
-    frames = simulate_capture(real.images, exposure_offsets(real.n_frames, bracketed), sigma, seed=0)
+    frames = simulate_capture(real.as_float().images, exposure_offsets(real.n_frames, bracketed), sigma, seed=0)
     burst = dataclasses.replace(real, images=frames.astype(np.float32) / np.float32(255.0))
     raw = cv2.imread(str(files[0]).replace(".color.jpg", ".depth.png"), cv2.IMREAD_UNCHANGED)
     valid = (raw > 0) & (raw < 65535)
@@ -261,7 +261,7 @@ def main() -> None:
     if flower:
         clip = load_burst([FLOWER], None)
         result = estimate_depth(clip, PipelineConfig(), "dmvs", predictor=predictors[SHIPPED_WEIGHTS])
-        picture({"reference": clip.images[clip.reference], "propagation": result.initial.inverse_depth,
+        picture({"reference": clip.frame(clip.reference), "propagation": result.initial.inverse_depth,
                  "dmvs": result.inverse_depth, "confidence": result.confidence}, args.docs / "depth_flower.png")
     cli = time_cli_run(1 if args.quick else args.repeats)
     (args.docs / "depth_results.json").write_text(json.dumps({"bursts": rows, "kitchen": kitchen, "cli": cli}, indent=2))

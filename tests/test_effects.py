@@ -97,3 +97,22 @@ def test_wide_blurs_rendered_coarser_match_the_full_resolution_render(monkeypatc
     far = (slice(20, -20), slice(20, 130))
     assert np.abs(full[far] - image[far]).mean() > 0.05  # the blur is strong ...
     assert np.abs(coarse[far] - full[far]).mean() < 0.01  # ... and the coarse render is close to the full one
+
+
+def test_the_coarse_fill_matches_the_full_resolution_normalised_convolution():
+    import cv2
+
+    from burstdepth.stages.effects import _fill
+
+    ys, xs = np.mgrid[0:240, 0:320]
+    colour = np.stack([0.5 + 0.3 * np.sin(xs / 20), 0.5 + 0.3 * np.cos(ys / 15), 0.4 + 0 * xs], -1).astype(np.float32)
+    mask = (xs - 160) ** 2 + (ys - 120) ** 2 > 60**2  # a hole of radius 60 px to fill
+    sigma = 6.0  # computed 6x coarser
+    weight = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), sigma)
+    full = cv2.GaussianBlur(colour * mask[..., None], (0, 0), sigma) / np.maximum(weight, 1e-6)[..., None]
+    filled = np.empty_like(colour)
+    _fill(colour, mask, sigma, out=filled)
+    np.testing.assert_array_equal(filled[mask], colour[mask])  # the masked pixels keep their colour
+    rim = ~mask & ((xs - 160) ** 2 + (ys - 120) ** 2 > 45**2)  # where the fill has a weight to speak of
+    assert np.abs(filled[rim] - full[rim]).mean() < 0.01
+    assert np.abs(filled[rim] - colour[rim]).mean() > 0.02  # (what it fills in is not the hidden colour itself)

@@ -25,17 +25,19 @@ def test_folder_is_read_in_name_order_as_rgb(tmp_path):
     (folder / "notes.txt").write_text("not a frame")
     burst = load_burst([folder], K, reference=2)
     assert burst.files == ("000.png", "001.png", "002.png", "003.png")
-    assert burst.images.shape == (4, 48, 64, 3) and burst.images.dtype == np.float32
+    assert burst.images.shape == (4, 48, 64, 3) and burst.images.dtype == np.uint8  # the files' own codes
     assert burst.reference == 2 and burst.bit_depth == 8
-    assert burst.images[0, 0, 0, 2] == pytest.approx((255 // 7) / 255)  # red was channel 0 in BGR: blue in RGB
-    assert burst.images[1, 0, 0, 0] == pytest.approx((2 * 255 // 5) / 255)
+    assert burst.images[0, 0, 0, 2] == 255 // 7  # red was channel 0 in BGR: blue in RGB
+    assert burst.frame(1)[0, 0, 0] == pytest.approx((2 * 255 // 5) / 255)
+    floats = burst.as_float()
+    assert floats.images.dtype == np.float32 and np.array_equal(floats.images[3], burst.frame(3))
 
 
 def test_sixteen_bit_tiff_keeps_its_precision(tmp_path):
     folder = _write_frames(tmp_path / "frames", 3, dtype=np.uint16, suffix=".tif")
     burst = load_burst([folder], K)
-    assert burst.bit_depth == 16
-    assert burst.images[0, 0, 0, 0] == pytest.approx((65535 // 4) / 65535, abs=1e-6)
+    assert burst.bit_depth == 16 and burst.images.dtype == np.uint16
+    assert burst.frame(0)[0, 0, 0] == pytest.approx((65535 // 4) / 65535, abs=1e-6)
 
 
 def test_explicit_file_list_keeps_the_given_order(tmp_path):
@@ -62,6 +64,14 @@ def test_frames_of_different_sizes_are_refused(tmp_path):
     _write_frames(tmp_path / "g", 1, size=(32, 24))
     (tmp_path / "g" / "000.png").rename(folder / "003.png")
     with pytest.raises(BurstInputError, match="differ in size.*003.png is 32x24"):
+        load_burst([folder], K)
+
+
+def test_frames_mixing_bit_depths_are_refused(tmp_path):
+    folder = _write_frames(tmp_path / "f", 3)
+    _write_frames(tmp_path / "g", 1, dtype=np.uint16)
+    (tmp_path / "g" / "000.png").rename(folder / "003.png")
+    with pytest.raises(BurstInputError, match="mix 8-bit and 16-bit files: 000.png and 003.png"):
         load_burst([folder], K)
 
 
@@ -117,7 +127,7 @@ def test_a_video_gives_every_kth_frame(tmp_path):
     burst = load_burst([video], None, video_frames=4, video_every=3)
     assert burst.images.shape == (4, 48, 64, 3)
     assert burst.files == ("clip.avi#0", "clip.avi#3", "clip.avi#6", "clip.avi#9")
-    np.testing.assert_allclose(burst.images[:, 0, 0, 0] * 255, [0, 30, 60, 90], atol=3)
+    np.testing.assert_allclose(burst.images[:, 0, 0, 0], [0, 30, 60, 90], atol=3)
     assert "field of view" in burst.intrinsics_source
 
 

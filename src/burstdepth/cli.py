@@ -62,7 +62,7 @@ def _write_results(out: Path, burst: Burst, result: DepthResult) -> None:
     write_depth(out, result.inverse_depth, result.confidence)
     depth = depth_from_inverse_depth(result.inverse_depth)
     keep = np.ones(depth.shape, bool) if result.confidence is None else result.confidence >= PLY_MIN_CONFIDENCE
-    write_point_cloud(out / "points.ply", depth, burst.K, burst.images[burst.reference], keep)
+    write_point_cloud(out / "points.ply", depth, burst.K, burst.frame(burst.reference), keep)
     write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction, result.motion.distortion))
 
 
@@ -199,7 +199,7 @@ def _demo(args: argparse.Namespace) -> int:
         f"{synthetic.depth.max():.2f})"
     )
     print(f"denoised reference: PSNR {psnr_db(denoised, clean):.1f} dB against the noise-free render, "
-          f"the reference frame itself {psnr_db(burst.images[0], clean):.1f} dB")
+          f"the reference frame itself {psnr_db(burst.frame(0), clean):.1f} dB")
     print(f"burst in {burst_dir}; depth.npy, depth_preview.png, cameras.json, denoised.png, fused.png in {args.out}")
     return 0
 

@@ -5,6 +5,7 @@ files with rawpy (LibRaw), which applies the RAW's orientation; intrinsics
 refer to the images as oriented on screen.
 """
 
+import functools
 import json
 import logging
 import os
@@ -17,7 +18,7 @@ import numpy as np
 
 from .errors import BurstInputError
 from .geometry.camera import intrinsics_matrix
-from .types import Burst, Reconstruction
+from .types import Burst, Reconstruction, to_unit
 
 RAW_SUFFIXES = (".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", *RAW_SUFFIXES)
@@ -53,7 +54,7 @@ def list_frame_files(frames: Sequence[str | Path]) -> list[Path]:
 
 
 def read_raw(path: Path) -> np.ndarray:
-    """A camera RAW file (DNG, CR2, NEF, ...) as float32 RGB in [0, 1], gamma-encoded like the other inputs.
+    """A camera RAW file (DNG, CR2, NEF, ...) as (H, W, 3) uint16 RGB codes, gamma-encoded like the other inputs.
 
     LibRaw demosaics it to linear 16-bit with the camera's white balance,
     without auto-brightening and without its default "maximum adjustment"
@@ -68,8 +69,6 @@ def read_raw(path: Path) -> np.ndarray:
     """
     import rawpy
 
-    from .stages.merge import GAMMA
-
     try:
         with rawpy.imread(os.fspath(path)) as raw:
             linear = raw.postprocess(gamma=(1, 1), no_auto_bright=True, output_bps=16, use_camera_wb=True,
@@ -79,12 +78,20 @@ def read_raw(path: Path) -> np.ndarray:
         if isinstance(reason, bytes):  # LibRaw's messages arrive as bytes
             reason = reason.decode(errors="replace")
         raise BurstInputError(f"cannot read {path} as a camera RAW file: {reason}") from None
-    return (linear.astype(np.float32) / np.float32(65535.0)) ** np.float32(1.0 / GAMMA)
+    return _gamma_encoding_table()[linear]
+
+
+@functools.cache
+def _gamma_encoding_table() -> np.ndarray:
+    """(65536,) uint16: the gamma-encoded code (stages.merge.GAMMA) of every linear 16-bit code."""
+    from .stages.align import to_codes
+    from .stages.merge import GAMMA
+
+    return to_codes((np.arange(65536) / 65535.0) ** (1.0 / GAMMA), 16)
 
 
 def _read_pixels(path: Path) -> tuple[np.ndarray, int]:
-    """One image as it is stored: (H, W, 3) RGB, uint8 or uint16 codes (float32 in [0, 1] for RAW files),
-    and its bit depth (8 or 16; 16 for RAW files).
+    """One image as it is stored: (H, W, 3) RGB uint8 or uint16 codes, and its bit depth (8 or 16).
 
     Raises:
         BurstInputError: the file cannot be decoded as an 8- or 16-bit image or a camera RAW file.
@@ -99,14 +106,6 @@ def _read_pixels(path: Path) -> tuple[np.ndarray, int]:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB), 8 * image.dtype.itemsize
 
 
-def _to_unit(pixels: np.ndarray, out: np.ndarray) -> None:
-    """Write pixels (uint8/uint16 codes, or float32 already in [0, 1]) into ``out`` as float32 in [0, 1]."""
-    if pixels.dtype == np.float32:
-        out[...] = pixels
-    else:
-        np.multiply(pixels, np.float32(1.0 / np.iinfo(pixels.dtype).max), out=out, casting="unsafe")
-
-
 def read_image(path: Path) -> tuple[np.ndarray, int]:
     """One image as float32 RGB in [0, 1] and its bit depth (8 or 16; 16 for RAW files).
 
@@ -116,33 +115,31 @@ def read_image(path: Path) -> tuple[np.ndarray, int]:
         BurstInputError: the file cannot be decoded as an 8- or 16-bit image or a camera RAW file.
     """
     pixels, bit_depth = _read_pixels(path)
-    image = np.empty(pixels.shape, np.float32)
-    _to_unit(pixels, image)
-    return image, bit_depth
+    return to_unit(pixels), bit_depth
 
 
-def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, list[int]]:
-    """All frames into one preallocated (F, H, W, 3) float32 array (no second copy), and their bit depths.
+def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, int]:
+    """All frames as they are stored, in one preallocated (F, H, W, 3) uint8 or uint16 array, and their bit depth.
 
     Two files are decoded at a time (OpenCV releases the interpreter while it decodes).
 
     Raises:
-        BurstInputError: a file cannot be read, or it differs in size from the first.
+        BurstInputError: a file cannot be read, or it differs in size or bit depth from the first.
     """
     with ThreadPoolExecutor(max_workers=2) as pool:
         decoded = pool.map(_read_pixels, files)
         first, bit_depth = next(decoded)
-        images = np.empty((len(files), *first.shape), np.float32)
-        _to_unit(first, images[0])
-        bit_depths = [bit_depth]
-        for i, (path, (pixels, bit_depth)) in enumerate(zip(files[1:], decoded), start=1):
+        images = np.empty((len(files), *first.shape), first.dtype)
+        images[0] = first
+        for i, (path, (pixels, _)) in enumerate(zip(files[1:], decoded), start=1):
             if pixels.shape != first.shape:
                 turned = " (turned by its EXIF orientation?)" if pixels.shape[:2] == first.shape[1::-1] else ""
                 raise BurstInputError(f"frames differ in size: {files[0].name} is {first.shape[1]}x{first.shape[0]}, "
                                       f"{path.name} is {pixels.shape[1]}x{pixels.shape[0]}{turned}")
-            _to_unit(pixels, images[i])
-            bit_depths.append(bit_depth)
-    return images, bit_depths
+            if pixels.dtype != first.dtype:
+                raise BurstInputError(f"frames mix 8-bit and 16-bit files: {files[0].name} and {path.name}")
+            images[i] = pixels
+    return images, bit_depth
 
 
 def load_intrinsics(path: str | Path) -> np.ndarray:
@@ -232,7 +229,7 @@ def guess_intrinsics(width: int, height: int, focal_35mm: float | None, source_n
 
 
 def read_video(path: Path, max_frames: int = DEFAULT_VIDEO_FRAMES, every: int = 1) -> list[np.ndarray]:
-    """Frames 0, every, 2 every, ... of a video file (at most ``max_frames``), float32 RGB (H, W, 3) in [0, 1].
+    """Frames 0, every, 2 every, ... of a video file (at most ``max_frames``), (H, W, 3) uint8 RGB.
 
     Raises:
         BurstInputError: the file cannot be opened or decoded.
@@ -250,7 +247,7 @@ def read_video(path: Path, max_frames: int = DEFAULT_VIDEO_FRAMES, every: int = 
             if not ok:
                 break
             if index % every == 0:
-                frames.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB).astype(np.float32) / np.float32(255.0))
+                frames.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
             index += 1
     finally:
         capture.release()
@@ -264,6 +261,8 @@ def load_burst(
     video_frames: int = DEFAULT_VIDEO_FRAMES, video_every: int = 1,
 ) -> Burst:
     """Read a burst: one folder of images (sorted by file name), a list of image files, or one video file.
+
+    The frames keep the files' codes (``Burst.images`` uint8 or uint16; camera RAW files: 16 bit).
 
     Args:
         frames: a folder, image files in capture order, or a video (.avi, .mp4, .mov, .mkv, .m4v).
@@ -280,20 +279,18 @@ def load_burst(
         video = Path(frames[0])
         decoded = read_video(video, video_frames, video_every)
         names = [f"{video.name}#{i * video_every}" for i in range(len(decoded))]
-        images, bit_depths, first_file = np.stack(decoded), [8] * len(decoded), video
+        images, bit_depth, first_file = np.stack(decoded), 8, video
         files = [Path(name) for name in names]
     else:
         files = list_frame_files(frames)
-        images, bit_depths, first_file = None, None, files[0]
+        images, bit_depth, first_file = None, None, files[0]
     if len(files) < MIN_FRAMES:
         raise BurstInputError(f"a burst needs at least {MIN_FRAMES} frames, got {len(files)}")
     if not -len(files) <= reference < len(files):
         raise BurstInputError(f"reference frame {reference} is out of range: the burst has {len(files)} frames")
     if images is None:
-        images, bit_depths = _read_frames(files)
+        images, bit_depth = _read_frames(files)
     first_shape = images[0].shape  # every frame's (_read_frames checks; a video's frames share one size)
-    if len(set(bit_depths)) > 1:
-        raise BurstInputError("frames mix 8-bit and 16-bit files")
     exif = [{}] if first_file.suffix.lower() in VIDEO_SUFFIXES else [_exif_numbers(path) for path in files]
     source = "given"
     if K is None:
@@ -305,7 +302,7 @@ def load_burst(
         K=np.asarray(K, dtype=np.float64),
         files=tuple(p.name for p in files),
         reference=reference % len(files),
-        bit_depth=bit_depths[0],
+        bit_depth=bit_depth,
         intrinsics_source=source,
         exposure_times_s=exposure_times,
     )

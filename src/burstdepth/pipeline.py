@@ -169,7 +169,7 @@ def estimate_depth(
     timings_s: dict[str, float] = {}
     if config.equalize_input:
         with _timed(timings_s, "equalize"):
-            burst = replace(burst, images=equalized_frames(burst.images))
+            burst = replace(burst, images=equalized_frames(burst.as_float().images))
     size = working_size(burst.size, config.working_long_side)
     if size == burst.size:
         return replace(_estimate_depth_as_given(burst, config, method, predictor, progress, timings_s),
@@ -181,7 +181,7 @@ def estimate_depth(
     progress(f"upsampling the depth to {burst.size[0]}x{burst.size[1]}")
     with _timed(timings_s, "upsample"):
         motion = _motion_at_input_resolution(result.motion, scale)
-        reference = burst.images[burst.reference]
+        reference = burst.frame(burst.reference)
         if motion.distortion != NO_DISTORTION:
             reference = undistort_frames(reference[None], motion.K, motion.distortion)[0]
         inverse_depth = guided_upsample(result.inverse_depth, reference)
@@ -204,6 +204,7 @@ def _motion_at_input_resolution(motion: MotionResult, scale: tuple[float, float]
 def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Method, predictor: Predictor | None,
                              progress: Callable[[str], None], timings_s: dict[str, float]) -> DepthResult:
     """estimate_depth at the burst's own resolution; stage times are added to ``timings_s``."""
+    burst = burst.as_float()  # once for all the stages (the working-size burst is float already)
     progress("tracking features and adjusting the cameras")
     motion = structure_from_small_motion(burst, config)
     burst = replace(burst, K=motion.K)  # the self-calibrated intrinsics, if calibrated

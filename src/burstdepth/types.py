@@ -5,10 +5,27 @@ Poses are ``cam_from_world``: ``X_cam = R @ X_world + t``; world is the
 reference camera frame.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+
+
+def to_unit(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Gamma-encoded pixels as float32 in [0, 1]: uint8/uint16 codes divided by their peak, float32 as it is.
+
+    Args:
+        image: any shape, uint8, uint16 or float32.
+        out: float32 array of the same shape to write into, or None (a new one; float32 input is returned
+            itself).
+    """
+    if image.dtype == np.float32:
+        if out is None:
+            return image
+        out[...] = image
+        return out
+    return np.multiply(image, np.float32(1.0 / np.iinfo(image.dtype).max), out=out, dtype=np.float32,
+                       casting="unsafe")
 
 
 @dataclass(frozen=True)
@@ -16,7 +33,9 @@ class Burst:
     """A burst of frames of one scene and the camera's intrinsics.
 
     Attributes:
-        images: (F, H, W, 3) float32 RGB in [0, 1], gamma-encoded as stored in the files.
+        images: (F, H, W, 3) RGB, gamma-encoded as stored in the files: float32 in [0, 1], or the files'
+            own uint8/uint16 codes (``code / peak``; see :meth:`frame`), which load_burst keeps (a quarter
+            of the memory: 1 GB instead of 4 for 28 frames of 12 megapixels).
         K: (3, 3) float64 calibration matrix, pixels.
         files: F file names (no folder), in input order.
         reference: index of the reference frame.
@@ -41,6 +60,16 @@ class Burst:
     def size(self) -> tuple[int, int]:
         """(width, height) in pixels."""
         return self.images.shape[2], self.images.shape[1]
+
+    def frame(self, i: int) -> np.ndarray:
+        """Frame i, (H, W, 3) float32 RGB in [0, 1]."""
+        return to_unit(self.images[i])
+
+    def as_float(self) -> "Burst":
+        """The burst with its images as float32 in [0, 1] (itself when they are already)."""
+        if self.images.dtype == np.float32:
+            return self
+        return replace(self, images=to_unit(self.images))
 
 
 @dataclass(frozen=True)

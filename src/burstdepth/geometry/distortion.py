@@ -62,13 +62,16 @@ def distort_pixels(K: np.ndarray, distortion: Distortion, xy: np.ndarray, iterat
 
 
 def _resampled(images: np.ndarray, source: np.ndarray) -> np.ndarray:
-    """Frames (F, H, W, C) sampled at ``source`` (H, W, 2) pixel positions (NaN: the border), float32 in [0, 1]."""
+    """Frames (F, H, W, C) sampled at ``source`` (H, W, 2) pixel positions (NaN: the border), of the frames'
+    type: float32 in [0, 1], or uint8/uint16 codes."""
     source = np.nan_to_num(source, nan=-1.0).astype(np.float32)
     map_x, map_y = np.ascontiguousarray(source[..., 0]), np.ascontiguousarray(source[..., 1])
-    resampled = np.empty(images.shape, np.float32)
+    resampled = np.empty_like(images)
     for i, image in enumerate(images):
         warped = cv2.remap(image, map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-        resampled[i] = np.clip(warped.reshape(image.shape), 0.0, 1.0)  # bicubic overshoots
+        resampled[i] = warped.reshape(image.shape)
+    if resampled.dtype == np.float32:
+        np.clip(resampled, 0.0, 1.0, out=resampled)  # bicubic overshoots (OpenCV saturates integer codes itself)
     return resampled
 
 
@@ -77,7 +80,8 @@ def _pixel_grid(height: int, width: int) -> np.ndarray:
 
 
 def undistort_frames(images: np.ndarray, K: np.ndarray, distortion: Distortion) -> np.ndarray:
-    """The pinhole images (F, H, W, C) float32 in [0, 1] of frames (F, H, W, C) taken with ``distortion`` (bicubic).
+    """The pinhole images (F, H, W, C) of frames (F, H, W, C; float32 in [0, 1] or codes) taken with
+    ``distortion`` (bicubic), of the frames' type.
 
     Pixels that come from outside the frame (or from where the model folds) take the nearest border value.
     """

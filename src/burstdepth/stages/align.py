@@ -135,7 +135,8 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     """Warp every frame into the reference view with the depth and the full poses.
 
     Args:
-        burst: the frames (F, H, W, 3), K and the input's bit depth (that of the aligned codes).
+        burst: the frames (F, H, W, 3), K and the input's bit depth (that of the aligned codes). Frames held
+            as codes of that bit depth are warped as codes (OpenCV interpolates and rounds them itself).
         reconstruction: cam_from_world of every frame (gauge of ``depth``).
         depth: (H, W) z-depth of the reference view, 0 where unknown.
         confidence: (H, W) in [0, 1], or None (all trusted).
@@ -144,23 +145,28 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     trusted = depth > 0
     inverse_depth = np.zeros(depth.shape, np.float32)
     inverse_depth[trusted] = 1.0 / depth[trusted]
+    reference = burst.frame(burst.reference)
     if confidence is not None:
         # where the reference clips, the confidence is 0 for lack of evidence, not for evidence against the
         # depth; the other exposures are all there is to see there, so the depth is used as it is
-        reference = burst.images[burst.reference]
         clipped = np.any((reference <= config.clip_level) | (reference >= 1.0 - config.clip_level), axis=-1)
         trusted &= (confidence >= config.min_confidence) | clipped
     codes = np.empty(burst.images.shape, np.uint8 if burst.bit_depth == 8 else np.uint16)
     valid = np.empty((n_frames, height, width), bool)
-    codes[burst.reference], valid[burst.reference] = to_codes(burst.images[burst.reference], burst.bit_depth), True
+    warp_codes = burst.images.dtype == codes.dtype  # else float frames, warped and then quantised
+    codes[burst.reference] = burst.images[burst.reference] if warp_codes else to_codes(reference, burst.bit_depth)
+    valid[burst.reference] = True
     K_inverse = np.linalg.inv(burst.K)
 
     def align_frame(i: int) -> None:
         homography = burst.K @ reconstruction.cam_from_world_R[i] @ K_inverse
         map_x, map_y, valid[i] = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i],
                                             inverse_depth, trusted, config)
-        warped = cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-        codes[i] = to_codes(warped, burst.bit_depth)  # clipped: bicubic overshoots
+        if warp_codes:  # OpenCV saturates the bicubic overshoot of integer images
+            cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, dst=codes[i], borderMode=cv2.BORDER_REPLICATE)
+        else:
+            warped = cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+            codes[i] = to_codes(warped, burst.bit_depth)  # clipped: bicubic overshoots
 
     # two frames at a time: NumPy works on one core per call and releases the interpreter meanwhile
     with ThreadPoolExecutor(max_workers=2) as pool:

@@ -44,6 +44,7 @@ def derotate(burst: Burst, reconstruction: Reconstruction, transform: Transform 
         reconstruction: cam_from_world of every frame.
         transform: "exact" gives t'_i = R_i^T t_i, "paper" keeps t_i (first order).
     """
+    burst = burst.as_float()
     n_frames, height, width, _ = burst.images.shape
     images = np.empty_like(burst.images)
     valid = np.empty((n_frames, height, width), bool)

@@ -21,6 +21,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
+import torch
 
 Effect = Literal["grayscale", "blur", "darken"]
 EFFECTS: tuple[str, ...] = ("grayscale", "blur", "darken")
@@ -44,12 +45,27 @@ def _disc(radius_px: float) -> np.ndarray:
     return kernel / kernel.sum()
 
 
-def _fill(colour: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
-    """Normalised Gaussian fill: the masked pixels' colours spread into the rest, (H, W, 3)."""
-    weight = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), sigma_px)
-    spread = cv2.GaussianBlur(colour * mask[..., None], (0, 0), sigma_px)
-    filled = spread / np.maximum(weight, 1e-6)[..., None]
-    return np.where(mask[..., None], colour, filled)
+def _fill(colour: np.ndarray, mask: np.ndarray, sigma_px: float, out: np.ndarray) -> None:
+    """Normalised Gaussian fill into ``out`` (H, W, 3) float32: the masked pixels' colours spread into the rest.
+
+    The spread is smooth on the scale of ``sigma_px``, so it is computed ``int(sigma_px)`` times coarser
+    (a Gaussian of at least 1 px there) and upsampled; the masked pixels keep their own colour.
+    """
+    height, width = mask.shape
+    factor = max(1, int(sigma_px))
+    weight = mask.astype(np.float32)
+    np.multiply(colour, weight[..., None], out=out)
+    spread = out
+    if factor > 1:
+        coarse_size = (-(-width // factor), -(-height // factor))
+        weight = cv2.resize(weight, coarse_size, interpolation=cv2.INTER_AREA)
+        spread = cv2.resize(out, coarse_size, interpolation=cv2.INTER_AREA)
+    cv2.GaussianBlur(weight, (0, 0), sigma_px / factor, dst=weight)
+    cv2.GaussianBlur(spread, (0, 0), sigma_px / factor, dst=spread)
+    spread /= np.maximum(weight, 1e-6)[..., None]
+    if factor > 1:
+        cv2.resize(spread, (width, height), dst=out, interpolation=cv2.INTER_LINEAR)
+    cv2.copyTo(colour, mask.view(np.uint8), out)  # np.copyto(..., where=) is 4x slower
 
 
 def focus_at(inverse_depth: np.ndarray, x: int, y: int) -> tuple[float, tuple[int, int]]:
@@ -68,13 +84,14 @@ def focus_at(inverse_depth: np.ndarray, x: int, y: int) -> tuple[float, tuple[in
     return float(inverse_depth[ys[nearest], xs[nearest]]), (int(xs[nearest]), int(ys[nearest]))
 
 
-def _layer(image: np.ndarray, own: np.ndarray, covers: np.ndarray, radius: float, scaled: dict[int, np.ndarray]
-           ) -> tuple[np.ndarray, np.ndarray]:
-    """One layer blurred by its disc: alpha (H, W) and premultiplied colour (H, W, 3), float32.
+def _layer(image: np.ndarray, own: np.ndarray, covers: np.ndarray, radius: float, scaled: dict[int, np.ndarray],
+           alpha: np.ndarray, premultiplied: np.ndarray) -> None:
+    """One layer blurred by its disc, written into ``alpha`` (H, W) and ``premultiplied`` colour (H, W, 3).
 
-    Discs wider than 2 * _COARSE_BLUR_RADIUS_PX are blurred at a coarser scale (by an integer factor that
-    brings the radius to about that size) and upsampled: what they blur has no fine detail left.
-    ``scaled`` caches the image at each coarser scale.
+    ``covers`` (H, W), bool or float32 in [0, 1], is the layer's coverage before the blur. Discs wider than
+    2 * _COARSE_BLUR_RADIUS_PX are blurred at a coarser scale (by an integer factor that brings the radius
+    to about that size) and upsampled: what they blur has no fine detail left. ``scaled`` caches the image
+    at each coarser scale.
     """
     height, width = own.shape
     factor = max(1, int(radius // _COARSE_BLUR_RADIUS_PX))
@@ -84,18 +101,21 @@ def _layer(image: np.ndarray, own: np.ndarray, covers: np.ndarray, radius: float
             scaled[factor] = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         small_own = cv2.resize(own.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
         small_covers = cv2.resize(covers.astype(np.float32), size, interpolation=cv2.INTER_AREA)
-        alpha, premultiplied = _layer(scaled[factor], small_own, small_covers, radius / factor, {})
-        return (cv2.resize(alpha, (width, height), interpolation=cv2.INTER_LINEAR),
-                cv2.resize(premultiplied, (width, height), interpolation=cv2.INTER_LINEAR))
-    fill = (covers > own).any()  # the layer's silhouette covers pixels of other layers: guess their colour
-    colour = _fill(image, own, sigma_px=max(radius, 2.0)) if fill else image
-    alpha = covers.astype(np.float32)
-    premultiplied = colour * alpha[..., None]
+        small_alpha, small_premultiplied = np.empty(small_own.shape, np.float32), np.empty(scaled[factor].shape, np.float32)
+        _layer(scaled[factor], small_own, small_covers, radius / factor, {}, small_alpha, small_premultiplied)
+        cv2.resize(small_alpha, (width, height), dst=alpha, interpolation=cv2.INTER_LINEAR)
+        cv2.resize(small_premultiplied, (width, height), dst=premultiplied, interpolation=cv2.INTER_LINEAR)
+        return
+    if (covers > own).any():  # the layer's silhouette covers pixels of other layers: guess their colour
+        _fill(image, own, max(radius, 2.0), out=premultiplied)
+    else:
+        np.copyto(premultiplied, image)
+    np.copyto(alpha, covers)
+    premultiplied *= alpha[..., None]
     if radius >= 0.5:
         kernel = _disc(radius)
-        alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-        premultiplied = cv2.filter2D(premultiplied, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-    return alpha, premultiplied
+        cv2.filter2D(alpha, -1, kernel, dst=alpha, borderType=cv2.BORDER_REPLICATE)
+        cv2.filter2D(premultiplied, -1, kernel, dst=premultiplied, borderType=cv2.BORDER_REPLICATE)
 
 
 def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: float,
@@ -115,20 +135,24 @@ def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: f
     typical = float(np.median(w[known])) if known.any() else 1.0
     edges = np.quantile(w, np.linspace(0.0, 1.0, config.layers + 1))
     layer = np.clip(np.searchsorted(edges, w, side="right") - 1, 0, config.layers - 1).astype(np.uint16)
-    image = image.astype(np.float32)
+    image = np.asarray(image, np.float32)
     result = np.zeros_like(image)
+    # one set of full-size buffers for every layer: a fresh 12-megapixel array costs more than filling it
+    own, covers = np.empty(w.shape, bool), np.empty(w.shape, bool)
+    alpha, premultiplied = np.empty(w.shape, np.float32), np.empty_like(image)
     scaled: dict[int, np.ndarray] = {}
     for k in range(config.layers):  # far (small w) to near
-        own = layer == k
+        np.equal(layer, k, out=own)
         if not own.any():
             continue
         radius = min(config.aperture_px * abs(float(np.median(w[own])) - focus_inverse_depth) / typical,
                      config.max_radius_px)
-        covers = layer >= k  # the layer and the silhouette of everything in front of it
-        alpha, premultiplied = _layer(image, own, covers, radius, scaled)
-        result *= (1.0 - alpha)[..., None]
-        result += premultiplied
-    return np.clip(result, 0.0, 1.0)
+        np.greater_equal(layer, k, out=covers)  # the layer and the silhouette of everything in front of it
+        _layer(image, own, covers, radius, scaled, alpha, premultiplied)
+        np.subtract(1.0, alpha, out=alpha)  # what the layer lets through of the layers behind it
+        composite = torch.from_numpy(result)  # result * (1 - alpha) + premultiplied, on both cores
+        torch.addcmul(torch.from_numpy(premultiplied), composite, torch.from_numpy(alpha)[..., None], out=composite)
+    return np.clip(result, 0.0, 1.0, out=result)
 
 
 def stylize(image: np.ndarray, depth: np.ndarray, near: float, far: float, effect: Effect = "grayscale",

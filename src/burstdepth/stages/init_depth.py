@@ -204,7 +204,7 @@ def triangulate_samples(
     """
     K = burst.K
     ref = burst.reference
-    greys = [tracking_copy(image, equalization) for image in burst.images]
+    greys = [tracking_copy(burst.frame(i), equalization) for i in range(burst.n_frames)]
     height, width = greys[ref].shape
     offset = config.spacing_px // 2
     ys, xs = np.mgrid[offset:height:config.spacing_px, offset:width:config.spacing_px]

@@ -121,7 +121,7 @@ def track(burst: Burst, config: TrackConfig = TrackConfig()) -> Tracks:
         ReconstructionError: too few corners or surviving tracks (no texture), or
             a frame in which too few tracks survive (saturated, black, blurred).
     """
-    greys = [tracking_copy(image, config.equalization) for image in burst.images]
+    greys = [tracking_copy(burst.frame(i), config.equalization) for i in range(burst.n_frames)]
     ref = burst.reference
     corners = detect_corners(greys[ref], config)
     if len(corners) < config.min_tracks:

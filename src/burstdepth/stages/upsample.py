@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from ..geometry.camera import scaled_intrinsics, scaled_pixels
-from ..types import Burst, Reconstruction, Tracks
+from ..types import Burst, Reconstruction, Tracks, to_unit
 
 
 Scale = tuple[float, float]  # (x, y) resize factors
@@ -37,9 +37,15 @@ def working_size(size: tuple[int, int], long_side: int | None) -> tuple[int, int
 
 
 def downscaled_burst(burst: Burst, size: tuple[int, int]) -> tuple[Burst, Scale]:
-    """The burst resized to ``size`` (width, height; area averaging) with its intrinsics, and the (x, y) factors."""
+    """The burst resized to ``size`` (width, height; area averaging) with its intrinsics, and the (x, y) factors.
+
+    The resized frames are float32 in [0, 1] whatever the burst holds (codes are converted a frame at a time).
+    """
     scale = (size[0] / burst.size[0], size[1] / burst.size[1])
-    images = np.stack([cv2.resize(image, size, interpolation=cv2.INTER_AREA) for image in burst.images])
+    images = np.empty((burst.n_frames, size[1], size[0], burst.images.shape[-1]), np.float32)
+    unit = np.empty(burst.images.shape[1:], np.float32)  # one full-size float frame, reused
+    for image, resized in zip(burst.images, images):
+        cv2.resize(to_unit(image, out=unit), size, dst=resized, interpolation=cv2.INTER_AREA)
     return replace(burst, images=images, K=scaled_intrinsics(burst.K, scale)), scale
 
 
