@@ -89,6 +89,13 @@ def test_dmvs_writes_depth_confidence_and_a_point_cloud(burst_dir, bracketed_bur
     vertices = np.frombuffer(body, dtype=[("xyz", "<f4", 3), ("rgb", "u1", 3)])
     assert len(vertices) == count == np.sum((confidence >= 0.3) & (depth > 0))
     assert np.all(vertices["xyz"][:, 2] > 0)
+    K = np.array(json.loads((out / "cameras.json").read_text())["K"])
+    pixels = vertices["xyz"] @ K.T
+    pixels = pixels[:, :2] / pixels[:, 2:]  # every point lies on the ray of a confident pixel of known depth
+    np.testing.assert_allclose(pixels, np.round(pixels), atol=1e-3)
+    xs, ys = np.round(pixels).astype(int).T
+    assert ((confidence >= 0.3) & (depth > 0))[ys, xs].all()
+    np.testing.assert_allclose(vertices["xyz"][:, 2], depth[ys, xs], rtol=1e-6)
 
     aligned = [cv2.imread(str(out / "aligned" / f"{i:03d}.png"), cv2.IMREAD_UNCHANGED) for i in range(12)]
     assert all(a.shape == (240, 320, 4) and a.dtype == np.uint8 for a in aligned)

@@ -100,7 +100,9 @@ def _write_photographs(out: Path, burst: Burst, result: DepthResult, config: Pip
     """
     from .report import write_run_report
 
-    with ThreadPoolExecutor(max_workers=2) as pool:  # the aligned frames are written while they are merged
+    # the aligned frames are written while they are merged, by one thread: a second one only took cores from
+    # the merge (12 megapixels: photographs 44.2 -> 41.8 s with one)
+    with ThreadPoolExecutor(max_workers=1) as pool:
         writes: list[Future] = []
         photographs = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."),
                                        on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, pool)))

@@ -11,7 +11,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .geometry.camera import pixel_rays
 from .io import write_json
 from .stages.align import AlignedBurst, to_codes
 
@@ -81,10 +80,11 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.
         (x right, y down, z forward), the gauge of cameras.json.
     """
     rows, cols = np.nonzero(keep & (depth > 0))
-    z = depth[rows, cols].astype(np.float64)
-    points = pixel_rays(K, np.stack([cols, rows], axis=-1)) * z[:, None]
+    z = depth[rows, cols].astype(np.float32)
+    x, y = cols.astype(np.float32), rows.astype(np.float32)
     vertex = np.empty(len(z), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    vertex["x"], vertex["y"], vertex["z"] = points[:, 0], points[:, 1], points[:, 2]
+    for name, (a, b, c) in zip("xyz", np.linalg.inv(K).astype(np.float32)):  # z K^-1 [x, y, 1], in float32
+        vertex[name] = (a * x + b * y + c) * z
     rgb = to_codes(colours[rows, cols], 8)
     vertex["red"], vertex["green"], vertex["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
     header = (
@@ -94,7 +94,7 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.
     )
     with open(path, "wb") as file:
         file.write(header.encode("ascii"))
-        file.write(vertex.tobytes())
+        file.write(memoryview(vertex))  # no copy
     return len(z)
 
 

@@ -7,6 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .types import to_unit
+
 REPORT_WIDTH_PX = 800  # figures are shown 400 px wide: twice that for high-density screens
 
 _STYLE = """
@@ -92,9 +94,9 @@ def write_run_report(out: Path, burst, depth, photographs, timings_s: dict[str, 
     aligned, merged = photographs.aligned, photographs.merged
     height, width = depth.inverse_depth.shape
     confidence = np.zeros((height, width), np.float32) if depth.confidence is None else depth.confidence
-    raw_mean = np.mean([_small(burst.frame(i)) for i in range(burst.n_frames)], axis=0)
+    raw_mean = np.mean([to_unit(_small(frame)) for frame in burst.images], axis=0)  # (codes downscaled first)
     figures = [
-        ("reference frame " + burst.files[burst.reference], encode_image(_small(burst.frame(burst.reference)), 8)),
+        ("reference frame " + burst.files[burst.reference], encode_image(to_unit(_small(burst.images[burst.reference])), 8)),
         ("inverse depth (near = red)", _small(cv2.imread(str(out / "depth_preview.png")))),
         ("confidence (white = 1)" if depth.confidence is not None else "no confidence (--method propagation)",
          np.round(255 * _small(confidence)).astype(np.uint8)),

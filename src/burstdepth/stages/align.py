@@ -20,6 +20,7 @@ merged is exactly what is written to aligned/NNN.png, and a 12-megapixel burst
 of 28 frames takes 1 GB instead of 4.
 """
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -96,19 +97,27 @@ def _landing(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndar
     return u, v, d
 
 
+class _WarpBuffers:
+    """One thread's full-frame work arrays for _warp_maps, reused from frame to frame (a fresh 12-megapixel
+    array costs page faults; five of them per frame add up to seconds)."""
+
+    def __init__(self, height: int, width: int):
+        self.map_x, self.map_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
+        self.z = np.empty((height, width), np.float32)
+        self.cells = np.empty((height, width), np.int32)  # the rounded landing pixel; height * width where not tested
+        self.nearest = np.empty(height * width + 1, np.float32)
+
+
 def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndarray, trusted: np.ndarray,
-               config: AlignConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Frame i's remap coordinates and validity: map_x, map_y (H, W) float32 and valid (H, W) bool.
+               config: AlignConfig, buffers: _WarpBuffers, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Frame i's remap coordinates map_x, map_y (H, W) float32 (in ``buffers``); its validity into ``valid``.
 
     Valid: trusted, landing inside frame i (by the margin), in front of it and not occluded there. The
     occlusion test is a z-buffer of the reference's own points: a pixel is hidden when its z-depth in
     frame i exceeds the nearest z-depth landing on the same (rounded) pixel by the tolerance.
     """
     height, width = inverse_depth.shape
-    map_x, map_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
-    z = np.empty((height, width), np.float32)
-    cells = np.empty((height, width), np.int32)  # the rounded landing pixel; height * width where not tested
-    valid = np.empty((height, width), bool)
+    map_x, map_y, z, cells, nearest = buffers.map_x, buffers.map_y, buffers.z, buffers.cells, buffers.nearest
     m = config.margin_px
     rows_per_band = max(1, _BAND_PIXELS // width)
     for top in range(0, height, rows_per_band):
@@ -122,12 +131,12 @@ def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.nd
         map_x[rows], map_y[rows] = u, v
         z[rows] = np.divide(d, w, out=np.full_like(d, np.inf), where=candidates)
         cells[rows] = np.where(candidates, landing, height * width)
-    nearest = np.full(height * width + 1, np.inf, np.float32)
+    nearest.fill(np.inf)
     np.minimum.at(nearest, cells.ravel(), z.ravel())
     for top in range(0, height, rows_per_band):
         rows = slice(top, top + rows_per_band)
         valid[rows] &= z[rows] <= nearest[cells[rows]] * np.float32(1.0 + config.occlusion_tolerance)
-    return map_x, map_y, valid
+    return map_x, map_y
 
 
 def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confidence: np.ndarray | None = None,
@@ -157,11 +166,14 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     codes[burst.reference] = burst.images[burst.reference] if warp_codes else to_codes(reference, burst.bit_depth)
     valid[burst.reference] = True
     K_inverse = np.linalg.inv(burst.K)
+    local = threading.local()
 
     def align_frame(i: int) -> None:
+        if not hasattr(local, "buffers"):
+            local.buffers = _WarpBuffers(height, width)
         homography = burst.K @ reconstruction.cam_from_world_R[i] @ K_inverse
-        map_x, map_y, valid[i] = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i],
-                                            inverse_depth, trusted, config)
+        map_x, map_y = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i], inverse_depth, trusted,
+                                  config, local.buffers, valid[i])
         if warp_codes:  # OpenCV saturates the bicubic overshoot of integer images
             cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, dst=codes[i], borderMode=cv2.BORDER_REPLICATE)
         else:

@@ -82,6 +82,14 @@ def _linear(codes: np.ndarray, table: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(table[codes])
 
 
+def _normalised(linear: torch.Tensor, gains: np.ndarray) -> torch.Tensor:
+    """(F, 3, ...) normalised frames ``N_i = linear_i / g_i`` of (F, ..., 3) linear frames, channels first
+    (the per-pixel sums over frames and channels run 2-3x faster so), in one pass."""
+    frames = linear.movedim(-1, 1)
+    gains_column = torch.from_numpy(gains.astype(np.float32)).view(-1, *[1] * (frames.ndim - 1))
+    return torch.div(frames, gains_column, out=torch.empty(frames.shape, dtype=torch.float32))
+
+
 def _usable(codes: np.ndarray, valid: np.ndarray, level: float, peak: int) -> torch.Tensor:
     """(F, ...) bool: valid and no channel clipped (within ``level`` of 0 or 1)."""
     darkest = np.minimum(np.minimum(codes[..., 0], codes[..., 1]), codes[..., 2])
@@ -93,7 +101,7 @@ def exposure_gains(linear: torch.Tensor, usable: torch.Tensor, reference: int) -
     """(F,) linear gain of every frame relative to the reference (1 for the reference itself).
 
     Args:
-        linear: (F, H, W, 3) aligned frames in linear light (a sample of their pixels will do).
+        linear: (F, 3, H, W) aligned frames in linear light (a sample of their pixels will do).
         usable: (F, H, W) bool, valid and unclipped.
         reference: index of the reference frame.
 
@@ -106,7 +114,7 @@ def exposure_gains(linear: torch.Tensor, usable: torch.Tensor, reference: int) -
         if i == reference:
             gains[i] = 1.0
         elif both.float().mean() >= 0.01:
-            ratio = linear[i][both] / linear[reference][both].clamp(min=1e-6)
+            ratio = linear[i][:, both] / linear[reference][:, both].clamp(min=1e-6)
             gains[i] = float(np.median(ratio.numpy()))
     known = np.flatnonzero(np.isfinite(gains))
     for i in np.flatnonzero(~np.isfinite(gains)):
@@ -115,9 +123,9 @@ def exposure_gains(linear: torch.Tensor, usable: torch.Tensor, reference: int) -
 
 
 def _weighted_mean(weights: torch.Tensor, normalised: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-pixel weighted mean (..., 3) of (F, ..., 3) frames with (F, ...) weights, and the weights' sum (...)."""
+    """Per-pixel weighted mean (3, ...) of (F, 3, ...) frames with (F, ...) weights, and the weights' sum (...)."""
     total = weights.sum(dim=0)
-    return torch.einsum("f...,f...c->...c", weights, normalised) / total.clamp(min=1e-12)[..., None], total
+    return (normalised * weights[:, None]).sum(dim=0).div_(total.clamp(min=1e-12)), total
 
 
 def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.ndarray, config: MergeConfig,
@@ -125,24 +133,24 @@ def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.n
     """The robust weights (F, H, W) of the frames' last round, and the robust scale of every round.
 
     Args:
-        normalised: (F, H, W, 3) normalised linear frames.
+        normalised: (F, 3, H, W) normalised linear frames.
         weights: (F, H, W) prior weights (g_i where usable, else 0).
         gains: (F,) exposure gains (for each frame's expected noise).
         scales: the robust scale of every round, or None: each the median scaled residual of these pixels.
     """
-    root_gains = torch.from_numpy(np.sqrt(gains).astype(np.float32))[:, None, None]
+    gains_column = torch.from_numpy(gains.astype(np.float32))[:, None, None]
     robust, used = weights, []
     for round_index in range(config.rounds):
         mean, _ = _weighted_mean(robust, normalised)
-        # residual in units of the expected shot noise: sqrt(N / g_i) up to the unknown sigma
-        noise = mean.mean(dim=-1).clamp(min=1e-4).sqrt()  # (H, W), for g = 1
-        scaled = torch.linalg.vector_norm(normalised - mean, dim=-1).mul_(root_gains).div_(noise)  # (F, H, W)
+        # squared residual in units of the expected shot-noise variance N / g_i, up to the unknown sigma^2
+        variance = mean.mean(dim=0).clamp_(min=1e-4)  # (H, W), for g = 1
+        squared = (normalised - mean).square_().sum(dim=1).mul_(gains_column).div_(variance)  # (F, H, W)
         if scales is None:
-            sample = scaled[weights > 0]
-            used.append(float(sample.median()) if sample.numel() else 1.0)
+            sample = squared[weights > 0]  # the median of the scaled residuals is the root of this median
+            used.append(float(sample.median().sqrt()) if sample.numel() else 1.0)
         else:
             used.append(scales[round_index])
-        robust = weights / (1.0 + (scaled / (config.robust_scale * max(used[-1], 1e-12))).square_())
+        robust = weights / squared.div_((config.robust_scale * max(used[-1], 1e-12)) ** 2).add_(1.0)
     return robust, tuple(used)
 
 
@@ -165,19 +173,19 @@ def exposure_levels(gains: np.ndarray, gap_ev: float) -> np.ndarray:
 
 
 def _level_image(robust: torch.Tensor, normalised: torch.Tensor, seen: torch.Tensor, reference_linear: torch.Tensor,
-                 level_ev: float) -> np.ndarray:
+                 level_ev: float) -> torch.Tensor:
     """One exposure level's members merged and shown at the level's exposure, (H, W, 3) uint8 gamma-encoded.
 
     Its clipped pixels stay clipped; where no member is unclipped: the members' mean where they saw the
-    pixel, else the reference.
+    pixel, else the reference (3, H, W).
     """
     merged, total = _weighted_mean(robust, normalised)
     unmerged = total == 0
     if unmerged.any():
-        seen_mean, seen_count = _weighted_mean(seen[:, unmerged].float(), normalised[:, unmerged])
-        merged[unmerged] = torch.where(seen_count[..., None] > 0, seen_mean, reference_linear[unmerged])
-    image = (merged * 2.0**level_ev).clamp_(0.0, 1.0).pow_(1.0 / GAMMA)
-    return (255.0 * image).round_().to(torch.uint8).numpy()
+        seen_mean, seen_count = _weighted_mean(seen[:, unmerged].float(), normalised[:, :, unmerged])
+        merged[:, unmerged] = torch.where(seen_count > 0, seen_mean, reference_linear[:, unmerged])
+    image = merged.mul_(2.0**level_ev).clamp_(0.0, 1.0).pow_(1.0 / GAMMA)
+    return image.mul_(255.0).round_().to(torch.uint8).movedim(0, -1)
 
 
 def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
@@ -201,34 +209,32 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
         times = np.asarray(exposure_times_s, np.float64)
         gains, gain_source = times / times[reference], "exif"
     else:
-        gains, gain_source = exposure_gains(sample_linear, sample_usable, reference), "estimated"
+        gains, gain_source = exposure_gains(sample_linear.movedim(-1, 1), sample_usable, reference), "estimated"
     gains_column = torch.from_numpy(gains.astype(np.float32))[:, None, None]
-    _, scales = _robust_weights(sample_linear / gains_column[..., None], sample_usable * gains_column, gains, config)
-
-    def band(rows: slice) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Linear frames, normalised frames and prior weights of some rows (every frame)."""
-        codes = aligned.codes[:, rows]
-        linear = _linear(codes, table)
-        usable = _usable(codes, aligned.valid[:, rows], config.clip_level, peak)
-        return linear, linear / gains_column[..., None], usable * gains_column
+    _, scales = _robust_weights(_normalised(sample_linear, gains), sample_usable * gains_column, gains, config)
 
     level_of = exposure_levels(gains, config.level_gap_ev)
     levels = sorted(set(level_of.tolist()))
     members = [torch.from_numpy(np.flatnonzero(level_of == level)) for level in levels] if len(levels) > 1 else []
     denoised_linear = np.empty((height, width, 3), np.float32)
+    denoised = np.empty((height, width, 3), np.float32)
     level_images = np.empty((len(members), height, width, 3), np.uint8)
     rows_per_band = max(1, _BAND_VALUES // (n_frames * width * 3))
     for top in range(0, height, rows_per_band):
         rows = slice(top, top + rows_per_band)
-        linear, normalised, weights = band(rows)
+        codes = aligned.codes[:, rows]
+        normalised = _normalised(_linear(codes, table), gains)  # the reference's: its linear light (g = 1)
+        weights = _usable(codes, aligned.valid[:, rows], config.clip_level, peak) * gains_column
         robust, _ = _robust_weights(normalised, weights, gains, config, scales)
         mean, total = _weighted_mean(robust, normalised)
-        denoised_linear[rows] = torch.where(total[..., None] > 0, mean, linear[reference]).numpy()
+        mean = torch.where(total > 0, mean, normalised[reference])
+        # back to channels last: torch's copy transposes several times faster than NumPy's assignment
+        torch.from_numpy(denoised_linear[rows]).copy_(mean.movedim(0, -1))
+        torch.from_numpy(denoised[rows]).copy_(mean.clamp_(0.0, 1.0).pow_(1.0 / GAMMA).movedim(0, -1))
         seen = torch.from_numpy(aligned.valid[:, rows])
         for index, (level, level_members) in enumerate(zip(levels, members)):
-            level_images[index, rows] = _level_image(robust[level_members], normalised[level_members],
-                                                     seen[level_members], linear[reference], level)
-    denoised = (np.clip(denoised_linear, 0.0, 1.0) ** (1.0 / GAMMA)).astype(np.float32)
+            torch.from_numpy(level_images[index, rows]).copy_(_level_image(
+                robust[level_members], normalised[level_members], seen[level_members], normalised[reference], level))
     radiance = None
     if exposure_times_s is not None:
         radiance = denoised_linear / np.float32(exposure_times_s[reference])
