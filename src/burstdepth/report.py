@@ -94,9 +94,10 @@ def write_run_report(out: Path, burst, depth, photographs, timings_s: dict[str, 
     aligned, merged = photographs.aligned, photographs.merged
     height, width = depth.inverse_depth.shape
     confidence = np.zeros((height, width), np.float32) if depth.confidence is None else depth.confidence
-    raw_mean = np.mean([to_unit(_small(frame)) for frame in burst.images], axis=0)  # (codes downscaled first)
+    small_frames = [to_unit(_small(frame)) for frame in burst.images]  # (codes downscaled first: cheaper)
+    raw_mean = np.mean(small_frames, axis=0)
     figures = [
-        ("reference frame " + burst.files[burst.reference], encode_image(to_unit(_small(burst.images[burst.reference])), 8)),
+        ("reference frame " + burst.files[burst.reference], encode_image(small_frames[burst.reference], 8)),
         ("inverse depth (near = red)", _small(cv2.imread(str(out / "depth_preview.png")))),
         ("confidence (white = 1)" if depth.confidence is not None else "no confidence (--method propagation)",
          np.round(255 * _small(confidence)).astype(np.uint8)),

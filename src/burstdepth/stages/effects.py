@@ -101,7 +101,8 @@ def _layer(image: np.ndarray, own: np.ndarray, covers: np.ndarray, radius: float
             scaled[factor] = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         small_own = cv2.resize(own.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
         small_covers = cv2.resize(covers.astype(np.float32), size, interpolation=cv2.INTER_AREA)
-        small_alpha, small_premultiplied = np.empty(small_own.shape, np.float32), np.empty(scaled[factor].shape, np.float32)
+        small_alpha = np.empty(small_own.shape, np.float32)
+        small_premultiplied = np.empty(scaled[factor].shape, np.float32)
         _layer(scaled[factor], small_own, small_covers, radius / factor, {}, small_alpha, small_premultiplied)
         cv2.resize(small_alpha, (width, height), dst=alpha, interpolation=cv2.INTER_LINEAR)
         cv2.resize(small_premultiplied, (width, height), dst=premultiplied, interpolation=cv2.INTER_LINEAR)
