@@ -4,7 +4,9 @@ Every error a user can provoke is printed on one line with a non-zero exit.
 """
 
 import argparse
+import ctypes
 import dataclasses
+import platform
 import sys
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -91,34 +93,45 @@ def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool, we
     return result
 
 
-def _write_photographs(out: Path, burst: Burst, result: DepthResult, config: PipelineConfig,
-                       quiet: bool) -> dict[str, float]:
-    """Align, merge and refocus; write aligned/, denoised, fused, refocus (radiance.hdr) and report.html.
+def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: PipelineConfig, quiet: bool,
+                   photographs: bool) -> dict[str, float]:
+    """Write the depth's files (_write_results) and, with ``photographs``, align, merge and refocus and write
+    aligned/, denoised, fused, refocus (radiance.hdr) and report.html.
+
+    One writer thread writes the depth's files while the frames are aligned, then the aligned frames while
+    they are merged. A second writer only took cores from the merge (12 megapixels: photographs 44.2 s with
+    two, 41.8 s with one).
 
     Returns:
-        Seconds per photographic stage.
+        Seconds per photographic stage (none without ``photographs``).
     """
     from .report import write_run_report
 
-    # the aligned frames are written while they are merged, by one thread: a second one only took cores from
-    # the merge (12 megapixels: photographs 44.2 -> 41.8 s with one)
-    with ThreadPoolExecutor(max_workers=1) as pool:
+    depth_files = f"{out / 'depth.npy'}, {out / 'cameras.json'} and the previews in {out}"
+    with ThreadPoolExecutor(max_workers=1) as writer:
+        depth_written = writer.submit(_write_results, out, burst, result)
+        if not photographs:
+            depth_written.result()
+            _say(quiet, f"wrote {depth_files}")
+            return {}
         writes: list[Future] = []
-        photographs = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."),
-                                       on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, pool)))
-        aligned, merged = photographs.aligned, photographs.merged
+        made = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."),
+                                on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, writer)))
+        depth_written.result()  # (report.html shows depth_preview.png)
+        _say(quiet, f"wrote {depth_files}")
+        aligned, merged = made.aligned, made.merged
         write_photographs(out, merged.denoised, merged.fused, burst.bit_depth)
-        cv2.imwrite(str(out / "refocus.png"), encode_image(photographs.refocused, burst.bit_depth))
+        cv2.imwrite(str(out / "refocus.png"), encode_image(made.refocused, burst.bit_depth))
         if merged.radiance is not None:
             cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
-        write_run_report(out, burst, result, photographs, {**result.timings_s, **photographs.timings_s})
+        write_run_report(out, burst, result, made, {**result.timings_s, **made.timings_s})
         for write in writes:
             write.result()
     levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)
     _say(quiet, f"exposure levels (stops from the reference, {merged.gain_source}): {levels}; wrote "
          f"{out / 'denoised.png'}, {out / 'fused.png'}, {out / 'refocus.png'}, {aligned.n_frames} aligned frames "
          f"in {out / 'aligned'} and {out / 'report.html'}")
-    return photographs.timings_s
+    return made.timings_s
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -147,10 +160,8 @@ def _run(args: argparse.Namespace) -> int:
         burst = dataclasses.replace(burst, intrinsics_source=(
             f"{burst.intrinsics_source}; then self-calibrated in the bundle adjustment: {lens}"))
     burst = depth_view(burst, result)
-    _write_results(args.out, burst, result)
     _say(args.quiet, _summary(result))
-    _say(args.quiet, f"wrote {args.out / 'depth.npy'}, {args.out / 'cameras.json'} and the previews in {args.out}")
-    photographs_s = {} if args.depth_only else _write_photographs(args.out, burst, result, config, args.quiet)
+    photographs_s = _write_outputs(args.out, burst, result, config, args.quiet, photographs=not args.depth_only)
     _write_timings(args.out, result, photographs_s)
     return 0
 
@@ -184,8 +195,7 @@ def _demo(args: argparse.Namespace) -> int:
     synthetic.save(burst_dir)
     burst = load_burst([burst_dir / "frames"], synthetic.K)
     result = _estimate(burst, PipelineConfig(), METHODS[0], quiet=False)
-    _write_results(args.out, burst, result)
-    _write_timings(args.out, result, _write_photographs(args.out, burst, result, PipelineConfig(), False))
+    _write_timings(args.out, result, _write_outputs(args.out, burst, result, PipelineConfig(), False, photographs=True))
     denoised = cv2.cvtColor(cv2.imread(str(args.out / "denoised.png")), cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
     clean = synthetic.reference_at_exposure[0]
     rec = result.motion.reconstruction
@@ -410,7 +420,28 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _keep_freed_memory() -> None:
+    """Have glibc's malloc keep freed memory for reuse instead of handing large blocks back to the kernel.
+
+    The pipeline allocates and frees big arrays over and over (frames, network activations, merge bands).
+    By default every block above 32 MB is a fresh mmap whose pages all fault on first touch: 4.6 million
+    faults and 24 s of kernel time in a 12-megapixel run. Served from the heap and kept, they are reused
+    (the run: 69 -> 60 s, peak memory about the same). A command's memory then stays at its peak until it
+    exits, which is why only the command does this, not the library. No-op where malloc is not glibc's.
+    """
+    if platform.libc_ver()[0] != "glibc":
+        return
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    m_trim_threshold, m_mmap_max = -1, -4  # <malloc.h>
+    mallopt(m_mmap_max, 0)  # no mmap for large blocks: they come from the heap ...
+    mallopt(m_trim_threshold, 2**31 - 1)  # ... and freed memory stays there (up to 2 GiB free at its top)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _keep_freed_memory()
     args = _parser().parse_args(argv)
     try:
         return args.handler(args)

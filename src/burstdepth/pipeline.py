@@ -1,6 +1,7 @@
 """The pipeline: calls the stages in order and times them, nothing else."""
 
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Callable, Literal, get_args
@@ -296,10 +297,19 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
                         depth.confidence, config.align)
     on_aligned(aligned)
     progress("normalising exposures, denoising and fusing")
-    with _timed(timings_s, "merge"):
-        merged = merge(aligned, config.merge, burst.exposure_times_s)
-    with _timed(timings_s, "refocus"):
-        height, width = depth.inverse_depth.shape
-        focus, _ = focus_at(depth.inverse_depth, width // 2, height // 2)  # as `burstdepth refocus` by default
-        refocused = refocus(merged.denoised, depth.inverse_depth, focus)
+    height, width = depth.inverse_depth.shape
+    focus, _ = focus_at(depth.inverse_depth, width // 2, height // 2)  # as `burstdepth refocus` by default
+
+    def refocus_timed(denoised: np.ndarray) -> np.ndarray:
+        with _timed(timings_s, "refocus"):
+            return refocus(denoised, depth.inverse_depth, focus)
+
+    # the refocus runs beside the exposure fusion (neither keeps both cores busy alone); "merge" is timed
+    # with the fusion, "refocus" on its own thread
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        refocusing: list[Future] = []
+        with _timed(timings_s, "merge"):
+            merged = merge(aligned, config.merge, burst.exposure_times_s,
+                           on_denoised=lambda denoised: refocusing.append(pool.submit(refocus_timed, denoised)))
+        refocused = refocusing[0].result()
     return Photographs(aligned, merged, refocused, timings_s)

@@ -143,15 +143,34 @@ class ResidualFlowPredictor(nn.Module):
         self.bfloat16 = bfloat16_is_fast(self.device) if bfloat16 is None else bfloat16
         self.memory_format = torch.channels_last if self.device.type == "cpu" else torch.contiguous_format
         self.net = net.to(self.device, memory_format=self.memory_format)
+        # the same layers as convolutions: oneDNN runs a stride-1 transposed convolution about 1.6x slower
+        # than the convolution it equals (measured, bfloat16 channels-last, 1024x768)
+        hidden = [net.conv1, net.conv2, _as_convolution(net.deconv2), _as_convolution(net.deconv1)]
+        self.hidden = nn.ModuleList(hidden).to(self.device, memory_format=self.memory_format)
+        self.last = _as_convolution(net.deconv0).to(self.device, memory_format=self.memory_format)
         self.eval()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = x.to(self.device, torch.float32, memory_format=self.memory_format)
         with torch.no_grad():
             with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bfloat16):
-                h = self.net.features(x)
-            out = self.net.deconv0(h.float())
+                h = normalise_input(x)
+                for layer in self.hidden:
+                    h = functional.relu(layer(h), inplace=True)
+            out = self.last(h.float())
         return out.contiguous()
+
+
+def _as_convolution(layer: nn.ConvTranspose2d) -> nn.Conv2d:
+    """The convolution equal to a stride-1 transposed convolution: kernel flipped, in and out channels swapped."""
+    (kernel,), (padding,) = set(layer.kernel_size), set(layer.padding)
+    assert layer.stride == (1, 1) and layer.dilation == (1, 1) and layer.groups == 1
+    conv = nn.Conv2d(layer.in_channels, layer.out_channels, kernel, 1, kernel - 1 - padding,
+                     device=layer.weight.device)
+    with torch.no_grad():
+        conv.weight.copy_(layer.weight.transpose(0, 1).flip(-1, -2))
+        conv.bias.copy_(layer.bias)
+    return conv
 
 
 def pixel_grid(height: int, width: int, device: torch.device | None = None) -> torch.Tensor:

@@ -28,6 +28,7 @@ well-exposedness weight off by default (see ../shared/NOTES.md); both are set he
 """
 
 from dataclasses import dataclass
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -189,12 +190,15 @@ def _level_image(robust: torch.Tensor, normalised: torch.Tensor, seen: torch.Ten
 
 
 def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
-          exposure_times_s: tuple[float, ...] | None = None) -> MergedBurst:
+          exposure_times_s: tuple[float, ...] | None = None,
+          on_denoised: Callable[[np.ndarray], None] = lambda denoised: None) -> MergedBurst:
     """Exposure gains, the denoised reference, the exposure fusion and (with exposure times) the radiance.
 
     Args:
         aligned: the aligned frames.
         exposure_times_s: every frame's exposure time (EXIF), or None: the gains are then estimated.
+        on_denoised: called with the denoised image (H, W, 3) as soon as it is made, before the fusion
+            (e.g. to start work on it beside the fusion).
     """
     n_frames, height, width = aligned.valid.shape
     peak, reference = aligned.peak, aligned.reference
@@ -235,6 +239,7 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
         for index, (level, level_members) in enumerate(zip(levels, members)):
             torch.from_numpy(level_images[index, rows]).copy_(_level_image(
                 robust[level_members], normalised[level_members], seen[level_members], normalised[reference], level))
+    on_denoised(denoised)
     radiance = None
     if exposure_times_s is not None:
         radiance = denoised_linear / np.float32(exposure_times_s[reference])

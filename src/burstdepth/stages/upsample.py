@@ -11,6 +11,8 @@ depth edges follow the full-resolution image edges rather than the blocky
 working pixels.
 """
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import cv2
@@ -39,13 +41,20 @@ def working_size(size: tuple[int, int], long_side: int | None) -> tuple[int, int
 def downscaled_burst(burst: Burst, size: tuple[int, int]) -> tuple[Burst, Scale]:
     """The burst resized to ``size`` (width, height; area averaging) with its intrinsics, and the (x, y) factors.
 
-    The resized frames are float32 in [0, 1] whatever the burst holds (codes are converted a frame at a time).
+    The resized frames are float32 in [0, 1] whatever the burst holds (codes are converted a frame at a
+    time, two frames at a time: NumPy's conversion runs on one core and releases the interpreter).
     """
     scale = (size[0] / burst.size[0], size[1] / burst.size[1])
     images = np.empty((burst.n_frames, size[1], size[0], burst.images.shape[-1]), np.float32)
-    unit = np.empty(burst.images.shape[1:], np.float32)  # one full-size float frame, reused
-    for image, resized in zip(burst.images, images):
-        cv2.resize(to_unit(image, out=unit), size, dst=resized, interpolation=cv2.INTER_AREA)
+    local = threading.local()
+
+    def resize(i: int) -> None:
+        if not hasattr(local, "unit"):
+            local.unit = np.empty(burst.images.shape[1:], np.float32)  # one full-size float frame per thread
+        cv2.resize(to_unit(burst.images[i], out=local.unit), size, dst=images[i], interpolation=cv2.INTER_AREA)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        list(pool.map(resize, range(burst.n_frames)))
     return replace(burst, images=images, K=scaled_intrinsics(burst.K, scale)), scale
 
 
