@@ -116,3 +116,18 @@ def test_the_coarse_fill_matches_the_full_resolution_normalised_convolution():
     rim = ~mask & ((xs - 160) ** 2 + (ys - 120) ** 2 > 45**2)  # where the fill has a weight to speak of
     assert np.abs(filled[rim] - full[rim]).mean() < 0.01
     assert np.abs(filled[rim] - colour[rim]).mean() > 0.02  # (what it fills in is not the hidden colour itself)
+
+
+def test_runs_of_sharp_layers_are_composited_exactly(monkeypatch):
+    from burstdepth.stages import effects
+
+    rng = np.random.default_rng(2)
+    image = rng.uniform(0.1, 0.9, (90, 120, 3)).astype(np.float32)
+    ys, xs = np.mgrid[0:90, 0:120]
+    inverse_depth = (1.0 + 0.01 * xs / 120 + 0.5 * (ys > 60)).astype(np.float32)  # a sharp slope, a blurred strip
+    config = RefocusConfig(aperture_px=8.0, layers=12)
+    shortcut = refocus(image, inverse_depth, focus_inverse_depth=1.0, config=config)
+    monkeypatch.setattr(effects, "_SHARP_RADIUS_PX", 0.0)  # every layer filled, blurred and composited
+    composited = refocus(image, inverse_depth, focus_inverse_depth=1.0, config=config)
+    np.testing.assert_allclose(shortcut, composited, atol=1e-6)
+    assert _detail(shortcut[70:]) < 0.5 * _detail(image[70:])  # the near strip is blurred

@@ -13,7 +13,9 @@ and the silhouette of everything in front of it; there the colour of the
 hidden surface is guessed by a normalised Gaussian fill from the layer's own
 pixels, so that the edge of a blurred near object reveals plausible background
 instead of black. Layers blurred by wide discs are rendered at a coarser scale
-and upsampled, so that a 12-megapixel refocus costs seconds, not minutes.
+and upsampled, and a sharp layer in front of which the next layer is sharp too
+is only copied (that layer hides the rest of it), so that a 12-megapixel
+refocus costs seconds, not minutes.
 """
 
 from dataclasses import dataclass
@@ -35,6 +37,7 @@ class RefocusConfig:
 
 
 _COARSE_BLUR_RADIUS_PX = 4.0  # discs of at least twice this radius are blurred at a coarser scale
+_SHARP_RADIUS_PX = 0.5  # layers blurred less than this are not blurred
 
 
 def _disc(radius_px: float) -> np.ndarray:
@@ -43,6 +46,11 @@ def _disc(radius_px: float) -> np.ndarray:
     ys, xs = np.mgrid[-half:half + 1, -half:half + 1]
     kernel = np.clip(radius_px + 0.5 - np.hypot(xs, ys), 0.0, 1.0).astype(np.float32)
     return kernel / kernel.sum()
+
+
+def _weigh(image: np.ndarray, weight: np.ndarray, out: np.ndarray) -> None:
+    """``out = image * weight[..., None]`` for (H, W, 3) and (H, W) float32, on both cores (out may be image)."""
+    torch.mul(torch.from_numpy(image), torch.from_numpy(weight)[..., None], out=torch.from_numpy(out))
 
 
 def _fill(colour: np.ndarray, mask: np.ndarray, sigma_px: float, out: np.ndarray) -> None:
@@ -54,7 +62,7 @@ def _fill(colour: np.ndarray, mask: np.ndarray, sigma_px: float, out: np.ndarray
     height, width = mask.shape
     factor = max(1, int(sigma_px))
     weight = mask.astype(np.float32)
-    np.multiply(colour, weight[..., None], out=out)
+    _weigh(colour, weight, out)
     spread = out
     if factor > 1:
         coarse_size = (-(-width // factor), -(-height // factor))
@@ -112,8 +120,8 @@ def _layer(image: np.ndarray, own: np.ndarray, covers: np.ndarray, radius: float
     else:
         np.copyto(premultiplied, image)
     np.copyto(alpha, covers)
-    premultiplied *= alpha[..., None]
-    if radius >= 0.5:
+    _weigh(premultiplied, alpha, premultiplied)
+    if radius >= _SHARP_RADIUS_PX:
         kernel = _disc(radius)
         cv2.filter2D(alpha, -1, kernel, dst=alpha, borderType=cv2.BORDER_REPLICATE)
         cv2.filter2D(premultiplied, -1, kernel, dst=premultiplied, borderType=cv2.BORDER_REPLICATE)
@@ -142,14 +150,22 @@ def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: f
     own, covers = np.empty(w.shape, bool), np.empty(w.shape, bool)
     alpha, premultiplied = np.empty(w.shape, np.float32), np.empty_like(image)
     scaled: dict[int, np.ndarray] = {}
-    for k in range(config.layers):  # far (small w) to near
+    radii = {}  # blur radius of every layer that has pixels, far (small w) to near
+    for k in range(config.layers):
         np.equal(layer, k, out=own)
-        if not own.any():
+        if own.any():
+            radii[k] = min(config.aperture_px * abs(float(np.median(w[own])) - focus_inverse_depth) / typical,
+                           config.max_radius_px)
+    present = list(radii)
+    for k, nearer in zip(present, present[1:] + [None]):
+        np.equal(layer, k, out=own)
+        if radii[k] < _SHARP_RADIUS_PX and nearer is not None and radii[nearer] < _SHARP_RADIUS_PX:
+            # sharp, and so is the next layer, which then hides all of this one's silhouette but its own
+            # pixels: those show as they are (the fill and the composite would give exactly this)
+            cv2.copyTo(image, own.view(np.uint8), result)
             continue
-        radius = min(config.aperture_px * abs(float(np.median(w[own])) - focus_inverse_depth) / typical,
-                     config.max_radius_px)
         np.greater_equal(layer, k, out=covers)  # the layer and the silhouette of everything in front of it
-        _layer(image, own, covers, radius, scaled, alpha, premultiplied)
+        _layer(image, own, covers, radii[k], scaled, alpha, premultiplied)
         np.subtract(1.0, alpha, out=alpha)  # what the layer lets through of the layers behind it
         composite = torch.from_numpy(result)  # result * (1 - alpha) + premultiplied, on both cores
         torch.addcmul(torch.from_numpy(premultiplied), composite, torch.from_numpy(alpha)[..., None], out=composite)
