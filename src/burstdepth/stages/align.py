@@ -81,20 +81,24 @@ class AlignedBurst:
 _BAND_PIXELS = 2**17  # reference pixels whose landing places are computed at a time (their arrays stay in cache)
 
 
-def _landing(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndarray, top: int
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Where reference pixels of rows ``top, top + 1, ...`` land in frame i: u, v and d, (rows, W) float32 each.
+def _landing(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndarray, top: int,
+             u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Where reference pixels of rows ``top, top + 1, ...`` (inverse depth (rows, W)) land in frame i.
 
-    ``[u d, v d, d] = H p + e w``; the pixel is (u, v) and its z-depth in frame i is d / w.
+    ``[u d, v d, d] = H p + e w``, in float32; the pixel (u, v) is written into ``u`` and ``v``
+    ((rows, W) float32), d is returned: the pixel's z-depth in frame i is d / w.
     """
     rows, width = inverse_depth.shape
-    xs = np.arange(width, dtype=np.float64)
-    ys = np.arange(top, top + rows, dtype=np.float64)[:, None]
-    u, v, d = [((row[0] * xs + (row[1] * ys + row[2])).astype(np.float32) + np.float32(shift) * inverse_depth)
-               for row, shift in zip(homography, epipole)]
+    xs = np.arange(width, dtype=np.float32)
+    ys = np.arange(top, top + rows, dtype=np.float32)[:, None]
+    d = np.empty_like(u)
+    for (h0, h1, h2), shift, plane in zip(homography.astype(np.float32), epipole, (u, v, d)):
+        np.multiply(inverse_depth, np.float32(shift), out=plane)
+        plane += h0 * xs
+        plane += h1 * ys + h2
     u /= d
     v /= d
-    return u, v, d
+    return d
 
 
 class _WarpBuffers:
@@ -123,12 +127,12 @@ def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.nd
     for top in range(0, height, rows_per_band):
         rows = slice(top, top + rows_per_band)
         w = inverse_depth[rows]
+        u, v = map_x[rows], map_y[rows]
         with np.errstate(divide="ignore", invalid="ignore"):  # points at or behind the camera plane: not candidates
-            u, v, d = _landing(homography, epipole, w, top)
+            d = _landing(homography, epipole, w, top, u, v)
             landing = np.rint(v).astype(np.int32) * width + np.rint(u).astype(np.int32)
         inside = (u >= m) & (u <= width - 1 - m) & (v >= m) & (v <= height - 1 - m)
         valid[rows] = candidates = trusted[rows] & inside & (d > 0)
-        map_x[rows], map_y[rows] = u, v
         z[rows] = np.divide(d, w, out=np.full_like(d, np.inf), where=candidates)
         cells[rows] = np.where(candidates, landing, height * width)
     nearest.fill(np.inf)
