@@ -173,14 +173,19 @@ def exposure_levels(gains: np.ndarray, gap_ev: float) -> np.ndarray:
     return levels
 
 
-def _level_image(robust: torch.Tensor, normalised: torch.Tensor, seen: torch.Tensor, reference_linear: torch.Tensor,
-                 level_ev: float) -> torch.Tensor:
+def _level_image(summed: torch.Tensor, total: torch.Tensor, normalised: torch.Tensor, seen: torch.Tensor,
+                 reference_linear: torch.Tensor, level_ev: float) -> torch.Tensor:
     """One exposure level's members merged and shown at the level's exposure, (H, W, 3) uint8 gamma-encoded.
 
+    Args:
+        summed, total: the members' robustly weighted sum (3, H, W) and their weights' sum (H, W).
+        normalised, seen: the members' normalised frames (F_l, 3, H, W) and where they are valid (F_l, H, W).
+        reference_linear: (3, H, W).
+
     Its clipped pixels stay clipped; where no member is unclipped: the members' mean where they saw the
-    pixel, else the reference (3, H, W).
+    pixel, else the reference.
     """
-    merged, total = _weighted_mean(robust, normalised)
+    merged = summed / total.clamp(min=1e-12)
     unmerged = total == 0
     if unmerged.any():
         seen_mean, seen_count = _weighted_mean(seen[:, unmerged].float(), normalised[:, :, unmerged])
@@ -219,31 +224,41 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
 
     level_of = exposure_levels(gains, config.level_gap_ev)
     levels = sorted(set(level_of.tolist()))
-    members = [torch.from_numpy(np.flatnonzero(level_of == level)) for level in levels] if len(levels) > 1 else []
+    # the bands hold the frames grouped by exposure level (each level a slice), so that the levels' sums are
+    # views and add up to the denoising's sum
+    order = np.argsort(level_of, kind="stable")
+    ends = np.cumsum([np.count_nonzero(level_of == level) for level in levels])
+    level_slices = [slice(end - count, end) for end, count in zip(ends, np.diff(ends, prepend=0))]
+    reference_at = int(np.flatnonzero(order == reference)[0])
+    ordered_gains = gains[order]
+    ordered_gains_column = torch.from_numpy(ordered_gains.astype(np.float32))[:, None, None]
     denoised_linear = np.empty((height, width, 3), np.float32)
     denoised = np.empty((height, width, 3), np.float32)
-    level_images = np.empty((len(members), height, width, 3), np.uint8)
+    level_images = np.empty((len(levels) if len(levels) > 1 else 0, height, width, 3), np.uint8)
     rows_per_band = max(1, _BAND_VALUES // (n_frames * width * 3))
     for top in range(0, height, rows_per_band):
         rows = slice(top, top + rows_per_band)
-        codes = aligned.codes[:, rows]
-        normalised = _normalised(_linear(codes, table), gains)  # the reference's: its linear light (g = 1)
-        weights = _usable(codes, aligned.valid[:, rows], config.clip_level, peak) * gains_column
-        robust, _ = _robust_weights(normalised, weights, gains, config, scales)
-        mean, total = _weighted_mean(robust, normalised)
-        mean = torch.where(total > 0, mean, normalised[reference])
+        codes, valid = aligned.codes[order, rows], aligned.valid[order, rows]
+        normalised = _normalised(_linear(codes, table), ordered_gains)  # the reference's: its linear light (g = 1)
+        weights = _usable(codes, valid, config.clip_level, peak) * ordered_gains_column
+        robust, _ = _robust_weights(normalised, weights, ordered_gains, config, scales)
+        weighted = normalised * robust[:, None]
+        sums = [weighted[members].sum(dim=0) for members in level_slices]
+        totals = [robust[members].sum(dim=0) for members in level_slices]
+        total = sum(totals)
+        mean = torch.where(total > 0, sum(sums) / total.clamp(min=1e-12), normalised[reference_at])
         # back to channels last: torch's copy transposes several times faster than NumPy's assignment
         torch.from_numpy(denoised_linear[rows]).copy_(mean.movedim(0, -1))
         torch.from_numpy(denoised[rows]).copy_(mean.clamp_(0.0, 1.0).pow_(1.0 / GAMMA).movedim(0, -1))
-        seen = torch.from_numpy(aligned.valid[:, rows])
-        for index, (level, level_members) in enumerate(zip(levels, members)):
+        seen = torch.from_numpy(valid)
+        for index, (level, members) in enumerate(zip(levels, level_slices) if len(levels) > 1 else ()):
             torch.from_numpy(level_images[index, rows]).copy_(_level_image(
-                robust[level_members], normalised[level_members], seen[level_members], normalised[reference], level))
+                sums[index], totals[index], normalised[members], seen[members], normalised[reference_at], level))
     on_denoised(denoised)
     radiance = None
     if exposure_times_s is not None:
         radiance = denoised_linear / np.float32(exposure_times_s[reference])
-    if not members:
+    if len(levels) == 1:
         return MergedBurst(gains, denoised, denoised, (0.0,), gain_source, radiance)
     mertens = cv2.createMergeMertens(contrast_weight=1.0, saturation_weight=1.0, exposure_weight=1.0)
     fused = np.clip(mertens.process(list(level_images)), 0.0, 1.0).astype(np.float32)
