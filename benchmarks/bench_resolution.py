@@ -127,7 +127,9 @@ def write_report(rows: list[dict], docs: Path) -> None:
         lines.append(f"| {row['size']} | {row['depth at']} | " + " | ".join(cells) + " |")
     lines += ["", "Above 1024 px the depth stages cost about the same at every input size (they run at the working "
               "size); what grows with the frames is reading them, alignment, the merge (denoising and the exposure "
-              "levels), the refocus and writing 28 aligned PNGs.", ""]
+              "levels), the refocus and writing 28 aligned PNGs. The refocus runs on its own thread beside the "
+              "merge's exposure fusion, and the aligned PNGs are written beside the merge: the photographs column "
+              "(align + merge + refocus) counts that overlap twice.", ""]
     (docs / "resolution.md").write_text("\n".join(lines))
 
 
