@@ -426,7 +426,7 @@ def _keep_freed_memory() -> None:
     The pipeline allocates and frees big arrays over and over (frames, network activations, merge bands).
     By default every block above 32 MB is a fresh mmap whose pages all fault on first touch: 4.6 million
     faults and 24 s of kernel time in a 12-megapixel run. Served from the heap and kept, they are reused
-    (the run: 69 -> 60 s, peak memory about the same). A command's memory then stays at its peak until it
+    (the run: 69 -> 61 s; peak memory 5.6 -> 6.0 GiB). A command's memory then stays at its peak until it
     exits, which is why only the command does this, not the library. No-op where malloc is not glibc's.
     """
     if platform.libc_ver()[0] != "glibc":

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..types import Burst, Reconstruction
+from ..types import Burst, Reconstruction, to_unit
 
 
 @dataclass(frozen=True)
@@ -71,11 +71,11 @@ class AlignedBurst:
 
     def image(self, i: int) -> np.ndarray:
         """Frame i, (H, W, 3) float32 RGB in [0, 1]."""
-        return self.codes[i].astype(np.float32) * np.float32(1.0 / self.peak)
+        return to_unit(self.codes[i])
 
     def images(self) -> np.ndarray:
         """All frames, (F, H, W, 3) float32 RGB in [0, 1] (four times the memory of the codes)."""
-        return self.codes.astype(np.float32) * np.float32(1.0 / self.peak)
+        return to_unit(self.codes)
 
 
 _BAND_PIXELS = 2**17  # reference pixels whose landing places are computed at a time (their arrays stay in cache)

@@ -48,6 +48,11 @@ def _disc(radius_px: float) -> np.ndarray:
     return kernel / kernel.sum()
 
 
+def _coarse_size(width: int, height: int, factor: int) -> tuple[int, int]:
+    """(width, height) of an image ``factor`` times coarser, rounded up."""
+    return -(-width // factor), -(-height // factor)
+
+
 def _weigh(image: np.ndarray, weight: np.ndarray, out: np.ndarray) -> None:
     """``out = image * weight[..., None]`` for (H, W, 3) and (H, W) float32, on both cores (out may be image)."""
     torch.mul(torch.from_numpy(image), torch.from_numpy(weight)[..., None], out=torch.from_numpy(out))
@@ -65,7 +70,7 @@ def _fill(colour: np.ndarray, mask: np.ndarray, sigma_px: float, out: np.ndarray
     _weigh(colour, weight, out)
     spread = out
     if factor > 1:
-        coarse_size = (-(-width // factor), -(-height // factor))
+        coarse_size = _coarse_size(width, height, factor)
         weight = cv2.resize(weight, coarse_size, interpolation=cv2.INTER_AREA)
         spread = cv2.resize(out, coarse_size, interpolation=cv2.INTER_AREA)
     cv2.GaussianBlur(weight, (0, 0), sigma_px / factor, dst=weight)
@@ -104,7 +109,7 @@ def _layer(image: np.ndarray, own: np.ndarray, covers: np.ndarray, radius: float
     height, width = own.shape
     factor = max(1, int(radius // _COARSE_BLUR_RADIUS_PX))
     if factor > 1:
-        size = (-(-width // factor), -(-height // factor))
+        size = _coarse_size(width, height, factor)
         if factor not in scaled:
             scaled[factor] = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         small_own = cv2.resize(own.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5

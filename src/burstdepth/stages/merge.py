@@ -83,12 +83,16 @@ def _linear(codes: np.ndarray, table: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(table[codes])
 
 
+def _per_frame(values: np.ndarray, ndim: int) -> torch.Tensor:
+    """(F,) values as a float32 tensor (F, 1, ...) of ``ndim`` dimensions, to broadcast over each frame."""
+    return torch.from_numpy(values.astype(np.float32)).view(-1, *[1] * (ndim - 1))
+
+
 def _normalised(linear: torch.Tensor, gains: np.ndarray) -> torch.Tensor:
     """(F, 3, ...) normalised frames ``N_i = linear_i / g_i`` of (F, ..., 3) linear frames, channels first
     (the per-pixel sums over frames and channels run 2-3x faster so), in one pass."""
     frames = linear.movedim(-1, 1)
-    gains_column = torch.from_numpy(gains.astype(np.float32)).view(-1, *[1] * (frames.ndim - 1))
-    return torch.div(frames, gains_column, out=torch.empty(frames.shape, dtype=torch.float32))
+    return torch.div(frames, _per_frame(gains, frames.ndim), out=torch.empty(frames.shape, dtype=torch.float32))
 
 
 def _usable(codes: np.ndarray, valid: np.ndarray, level: float, peak: int) -> torch.Tensor:
@@ -139,7 +143,7 @@ def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.n
         gains: (F,) exposure gains (for each frame's expected noise).
         scales: the robust scale of every round, or None: each the median scaled residual of these pixels.
     """
-    gains_column = torch.from_numpy(gains.astype(np.float32))[:, None, None]
+    gains_column = _per_frame(gains, weights.ndim)
     robust, used = weights, []
     for round_index in range(config.rounds):
         mean, _ = _weighted_mean(robust, normalised)
@@ -219,22 +223,22 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
         gains, gain_source = times / times[reference], "exif"
     else:
         gains, gain_source = exposure_gains(sample_linear.movedim(-1, 1), sample_usable, reference), "estimated"
-    gains_column = torch.from_numpy(gains.astype(np.float32))[:, None, None]
-    _, scales = _robust_weights(_normalised(sample_linear, gains), sample_usable * gains_column, gains, config)
+    _, scales = _robust_weights(_normalised(sample_linear, gains), sample_usable * _per_frame(gains, 3), gains, config)
 
     level_of = exposure_levels(gains, config.level_gap_ev)
     levels = sorted(set(level_of.tolist()))
     # the bands hold the frames grouped by exposure level (each level a slice), so that the levels' sums are
     # views and add up to the denoising's sum
     order = np.argsort(level_of, kind="stable")
-    ends = np.cumsum([np.count_nonzero(level_of == level) for level in levels])
-    level_slices = [slice(end - count, end) for end, count in zip(ends, np.diff(ends, prepend=0))]
+    starts = np.cumsum([0] + [np.count_nonzero(level_of == level) for level in levels])
+    level_slices = [slice(start, end) for start, end in zip(starts[:-1], starts[1:])]
     reference_at = int(np.flatnonzero(order == reference)[0])
     ordered_gains = gains[order]
-    ordered_gains_column = torch.from_numpy(ordered_gains.astype(np.float32))[:, None, None]
+    ordered_gains_column = _per_frame(ordered_gains, 3)
+    fusing = len(levels) > 1  # one exposure level: the fusion is the denoised image
     denoised_linear = np.empty((height, width, 3), np.float32)
     denoised = np.empty((height, width, 3), np.float32)
-    level_images = np.empty((len(levels) if len(levels) > 1 else 0, height, width, 3), np.uint8)
+    level_images = np.empty((len(levels) if fusing else 0, height, width, 3), np.uint8)
     rows_per_band = max(1, _BAND_VALUES // (n_frames * width * 3))
     for top in range(0, height, rows_per_band):
         rows = slice(top, top + rows_per_band)
@@ -251,14 +255,14 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
         torch.from_numpy(denoised_linear[rows]).copy_(mean.movedim(0, -1))
         torch.from_numpy(denoised[rows]).copy_(mean.clamp_(0.0, 1.0).pow_(1.0 / GAMMA).movedim(0, -1))
         seen = torch.from_numpy(valid)
-        for index, (level, members) in enumerate(zip(levels, level_slices) if len(levels) > 1 else ()):
+        for index, (level, members) in enumerate(zip(levels, level_slices) if fusing else ()):
             torch.from_numpy(level_images[index, rows]).copy_(_level_image(
                 sums[index], totals[index], normalised[members], seen[members], normalised[reference_at], level))
     on_denoised(denoised)
     radiance = None
     if exposure_times_s is not None:
         radiance = denoised_linear / np.float32(exposure_times_s[reference])
-    if len(levels) == 1:
+    if not fusing:
         return MergedBurst(gains, denoised, denoised, (0.0,), gain_source, radiance)
     mertens = cv2.createMergeMertens(contrast_weight=1.0, saturation_weight=1.0, exposure_weight=1.0)
     fused = np.clip(mertens.process(list(level_images)), 0.0, 1.0).astype(np.float32)
