@@ -29,7 +29,7 @@ from burstdepth.nets import (
     validation_set,
     warp_bilinear,
 )
-from burstdepth.nets.model import bfloat16_is_fast
+from burstdepth.nets.model import _has_fused_convolution, bfloat16_is_fast
 from burstdepth.nets.train import end_point_error
 
 SMALL_POOL = {"crop": 48, "n_textures": 6, "texture_size": 96}  # a small texture pool: fast to build
@@ -98,6 +98,15 @@ def test_bfloat16_path_is_close_to_float32(pairs):
     assert exact.abs().mean() > 0.1  # a residual of a few tenths of a pixel, as a trained net gives
     assert torch.linalg.vector_norm(fast - exact, dim=1).mean() < 0.01  # pixels
     assert (fast - exact).abs().max() < 0.1
+
+
+@pytest.mark.skipif(not _has_fused_convolution(), reason="this torch has no fused oneDNN convolution")
+def test_fused_relu_gives_the_unfused_result_exactly():
+    predictor = ResidualFlowPredictor(_random_net(3), bfloat16=True)
+    x = torch.rand(1, 8, 24, 40)
+    fused = predictor(x)
+    predictor.fused_relu = False
+    assert torch.equal(fused, predictor(x))
 
 
 def test_warp_by_integer_flow_is_an_exact_shift():

@@ -26,6 +26,7 @@ from .outputs import (
     submit_aligned_frames,
     write_depth,
     write_photographs,
+    write_png,
     write_point_cloud,
 )
 from .pipeline import METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
@@ -121,7 +122,7 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
         _say(quiet, f"wrote {depth_files}")
         aligned, merged = made.aligned, made.merged
         write_photographs(out, merged.denoised, merged.fused, burst.bit_depth)
-        cv2.imwrite(str(out / "refocus.png"), encode_image(made.refocused, burst.bit_depth))
+        write_png(out / "refocus.png", encode_image(made.refocused, burst.bit_depth))
         if merged.radiance is not None:
             cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
         write_run_report(out, burst, result, made, {**result.timings_s, **made.timings_s})
@@ -251,7 +252,7 @@ def _refocus(args: argparse.Namespace) -> int:
             raise BurstInputError(str(error)) from None
         where = f"pixel {x},{y} (depth {1.0 / focus:.3f})"
     result = refocus(image, inverse_depth, focus, RefocusConfig(aperture_px=args.aperture))
-    cv2.imwrite(str(args.out / "refocus.png"), encode_image(result, bit_depth))
+    write_png(args.out / "refocus.png", encode_image(result, bit_depth))
     _say(args.quiet, f"focused at {where}, aperture {args.aperture:g} px: wrote {args.out / 'refocus.png'}")
     return 0
 
@@ -264,7 +265,7 @@ def _stylize(args: argparse.Namespace) -> int:
         result = stylize(image, depth, args.near, args.far, args.effect, outside=args.outside)
     except ValueError as error:
         raise BurstInputError(str(error)) from None
-    cv2.imwrite(str(args.out / "stylized.png"), encode_image(result, bit_depth))
+    write_png(args.out / "stylized.png", encode_image(result, bit_depth))
     where = "outside" if args.outside else "inside"
     _say(args.quiet, f"{args.effect} {where} depths {args.near:g} to {args.far:g}: wrote {args.out / 'stylized.png'}")
     return 0
@@ -421,23 +422,35 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _keep_freed_memory() -> None:
-    """Have glibc's malloc keep freed memory for reuse instead of handing large blocks back to the kernel.
+    """Have the process reuse the memory it frees instead of taking fresh pages from the kernel.
 
-    The pipeline allocates and frees big arrays over and over (frames, network activations, merge bands).
-    By default every block above 32 MB is a fresh mmap whose pages all fault on first touch: 4.6 million
-    faults and 24 s of kernel time in a 12-megapixel run. Served from the heap and kept, they are reused
-    (the run: 69 -> 61 s; peak memory 5.6 -> 6.0 GiB). A command's memory then stays at its peak until it
-    exits, which is why only the command does this, not the library. No-op where malloc is not glibc's.
+    The pipeline allocates and frees big arrays over and over (frames, network activations, merge bands),
+    and on the 2-core machine a fresh page is dear: the kernel zeroes it on first touch, and a fresh 2 MB
+    transparent huge page (NumPy asks for them for its large arrays) cost 2.3 s per GiB on first use
+    against 0.35 s for small pages. Measured on a 12-megapixel run:
+
+    - glibc's malloc takes large blocks from its heap instead of a fresh mmap each (4.6 million page
+      faults, 24 s of kernel time before) and keeps freed memory there: 69 -> 61 s;
+    - every thread allocates from that one heap (a thread's own arena mmaps every block above 64 MB
+      anyway): kernel time 26 -> 16 s, 66.5 -> 62.8 s;
+    - no transparent huge pages for the process: 59.5 -> 58.2 s (two runs each).
+
+    A command's memory then stays at its peak until it exits, which is why only the command does this,
+    not the library. No-op where malloc is not glibc's or the kernel not Linux.
     """
     if platform.libc_ver()[0] != "glibc":
         return
     try:
-        mallopt = ctypes.CDLL(None).mallopt
+        libc = ctypes.CDLL(None)
+        mallopt, prctl = libc.mallopt, libc.prctl
     except (OSError, AttributeError):
         return
-    m_trim_threshold, m_mmap_max = -1, -4  # <malloc.h>
+    m_trim_threshold, m_mmap_max, m_arena_max = -1, -4, -8  # <malloc.h>
+    pr_set_thp_disable = 41  # <linux/prctl.h>
     mallopt(m_mmap_max, 0)  # no mmap for large blocks: they come from the heap ...
-    mallopt(m_trim_threshold, 2**31 - 1)  # ... and freed memory stays there (up to 2 GiB free at its top)
+    mallopt(m_trim_threshold, 2**31 - 1)  # ... freed memory stays there (up to 2 GiB free at its top) ...
+    mallopt(m_arena_max, 1)  # ... and there is one heap for all threads
+    prctl(pr_set_thp_disable, 1, 0, 0, 0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

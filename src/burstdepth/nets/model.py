@@ -11,6 +11,8 @@ target pixel seen at reference pixel p is at p + flow(p). Images are RGB in
 exists only inside :class:`ResidualFlowPredictor`.
 """
 
+import copy
+
 import numpy as np
 import torch
 from torch import nn
@@ -120,11 +122,12 @@ def bfloat16_is_fast(device: torch.device) -> bool:
 class ResidualFlowPredictor(nn.Module):
     """Inference wrapper: float32 in, float32 out, bfloat16 channels-last inside where that is fast.
 
-    The bfloat16 path runs every layer but the last under autocast and the last
-    layer (16 -> 2 channels, 1 % of the work) in float32 on the upcast
-    activations, so the output's rounding is that of float32. Measured with
-    trained weights on generated pairs: it differs from float32 by 0.0035 px on
-    average (0.035 px at most), the EPE is the same to 1e-4 px.
+    The bfloat16 path runs every layer in bfloat16 with float32 accumulation; on CPUs each hidden
+    layer is one oneDNN convolution with its ReLU fused in (bit-identical to a convolution followed by
+    a ReLU, and 10-15 % faster at 1024x768). Only the residual is rounded to bfloat16 (8 significant
+    bits: 0.004 px on a 1 px residual); the float32 last layer it replaces cost a quarter of the pass
+    (16 -> 2 channels runs at a tenth of oneDNN's speed in float32). The difference to the float32
+    network, measured on held-out generated pairs, is in docs/training.md.
 
     Args:
         net: the trained network; it is put in eval mode and moved to ``device``.
@@ -142,23 +145,35 @@ class ResidualFlowPredictor(nn.Module):
         self.device = torch.device("cpu") if device is None else device
         self.bfloat16 = bfloat16_is_fast(self.device) if bfloat16 is None else bfloat16
         self.memory_format = torch.channels_last if self.device.type == "cpu" else torch.contiguous_format
-        self.net = net.to(self.device, memory_format=self.memory_format)
+        self.net = net.to(self.device)  # the float32 network, as given
         # the same layers as convolutions: oneDNN runs a stride-1 transposed convolution about 1.6x slower
         # than the convolution it equals (measured, bfloat16 channels-last, 1024x768)
-        hidden = [net.conv1, net.conv2, _as_convolution(net.deconv2), _as_convolution(net.deconv1)]
-        self.hidden = nn.ModuleList(hidden).to(self.device, memory_format=self.memory_format)
-        self.last = _as_convolution(net.deconv0).to(self.device, memory_format=self.memory_format)
+        layers = [copy.deepcopy(net.conv1), copy.deepcopy(net.conv2), _as_convolution(net.deconv2),
+                  _as_convolution(net.deconv1), _as_convolution(net.deconv0)]  # copies: net stays float32
+        dtype = torch.bfloat16 if self.bfloat16 else torch.float32
+        self.layers = nn.ModuleList(layers).to(self.device, dtype, memory_format=self.memory_format)
+        self.fused_relu = self.bfloat16 and self.device.type == "cpu" and _has_fused_convolution()
         self.eval()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = x.to(self.device, torch.float32, memory_format=self.memory_format)
+        *hidden, last = self.layers
         with torch.no_grad():
-            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bfloat16):
-                h = normalise_input(x)
-                for layer in self.hidden:
+            h = normalise_input(x).to(last.weight.dtype)
+            for layer in hidden:
+                if self.fused_relu:
+                    h = torch.ops.mkldnn._convolution_pointwise(
+                        h, layer.weight, layer.bias, layer.padding, layer.stride, layer.dilation, layer.groups,
+                        "relu", [], "")
+                else:
                     h = functional.relu(layer(h), inplace=True)
-            out = self.last(h.float())
-        return out.contiguous()
+            return last(h).float().contiguous()
+
+
+def _has_fused_convolution() -> bool:
+    """Whether this torch has oneDNN's convolution with a fused element-wise op (a private op of its
+    compiler's CPU back end; absent, the layers run as a convolution and a ReLU)."""
+    return torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise")
 
 
 def _as_convolution(layer: nn.ConvTranspose2d) -> nn.Conv2d:
