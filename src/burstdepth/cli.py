@@ -121,8 +121,11 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
         depth_written.result()  # (report.html shows depth_preview.png)
         _say(quiet, f"wrote {depth_files}")
         aligned, merged = made.aligned, made.merged
-        write_photographs(out, merged.denoised, merged.fused, burst.bit_depth)
-        write_png(out / "refocus.png", encode_image(made.refocused, burst.bit_depth))
+        # the writer (through with the aligned frames by now, as a rule) writes the photographs while this
+        # thread makes the report
+        refocused = encode_image(made.refocused, burst.bit_depth)
+        writes.append(writer.submit(write_photographs, out, merged.denoised, merged.fused, burst.bit_depth))
+        writes.append(writer.submit(write_png, out / "refocus.png", refocused))
         if merged.radiance is not None:
             cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
         write_run_report(out, burst, result, made, {**result.timings_s, **made.timings_s})
