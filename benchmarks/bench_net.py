@@ -478,7 +478,8 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         "",
         "## bfloat16 fast path",
         "",
-        f"`ResidualFlowPredictor(net, bfloat16=True)` (bfloat16 channels-last, last layer in float32) against "
+        f"`ResidualFlowPredictor(net, bfloat16=True)` (bfloat16 channels-last, ReLUs fused into oneDNN's "
+        "convolutions, every layer in bfloat16 with float32 accumulation, the residual rounded to bfloat16) against "
         f"the float32 network, final weights, on all {bf16['pixels']} pixels of the held-out pairs above: "
         f"the refined flows differ by {_fmt(bf16['mean_px'], 4)} px on average, {_fmt(bf16['p99_px'], 4)} px at the "
         f"{BF16_PERCENTILE:.0f}th percentile and {_fmt(bf16['max_px'], 4)} px at most (end-point distance). EPE on "
