@@ -55,8 +55,8 @@ DOCS = REPO / "docs"
 WEIGHTS_DIR = REPO / "src" / "burstdepth" / "nets" / "weights"
 FINAL_WEIGHTS = "residual_flow.pt"
 PRETRAINED_WEIGHTS = "residual_flow_pretrained.pt"
-DEFAULT_COMMAND = ("burstdepth train --out out/residual_flow_train --pretrain-steps 16000 --finetune-steps 8000 "
-                   "--seed 0 --threads 1")
+DEFAULT_COMMAND = ("burstdepth train --out out/residual_flow_train_per_image --pretrain-steps 16000 "
+                   "--finetune-steps 8000 --seed 0")
 VALIDATION_SEED = 7000  # distinct from the training seed and from TrainConfig.validation_seed (2018)
 PAIRS, QUICK_PAIRS = 256, 32  # pairs per validation set (bracketed, constant) at the training crop
 LARGE_CROP = 320  # px, side of the larger pairs (data.py renders square crops only)
@@ -388,6 +388,10 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         f"{results['data']['crop']}² px",
         f"- Weights: `{meta['final']['path']}` (stage {meta['final']['stage']}, {meta['final']['steps']} steps) and "
         f"`{meta['pretrained']['path']}` (stage {meta['pretrained']['stage']}, {meta['pretrained']['steps']} steps)",
+        f"- Input normalisation of the images: {meta['final']['input_normalisation']} "
+        "(`burstdepth.nets.normalise_input`: per_image standardises each image by its own mean and spread per "
+        "channel, which cancels exposure gains and colour jitter; imagenet uses fixed ImageNet statistics, "
+        "as the paper)",
     ]
     log = results.get("training_log")
     if log is None:
@@ -451,17 +455,24 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         "edges). Reduction: relative to the initial flow. *Fine-tuned*: the final, shipped weights; the *small "
         "motion* sets use `DataConfig.small_motion()` (flows and initial errors of propagated bursts).",
         "",
-        "| set | pairs | size px | initial EPE px | pre-trained only px | reduction | fine-tuned px | reduction |",
-        "|---|---|---|---|---|---|---|---|",
     ]
+    baseline = results.get("baseline")
+    columns = ["pretrained", "final"] + (["baseline"] if baseline else [])
+    header = "| set | pairs | size px | initial EPE px | pre-trained only px | reduction | fine-tuned px | reduction |"
+    if baseline:
+        header += f" {baseline['label']} px | reduction |"
+    lines += [header, "|" + "---|" * (4 + 2 * len(columns))]
     for name, row in epe.items():
         cells = [name.replace("_", " "), str(row["pairs"]), f"{row['width']}x{row['height']}",
                  f"{_fmt(row['initial']['all_px'])} ({_fmt(row['initial']['visible_px'])})"]
-        for weights in ("pretrained", "final"):
+        for weights in columns:
             r = row[weights]
             cells += [f"{_fmt(r['all_px'])} ({_fmt(r['visible_px'])})",
                       f"{_fmt(r['reduction_pct']['all_px'], 1)} % ({_fmt(r['reduction_pct']['visible_px'], 1)} %)"]
         lines.append("| " + " | ".join(cells) + " |")
+    if baseline:
+        lines += ["", f"*{baseline['label']}*: `{baseline['path']}` ({baseline['stage']}, {baseline['steps']} steps, "
+                  f"input normalisation {baseline['input_normalisation']}), {baseline['note']}"]
     target = results["targets"]
     bracketed = epe["bracketed"]
     lines += [
@@ -535,6 +546,10 @@ def main() -> None:
     parser.add_argument("--further-log", type=Path,
                         help="log.csv of a further fine-tuning run (train --init-weights) that made the final weights")
     parser.add_argument("--command", default=DEFAULT_COMMAND, help="the training command(s), as reported")
+    parser.add_argument("--baseline-weights", type=Path,
+                        help="a further weights file to compare on every set (e.g. an earlier training run's)")
+    parser.add_argument("--baseline-label", default="baseline", help="its column's name")
+    parser.add_argument("--baseline-note", default="", help="where it comes from, as reported")
     parser.add_argument("--docs", type=Path, default=DOCS, help="output folder (default: the repository's docs/)")
     parser.add_argument("--seed", type=int, default=VALIDATION_SEED, help="seed of the held-out sets")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (the target is for 2 cores)")
@@ -565,6 +580,15 @@ def main() -> None:
     small = DataConfig.small_motion()
     sets.update({f"{name}_small_motion": (small, pairs, mode) for name, mode in MODES.items()})
     nets = {"pretrained": pretrained, "final": final}
+    baseline = None
+    if args.baseline_weights is not None:
+        try:
+            nets["baseline"], baseline_meta = read_weights(args.baseline_weights)
+        except WeightsError as error:
+            raise SystemExit(f"bench_net: {error}") from error
+        baseline = {"label": args.baseline_label, "note": args.baseline_note, "path": _shown(args.baseline_weights),
+                    "stage": baseline_meta["stage"], "steps": baseline_meta["steps"],
+                    "input_normalisation": nets["baseline"].input_normalisation}
     fast = ResidualFlowPredictor(read_weights(args.weights_dir / FINAL_WEIGHTS)[0], bfloat16=True)
     epe, differences = {}, []
     for name, (config, size, mode) in sets.items():
@@ -588,10 +612,11 @@ def main() -> None:
         "machine": _machine(args.threads),
         "weights": {
             "final": {"path": _shown(args.weights_dir / FINAL_WEIGHTS), "stage": final_meta["stage"],
-                      "steps": final_meta["steps"]},
+                      "steps": final_meta["steps"], "input_normalisation": final.input_normalisation},
             "pretrained": {"path": _shown(args.weights_dir / PRETRAINED_WEIGHTS), "stage": pretrained_meta["stage"],
                            "steps": pretrained_meta["steps"]},
         },
+        "baseline": baseline,
         "train_config": {key: value for key, value in train_config.items() if key != "data"},
         "further_config": further_config,
         "data": dataclasses.asdict(data),

@@ -22,6 +22,7 @@ from burstdepth.nets import (
     input_from_numpy,
     load_default,
     load_weights,
+    normalise_input,
     read_weights,
     save_weights,
     stack_input,
@@ -29,7 +30,7 @@ from burstdepth.nets import (
     validation_set,
     warp_bilinear,
 )
-from burstdepth.nets.model import _has_fused_convolution, bfloat16_is_fast
+from burstdepth.nets.model import INPUT_NORMALISATIONS, _has_fused_convolution, bfloat16_is_fast
 from burstdepth.nets.train import end_point_error
 
 SMALL_POOL = {"crop": 48, "n_textures": 6, "texture_size": 96}  # a small texture pool: fast to build
@@ -107,6 +108,34 @@ def test_fused_relu_gives_the_unfused_result_exactly():
     fused = predictor(x)
     predictor.fused_relu = False
     assert torch.equal(fused, predictor(x))
+
+
+def test_per_image_normalisation_removes_exposure_and_colour_gains():
+    rng = torch.Generator().manual_seed(0)
+    x = torch.rand(2, 8, 20, 30, generator=rng)
+    changed = x.clone()
+    changed[:, 3:6] = 0.3 * x[:, 3:6] + torch.tensor([0.05, 0.1, 0.0]).view(1, 3, 1, 1)  # target: darker, offset
+    assert torch.allclose(normalise_input(changed), normalise_input(x), atol=1e-5)
+    assert not torch.allclose(normalise_input(changed, "imagenet"), normalise_input(x, "imagenet"), atol=1e-2)
+    assert torch.equal(normalise_input(x)[:, 6:], x[:, 6:] / 10.0)  # the flow only scaled, in either mode
+    flat = torch.full((1, 8, 5, 5), 0.5)
+    assert torch.isfinite(normalise_input(flat)).all()  # a featureless image does not divide by zero
+    with pytest.raises(ValueError, match="normalisation"):
+        normalise_input(x, "unknown")
+
+
+def test_weights_files_keep_their_input_normalisation(tmp_path):
+    for mode in INPUT_NORMALISATIONS:
+        save_weights(ResidualFlowNet(mode), tmp_path / f"{mode}.pt", {"stage": "test"})
+        assert read_weights(tmp_path / f"{mode}.pt")[0].input_normalisation == mode
+    blob = torch.load(tmp_path / "per_image.pt", weights_only=True)
+    del blob["metadata"]["input_normalisation"]  # a file from before the choice existed
+    torch.save(blob, tmp_path / "older.pt")
+    assert read_weights(tmp_path / "older.pt")[0].input_normalisation == "imagenet"
+    blob["metadata"]["input_normalisation"] = "something else"
+    torch.save(blob, tmp_path / "newer.pt")
+    with pytest.raises(WeightsError, match="input normalisation"):
+        read_weights(tmp_path / "newer.pt")
 
 
 def test_warp_by_integer_flow_is_an_exact_shift():

@@ -20,6 +20,7 @@ from . import __version__
 from .errors import BurstDepthError, BurstInputError
 from .evaluation import depth_errors, motion_errors, psnr_db
 from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, load_intrinsics, write_json
+from .nets.model import INPUT_NORMALISATIONS
 from .outputs import (
     depth_from_inverse_depth,
     encode_image,
@@ -317,6 +318,7 @@ def _train(args: argparse.Namespace) -> int:
         data=DataConfig.small_motion() if args.motion == "small" else DataConfig(),
         lr_finetune=defaults.lr_finetune if args.finetune_lr is None else args.finetune_lr,
         init_weights=None if args.init_weights is None else str(args.init_weights),
+        input_normalisation=args.input_normalisation,
     )
     weights = train(config, args.out, resume=not args.restart, progress=not args.quiet)
     _say(args.quiet, f"trained weights in {weights}; to ship them, copy the file to burstdepth/nets/weights/")
@@ -393,6 +395,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--motion", choices=("hand-held", "small"), default="hand-held",
                        help="training flows: hand-held (up to about 8 px, the default) or small "
                             "(the 0.2-3 px flows and 0.01-0.3 px initial errors of propagated bursts)")
+    train.add_argument("--input-normalisation", choices=INPUT_NORMALISATIONS,
+                       help="of the images: per_image (each image's own mean and spread per channel, the default) "
+                            "or imagenet (the paper's); with --init-weights, theirs")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--threads", type=int, default=2, help="CPU threads (use 1 on a busy machine)")
     train.add_argument("--restart", action="store_true", help="ignore checkpoints in --out and start over")

@@ -2,8 +2,8 @@
 
 A weights file is ``torch.save({"state_dict": ..., "metadata": ...})``: the
 float32 state dict of :class:`~.model.ResidualFlowNet` (about 1 MB) and a small
-dict of plain values (format tag, training stage, steps, validation errors,
-training configuration). It is read with ``weights_only=True``, so loading
+dict of plain values (format tag, the input normalisation the network was
+trained with, training stage, steps, validation errors, training configuration). It is read with ``weights_only=True``, so loading
 never runs code from the file.
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 
 from ..errors import BurstDepthError
-from .model import ResidualFlowNet, ResidualFlowPredictor
+from .model import INPUT_NORMALISATIONS, ResidualFlowNet, ResidualFlowPredictor
 
 WEIGHTS_FORMAT = "burstdepth.residual_flow/1"  # the "format" entry of every weights file's metadata
 SHIPPED_WEIGHTS = Path(__file__).parent / "weights" / "residual_flow.pt"
@@ -35,7 +35,8 @@ def save_weights(net: ResidualFlowNet, path: Path, metadata: dict) -> None:
     """
     state = {name: value.detach().to("cpu", torch.float32).contiguous() for name, value in net.state_dict().items()}
     temporary = path.with_name(path.name + ".part")
-    torch.save({"state_dict": state, "metadata": {**metadata, "format": WEIGHTS_FORMAT}}, temporary)
+    metadata = {**metadata, "format": WEIGHTS_FORMAT, "input_normalisation": net.input_normalisation}
+    torch.save({"state_dict": state, "metadata": metadata}, temporary)
     os.replace(temporary, path)
 
 
@@ -57,7 +58,12 @@ def read_weights(path: Path) -> tuple[ResidualFlowNet, dict]:
     if not isinstance(blob, dict) or not isinstance(blob.get("metadata"), dict) \
             or blob["metadata"].get("format") != WEIGHTS_FORMAT or not isinstance(blob.get("state_dict"), dict):
         raise WeightsError(f"{path} is not a burstdepth residual-flow weights file (expected format {WEIGHTS_FORMAT})")
-    net = ResidualFlowNet()
+    # files written before the choice existed were trained on ImageNet-normalised images
+    normalisation = blob["metadata"].get("input_normalisation", "imagenet")
+    if normalisation not in INPUT_NORMALISATIONS:
+        raise WeightsError(f"{path} needs the input normalisation {normalisation!r}, which this burstdepth "
+                           f"does not know (it knows {', '.join(INPUT_NORMALISATIONS)})")
+    net = ResidualFlowNet(normalisation)
     try:
         net.load_state_dict(blob["state_dict"])
     except RuntimeError as error:

@@ -30,27 +30,46 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 FLOW_SCALE_PX = 10.0  # the flow channels enter the network divided by this, pixels
 
 
-def normalise_input(x: torch.Tensor) -> torch.Tensor:
-    """The network's preprocessing: ImageNet normalisation of the images, scaling of the flow.
+INPUT_NORMALISATIONS = ("per_image", "imagenet")  # see normalise_input; weights files say which they need
+_MIN_IMAGE_STD = 1e-3  # per-image standardisation: a flat channel is divided by this instead of its spread
 
-    Both RGB images become ``(I - IMAGENET_MEAN) / IMAGENET_STD`` per channel, as
-    in the paper. The paper does not say how it scales the flow channels; here
-    they are divided by FLOW_SCALE_PX (10 px) so that hand-held flows of a few
-    pixels enter at about the images' unit spread. The flow is not shifted: its
-    mean carries no information about the residual.
+
+def normalise_input(x: torch.Tensor, mode: str = "per_image") -> torch.Tensor:
+    """The network's preprocessing: standardisation of the images, scaling of the flow.
+
+    ``"per_image"`` (the default, beyond the paper): every channel of both images
+    becomes ``(I - mean) / std`` with that image's own mean and standard
+    deviation over the pixels. An exposure change is a gain on gamma-encoded
+    values too (``(g L)^(1/2.2) = g^(1/2.2) L^(1/2.2)``), and colour jitter is
+    an offset and a gain per channel, so a bracketed pair enters the network
+    much as a constant-exposure pair does (only clipping and noise differ).
+    ``"imagenet"``: ``(I - IMAGENET_MEAN) / IMAGENET_STD`` per channel, as in the
+    paper; the network must then learn exposure invariance from the data.
+
+    The paper does not say how it scales the flow channels; here they are
+    divided by FLOW_SCALE_PX (10 px) so that hand-held flows of a few pixels
+    enter at about the images' unit spread. The flow is not shifted: its mean
+    carries no information about the residual.
 
     Args:
         x: (B, 8, H, W) float32: reference RGB in [0, 1], warped target RGB in [0, 1],
             initial flow (dx, dy) in pixels.
+        mode: one of INPUT_NORMALISATIONS.
 
     Returns:
         (B, 8, H, W) float32, a new tensor.
     """
-    flow_shift = (0.0,) * FLOW_CHANNELS
-    flow_scale = (FLOW_SCALE_PX,) * FLOW_CHANNELS
-    shift = torch.tensor(IMAGENET_MEAN + IMAGENET_MEAN + flow_shift, dtype=x.dtype, device=x.device)
-    scale = torch.tensor(IMAGENET_STD + IMAGENET_STD + flow_scale, dtype=x.dtype, device=x.device)
-    return (x - shift.view(1, -1, 1, 1)) / scale.view(1, -1, 1, 1)
+    flow = x[:, IN_CHANNELS - FLOW_CHANNELS:] / FLOW_SCALE_PX
+    if mode == "per_image":
+        images = x[:, :2 * IMAGE_CHANNELS].unflatten(1, (2, IMAGE_CHANNELS))  # (B, image, channel, H, W)
+        mean = images.mean(dim=(-2, -1), keepdim=True)
+        std = images.std(dim=(-2, -1), keepdim=True).clamp(min=_MIN_IMAGE_STD)
+        return torch.cat([((images - mean) / std).flatten(1, 2), flow], dim=1)
+    if mode == "imagenet":
+        shift = torch.tensor(IMAGENET_MEAN + IMAGENET_MEAN, dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
+        scale = torch.tensor(IMAGENET_STD + IMAGENET_STD, dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
+        return torch.cat([(x[:, :2 * IMAGE_CHANNELS] - shift) / scale, flow], dim=1)
+    raise ValueError(f"unknown input normalisation {mode!r}: use one of {', '.join(INPUT_NORMALISATIONS)}")
 
 
 class ResidualFlowNet(nn.Module):
@@ -59,6 +78,9 @@ class ResidualFlowNet(nn.Module):
     ReLU follows every layer but the last. He initialisation, zero biases; the
     last layer starts at zero, so an untrained network trusts the initial flow
     (residual 0). Receptive field 31x31 px.
+
+    Args:
+        input_normalisation: the preprocessing of the images (see :func:`normalise_input`).
 
     Forward:
         x: (B, 8, H, W) float32 raw input (see :func:`stack_input`); the
@@ -71,8 +93,12 @@ class ResidualFlowNet(nn.Module):
     torch.Size([1, 2, 16, 20])
     """
 
-    def __init__(self) -> None:
+    def __init__(self, input_normalisation: str = "per_image") -> None:
         super().__init__()
+        if input_normalisation not in INPUT_NORMALISATIONS:
+            raise ValueError(f"unknown input normalisation {input_normalisation!r}: "
+                             f"use one of {', '.join(INPUT_NORMALISATIONS)}")
+        self.input_normalisation = input_normalisation
         self.conv1 = nn.Conv2d(IN_CHANNELS, 32, KERNEL, 1, PADDING)
         self.conv2 = nn.Conv2d(32, 64, KERNEL, 1, PADDING)
         self.deconv2 = nn.ConvTranspose2d(64, 32, KERNEL, 1, PADDING)
@@ -90,7 +116,7 @@ class ResidualFlowNet(nn.Module):
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """(B, 8, H, W) raw input -> (B, 16, H, W) activations of deconv1 (after its ReLU)."""
-        h = functional.relu(self.conv1(normalise_input(x)))
+        h = functional.relu(self.conv1(normalise_input(x, self.input_normalisation)))
         h = functional.relu(self.conv2(h))
         h = functional.relu(self.deconv2(h))
         return functional.relu(self.deconv1(h))
@@ -159,7 +185,7 @@ class ResidualFlowPredictor(nn.Module):
         x = x.to(self.device, torch.float32, memory_format=self.memory_format)
         *hidden, last = self.layers
         with torch.no_grad():
-            h = normalise_input(x).to(last.weight.dtype)
+            h = normalise_input(x, self.net.input_normalisation).to(last.weight.dtype)
             for layer in hidden:
                 if self.fused_relu:
                     h = torch.ops.mkldnn._convolution_pointwise(

@@ -76,6 +76,8 @@ class TrainConfig:
     lr_finetune: float = 1e-5  # stage 2 learning rate
     seed: int = 0  # initial weights and training data
     init_weights: str | None = None  # start from these weights instead of random ones (e.g. to fine-tune further)
+    input_normalisation: str | None = None  # of the images (model.normalise_input); None: "per_image", or
+    # the init_weights' own
     validation_seed: int = 2018  # the fixed held-out set (its own textures, never trained on)
     validation_pairs: int = 64  # pairs in each held-out set (constant exposure, bracketed)
     threads: int = 2  # torch CPU threads (use 1 when other processes share the cores)
@@ -278,9 +280,12 @@ def _train(config: TrainConfig, out_dir: Path, resume: bool, progress: bool, dev
     batches = _Batches(device)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
-        net = ResidualFlowNet()
+        net = ResidualFlowNet(config.input_normalisation or "per_image")
     if config.init_weights is not None:
         net = read_weights(Path(config.init_weights))[0]
+        if config.input_normalisation not in (None, net.input_normalisation):
+            raise WeightsError(f"{config.init_weights} was trained with the {net.input_normalisation!r} input "
+                               f"normalisation, this run asks for {config.input_normalisation!r}")
     net = net.to(device, memory_format=batches.memory_format)
     optimiser = torch.optim.Adam(net.parameters(), lr=config.lr, betas=(0.9, 0.999))
 
