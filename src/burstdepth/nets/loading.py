@@ -3,8 +3,9 @@
 A weights file is ``torch.save({"state_dict": ..., "metadata": ...})``: the
 float32 state dict of :class:`~.model.ResidualFlowNet` (about 1 MB) and a small
 dict of plain values (format tag, the input normalisation the network was
-trained with, training stage, steps, validation errors, training configuration). It is read with ``weights_only=True``, so loading
-never runs code from the file.
+trained with, training stage, steps, validation errors, training
+configuration). It is read with ``weights_only=True``, so loading never runs
+code from the file.
 """
 
 import os

@@ -34,6 +34,12 @@ INPUT_NORMALISATIONS = ("per_image", "imagenet")  # see normalise_input; weights
 _MIN_IMAGE_STD = 1e-3  # per-image standardisation: a flat channel is divided by this instead of its spread
 
 
+def _check_normalisation(mode: str) -> None:
+    """Raise ValueError unless ``mode`` is one of INPUT_NORMALISATIONS."""
+    if mode not in INPUT_NORMALISATIONS:
+        raise ValueError(f"unknown input normalisation {mode!r}: use one of {', '.join(INPUT_NORMALISATIONS)}")
+
+
 def normalise_input(x: torch.Tensor, mode: str = "per_image") -> torch.Tensor:
     """The network's preprocessing: standardisation of the images, scaling of the flow.
 
@@ -59,17 +65,19 @@ def normalise_input(x: torch.Tensor, mode: str = "per_image") -> torch.Tensor:
     Returns:
         (B, 8, H, W) float32, a new tensor.
     """
-    flow = x[:, IN_CHANNELS - FLOW_CHANNELS:] / FLOW_SCALE_PX
+    _check_normalisation(mode)
+    batch, images = len(x), x[:, :2 * IMAGE_CHANNELS]
     if mode == "per_image":
-        images = x[:, :2 * IMAGE_CHANNELS].unflatten(1, (2, IMAGE_CHANNELS))  # (B, image, channel, H, W)
-        mean = images.mean(dim=(-2, -1), keepdim=True)
-        std = images.std(dim=(-2, -1), keepdim=True).clamp(min=_MIN_IMAGE_STD)
-        return torch.cat([((images - mean) / std).flatten(1, 2), flow], dim=1)
-    if mode == "imagenet":
-        shift = torch.tensor(IMAGENET_MEAN + IMAGENET_MEAN, dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
-        scale = torch.tensor(IMAGENET_STD + IMAGENET_STD, dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
-        return torch.cat([(x[:, :2 * IMAGE_CHANNELS] - shift) / scale, flow], dim=1)
-    raise ValueError(f"unknown input normalisation {mode!r}: use one of {', '.join(INPUT_NORMALISATIONS)}")
+        image_shift = images.mean(dim=(-2, -1), keepdim=True)  # (B, 6, 1, 1)
+        image_scale = images.std(dim=(-2, -1), keepdim=True).clamp(min=_MIN_IMAGE_STD)
+    else:  # "imagenet"
+        image_shift = torch.tensor(IMAGENET_MEAN * 2, dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
+        image_scale = torch.tensor(IMAGENET_STD * 2, dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
+    flow_shift = torch.zeros(1, FLOW_CHANNELS, 1, 1, dtype=x.dtype, device=x.device)
+    flow_scale = torch.full((1, FLOW_CHANNELS, 1, 1), FLOW_SCALE_PX, dtype=x.dtype, device=x.device)
+    shift = torch.cat([image_shift.expand(batch, -1, -1, -1), flow_shift.expand(batch, -1, -1, -1)], dim=1)
+    scale = torch.cat([image_scale.expand(batch, -1, -1, -1), flow_scale.expand(batch, -1, -1, -1)], dim=1)
+    return (x - shift) / scale  # in x's memory layout (a concatenation would not keep channels-last)
 
 
 class ResidualFlowNet(nn.Module):
@@ -95,9 +103,7 @@ class ResidualFlowNet(nn.Module):
 
     def __init__(self, input_normalisation: str = "per_image") -> None:
         super().__init__()
-        if input_normalisation not in INPUT_NORMALISATIONS:
-            raise ValueError(f"unknown input normalisation {input_normalisation!r}: "
-                             f"use one of {', '.join(INPUT_NORMALISATIONS)}")
+        _check_normalisation(input_normalisation)
         self.input_normalisation = input_normalisation
         self.conv1 = nn.Conv2d(IN_CHANNELS, 32, KERNEL, 1, PADDING)
         self.conv2 = nn.Conv2d(32, 64, KERNEL, 1, PADDING)
