@@ -34,7 +34,7 @@ from burstdepth.geometry.flow_depth import derotated_translation, flow_from_inve
 from burstdepth.outputs import depth_from_inverse_depth, inverse_depth_preview
 from burstdepth.pipeline import structure_from_small_motion
 from burstdepth.stages.derotate import derotate
-from burstdepth.stages.init_depth import InitialDepthConfig, PropagationConfig, propagate, sparse_points
+from burstdepth.stages.init_depth import InitialDepthConfig, PropagationConfig, SampleConfig, propagate, sparse_points
 from burstdepth.synth import generate_burst, project_reference_points
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -44,6 +44,7 @@ BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for se
 ]
 VARIANTS = {
     "samples": InitialDepthConfig(),
+    "no offset": InitialDepthConfig(samples=SampleConfig(reference_offset=False)),
     "tracks": InitialDepthConfig(use_samples=False),
     "paper": InitialDepthConfig(use_samples=False, propagation=PropagationConfig.paper()),
 }
@@ -107,14 +108,16 @@ def picture(maps: dict, path: Path) -> None:
 
 def _table(rows: list[dict]) -> list[str]:
     lines = [
-        "| burst | seed | tracks | samples: points / bad % / RMSE | tracks only: bad % / RMSE | paper constants: bad % / RMSE | sample s | propagate s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| burst | seed | tracks | samples: points / bad % / RMSE | no reference offset: points / bad % / RMSE "
+        "| tracks only: bad % / RMSE | paper constants: bad % / RMSE | sample s | propagate s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         kind = f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
-        s, t, p = row["samples"], row["tracks"], row["paper"]
+        s, o, t, p = row["samples"], row["no offset"], row["tracks"], row["paper"]
         lines.append(
             f"| {kind} | {row['seed']} | {row['n_tracks']} | {s['points']} / {100 * s['bad_pixel_rate']:.1f} / {s['rmse']:.3f} "
+            f"| {o['points']} / {100 * o['bad_pixel_rate']:.1f} / {o['rmse']:.3f} "
             f"| {100 * t['bad_pixel_rate']:.1f} / {t['rmse']:.3f} | {100 * p['bad_pixel_rate']:.1f} / {p['rmse']:.3f} "
             f"| {s['sample_s']:.3f} | {s['propagate_s']:.3f} |"
         )
@@ -139,7 +142,9 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         "- **samples** (the default, `burstdepth run --method propagation`): the bundle-adjusted tracks plus a 6 px grid "
         "of reference pixels followed by KLT into every frame and triangulated with the bundle-adjusted poses "
         f"(beyond the paper); constants c1 = {DEFAULT.data_weight:g}, c2 = {DEFAULT.smoothness_weight:g}, "
-        f"σc = {DEFAULT.colour_sigma:g}.",
+        f"σc = {DEFAULT.colour_sigma:g}. Each sample's fit includes its reference offset (the shift that the "
+        "reference's noise gives its KLT match in every frame alike; `SampleConfig.reference_offset`).",
+        "- **no reference offset**: the same samples fitted with the inverse depth alone (the default before 2026-12-12).",
         "- **tracks only**: the bundle-adjusted tracks alone, same constants.",
         "- **paper constants**: the tracks alone with the paper's c1 = 1, c2 = 10, σc = 0.2 (the Im et al. 2015 setting).",
         "",
@@ -155,12 +160,15 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         + f" (target ≤ {100 * TARGETS['bad_pixel_median']:.0f} %: "
         + ("met" if median_bad["samples"] <= TARGETS["bad_pixel_median"] else "**not met**") + ").",
         "",
+        f"Over all {len(rows)} bursts, mean bad-pixel rate: "
+        + ", ".join(f"{name} {100 * np.mean([r[name]['bad_pixel_rate'] for r in rows]):.1f} %" for name in VARIANTS) + ".",
+        "",
         f"Slowest propagation {propagate_s:.3f} s (target ≤ {TARGETS['propagate_s']} s); "
         f"grid sampling (KLT of the grid into 27 frames and the fits) {max(r['samples']['sample_s'] for r in rows):.3f} s at most.",
         "",
-        "![seed 0: reference, true inverse depth, samples, tracks only, paper constants](init_depth.png)",
+        "![seed 0: reference, true inverse depth, samples, no reference offset, tracks only, paper constants](init_depth.png)",
         "",
-        "Bracketed σ = 0.02, seed 0: reference, true inverse depth, then the three variants (same colour scale).",
+        "Bracketed σ = 0.02, seed 0: reference, true inverse depth, then the four variants (same colour scale).",
         "",
         "## De-rotation and the flow-depth transform",
         "",

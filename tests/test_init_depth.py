@@ -10,6 +10,8 @@ from burstdepth.pipeline import structure_from_small_motion
 from burstdepth.stages.init_depth import (
     InitialDepthConfig,
     PropagationConfig,
+    SampleConfig,
+    _fit_samples,
     _splat,
     _system,
     propagate,
@@ -76,6 +78,36 @@ def test_grid_samples_triangulate_with_the_true_poses(bracketed_burst):
     assert len(samples.xy) > 300
     assert np.median(relative_error) < 0.08
     assert np.all(samples.rms_px <= 2.0 * 0.05)
+
+
+def test_the_offset_fit_recovers_the_inverse_depth_and_the_reference_shift():
+    """Flows w g_i + d of 12 frames with varied baselines: the fit with offset is exact, the plain fit is not."""
+    rng = np.random.default_rng(3)
+    g = rng.normal(0.0, 1.5, (12, 50, 2))
+    w, d = rng.uniform(0.3, 1.0, 50), rng.normal(0.0, 0.2, (50, 2))
+    flow = w[None, :, None] * g + d[None]
+    used = np.ones((12, 50), bool)
+    used[rng.uniform(size=used.shape) < 0.2] = False  # some observations lost
+    fitted_w, fitted_d, denominator = _fit_samples(g, flow, used, with_offset=True)
+    np.testing.assert_allclose(fitted_w, w, rtol=1e-9)
+    np.testing.assert_allclose(fitted_d, d, atol=1e-9)
+    assert np.all(denominator > 0)
+    plain_w, plain_d, _ = _fit_samples(g, flow, used, with_offset=False)
+    assert np.median(np.abs(plain_w / w - 1)) > 0.01 and not plain_d.any()
+
+
+def test_fitting_the_reference_offset_makes_the_samples_more_accurate(bracketed_burst):
+    """With the true poses and every sample kept: the reference's noise shifts a sample in all frames alike."""
+    n = bracketed_burst.n_frames
+    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
+                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.05, 0)
+    median_error = {}
+    for offset in (False, True):
+        config = SampleConfig(reference_offset=offset, max_rms_factor=np.inf)
+        samples = triangulate_samples(bracketed_burst.to_burst(), truth, config)
+        points, _ = project_reference_points(bracketed_burst, samples.xy)
+        median_error[offset] = np.median(np.abs(samples.inverse_depth * points[:, 2] - 1.0))
+    assert median_error[True] < 0.85 * median_error[False]
 
 
 def test_grid_samples_make_the_propagated_depth_better(bracketed_burst, bracketed_motion):

@@ -165,7 +165,8 @@ class SampleConfig:
     min_outlier_px: float = 0.1  # ... or by more than this, whichever is larger
     fit_rounds: int = 3  # re-fits after dropping outlier observations
     min_frame_fraction: float = 0.5  # a sample must be seen in at least this share of the other frames
-    max_rms_factor: float = 2.0  # samples whose RMS residual exceeds this times the tracks' reprojection RMS are dropped
+    max_rms_factor: float = 2.0  # samples whose RMS residual (or reference offset) exceeds this times the tracks' reprojection RMS are dropped
+    reference_offset: bool = True  # fit each sample's reference position too (beyond; see triangulate_samples)
     threads: int = 2
 
 
@@ -193,14 +194,28 @@ def triangulate_samples(
     copies, as tracking), the found position is mapped into the de-rotated
     frame, and the flow v_i there is explained by one inverse depth w:
     ``v_i (1 + t'z w) = w a_i`` (the exact flow-depth transform) is linear in w,
-    so w = sum_i g_i . v_i / sum_i |g_i|^2 with g_i = a_i - t'z v_i. Observations
-    far from the fit are dropped and the fit repeated.
+    ``v_i = w g_i`` with g_i = a_i - t'z v_i.
+
+    **Beyond**, with ``reference_offset`` (the default): KLT matches every
+    frame against the same reference patch, so the reference's noise shifts
+    the found position by the same 2-D offset d in every frame, which the
+    depth alone would have to absorb. As the bundle adjustment refines its
+    tracks' reference pixels, the fit is ``v_i = w g_i + d``: a regression
+    with intercept, ``w = sum_i (g_i - g_mean) . (v_i - v_mean) / sum_i |g_i - g_mean|^2``
+    and ``d = v_mean - w g_mean`` (means over the frames used), possible
+    because the baselines differ from frame to frame. The sample then sits at
+    the grid pixel plus d. Without it: w = sum_i g_i . v_i / sum_i |g_i|^2.
+    Measured on 16 generated bursts (docs/init_depth.md): the propagated
+    depth's bad pixels fall by up to 7 points on the noisier (sigma 0.05)
+    bursts and stay within a point elsewhere.
+
+    Observations far from the fit are dropped and the fit repeated.
 
     Returns:
         The samples that KLT could follow into enough frames and whose fit is
-        as consistent as the bundle adjustment's tracks (RMS residual at most
-        ``max_rms_factor`` times their reprojection RMS); possibly none (flat
-        or unmoving scene).
+        as consistent as the bundle adjustment's tracks (RMS residual, and
+        the reference offset |d|, at most ``max_rms_factor`` times their
+        reprojection RMS); possibly none (flat or unmoving scene).
     """
     K = burst.K
     ref = burst.reference
@@ -239,20 +254,44 @@ def triangulate_samples(
 
     used = found.copy()
     for _ in range(config.fit_rounds + 1):
-        g = basis - tz * flow
-        numerator = np.sum(used * np.sum(g * flow, axis=-1), axis=0)
-        denominator = np.sum(used * np.sum(g * g, axis=-1), axis=0)
-        w = numerator / np.maximum(denominator, 1e-12)
-        predicted = w[None, :, None] * basis / (1.0 + tz * w[None, :, None])
+        w, offset, denominator = _fit_samples(basis - tz * flow, flow, used, config.reference_offset)
+        predicted = w[None, :, None] * basis / (1.0 + tz * w[None, :, None]) + offset
         residual = np.linalg.norm(predicted - flow, axis=-1)  # (F-1, P)
         typical_px = float(np.median(residual[found])) if found.any() else 0.0
         used = found & (residual < max(config.outlier_factor * typical_px, config.min_outlier_px))
 
     n_used = used.sum(axis=0)
     rms_px = np.sqrt(np.sum(used * residual**2, axis=0) / np.maximum(n_used, 1))
+    limit_px = config.max_rms_factor * reconstruction.reprojection_rms_px
     keep = (n_used >= config.min_frame_fraction * len(others)) & (denominator > 0) & (w > 0)
-    keep &= rms_px <= config.max_rms_factor * reconstruction.reprojection_rms_px
-    return SparseDepth(grid[keep].astype(np.float64), w[keep], rms_px[keep])
+    keep &= (rms_px <= limit_px) & (np.linalg.norm(offset, axis=-1) <= limit_px)
+    return SparseDepth((grid + offset)[keep].astype(np.float64), w[keep], rms_px[keep])
+
+
+def _fit_samples(g: np.ndarray, flow: np.ndarray, used: np.ndarray, with_offset: bool
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares ``flow_i = w g_i (+ d)`` per sample over the frames used (triangulate_samples).
+
+    Args:
+        g: (F-1, P, 2) flow per unit inverse depth of each frame, px.
+        flow: (F-1, P, 2) measured flow, px.
+        used: (F-1, P) bool observations to fit.
+        with_offset: fit the reference offset d too.
+
+    Returns:
+        w (P,), d (P, 2) px (0 without the offset), and the normal equation's
+        denominator (P,): 0 where w is undetermined.
+    """
+    weight = used[..., None].astype(np.float64)
+    if with_offset:
+        count = np.maximum(used.sum(axis=0), 1)[:, None]  # (P, 1)
+        g_mean, flow_mean = np.sum(weight * g, axis=0) / count, np.sum(weight * flow, axis=0) / count
+        g, flow = g - g_mean, flow - flow_mean  # centred: the offset drops out
+    numerator = np.sum(used * np.sum(g * flow, axis=-1), axis=0)
+    denominator = np.sum(used * np.sum(g * g, axis=-1), axis=0)
+    w = numerator / np.maximum(denominator, 1e-12)
+    offset = flow_mean - w[:, None] * g_mean if with_offset else np.zeros((len(w), 2))
+    return w, offset, denominator
 
 
 @dataclass(frozen=True)
