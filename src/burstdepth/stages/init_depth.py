@@ -24,8 +24,9 @@ the same weights serve every level.
 - Sparse points are not only the bundle-adjusted tracks, which sit on corners,
   cluster on textured objects and leave whole regions without data. A regular
   grid of reference pixels is followed by KLT into every frame and
-  triangulated with the bundle-adjusted poses (a closed-form 1-D least squares
-  per point, :func:`triangulate_samples`); samples on flat texture or with an
+  triangulated with the bundle-adjusted poses (a closed-form least squares per
+  point for its inverse depth and the shift that the reference's noise gives
+  its match, :func:`triangulate_samples`); samples on flat texture or with an
   inconsistent fit are dropped.
 - The default constants weigh the data much more than the smoothness and use a
   tighter colour scale (see PropagationConfig): with the paper's, the solution
@@ -205,9 +206,9 @@ def triangulate_samples(
     and ``d = v_mean - w g_mean`` (means over the frames used), possible
     because the baselines differ from frame to frame. The sample then sits at
     the grid pixel plus d. Without it: w = sum_i g_i . v_i / sum_i |g_i|^2.
-    Measured on 16 generated bursts (docs/init_depth.md): the propagated
-    depth's bad pixels fall by up to 7 points on the noisier (sigma 0.05)
-    bursts and stay within a point elsewhere.
+    On the nine generated bursts of docs/init_depth.md the propagated depth's
+    bad pixels fall from 14.9 to 13.6 % on average: by 6.9 points at most,
+    and rise by 0.3 points at most.
 
     Observations far from the fit are dropped and the fit repeated.
 

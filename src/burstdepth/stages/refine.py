@@ -35,9 +35,9 @@ network returns 0.04-0.08 px in -x, mirrored images or not) and more besides
 VGA synthetic burst with true poses, "baseline" order, with the weights of the
 first training run: bad pixels 14.3 % -> 10.4 %, median inverse-depth error
 5.0 % -> 3.5 %. With the shipped weights (further fine-tuned on small motions)
-and the pipeline's own cameras and initial depth it gains about 1.5 points of
-bad pixels on two of three bursts (docs/depth.md), too little for doubling the
-refinement's time. And frames give nothing within
+and the pipeline's own cameras and initial depth it moves the bad pixels by
+0.3 points at most on every burst of docs/depth.md, too little for doubling
+the refinement's time. And frames give nothing within
 ``border_px`` of the image border, where the network's 7x7 layers see their
 zero padding.
 """
