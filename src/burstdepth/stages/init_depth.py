@@ -176,7 +176,7 @@ class SparseDepth:
     """Sparse inverse depths in the reference view.
 
     Attributes:
-        xy: (P, 2) float64 reference pixel positions.
+        xy: (P, 2) float64 reference pixel positions (grid samples: the grid pixel plus the fitted offset).
         inverse_depth: (P,) float64 inverse z-depths, in the gauge of the reconstruction.
         rms_px: (P,) float64 RMS residual of the fit over the frames used, pixels.
     """
@@ -283,8 +283,8 @@ def _fit_samples(g: np.ndarray, flow: np.ndarray, used: np.ndarray, with_offset:
         w (P,), d (P, 2) px (0 without the offset), and the normal equation's
         denominator (P,): 0 where w is undetermined.
     """
-    weight = used[..., None].astype(np.float64)
     if with_offset:
+        weight = used[..., None].astype(np.float64)
         count = np.maximum(used.sum(axis=0), 1)[:, None]  # (P, 1)
         g_mean, flow_mean = np.sum(weight * g, axis=0) / count, np.sum(weight * flow, axis=0) / count
         g, flow = g - g_mean, flow - flow_mean  # centred: the offset drops out
