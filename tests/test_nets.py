@@ -101,7 +101,7 @@ def test_bfloat16_path_is_close_to_float32(pairs):
     assert (fast - exact).abs().max() < 0.1
 
 
-@pytest.mark.skipif(not _has_fused_convolution(), reason="this torch has no fused oneDNN convolution")
+@pytest.mark.skipif(not _has_fused_convolution(), reason="no fused oneDNN bfloat16 convolution here")
 def test_fused_relu_gives_the_unfused_result_exactly():
     predictor = ResidualFlowPredictor(_random_net(3), bfloat16=True)
     x = torch.rand(1, 8, 24, 40)

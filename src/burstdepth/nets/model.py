@@ -203,9 +203,14 @@ class ResidualFlowPredictor(nn.Module):
 
 
 def _has_fused_convolution() -> bool:
-    """Whether this torch has oneDNN's convolution with a fused element-wise op (a private op of its
-    compiler's CPU back end; absent, the layers run as a convolution and a ReLU)."""
-    return torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise")
+    """Whether oneDNN's bfloat16 convolution with a fused element-wise op runs here.
+
+    It is a private op of torch's compiler back end for CPUs, and it needs a CPU with oneDNN's
+    bfloat16 kernels (AVX512-BW/VL/DQ or AVX-NE-CONVERT): elsewhere it raises, while torch's plain
+    bfloat16 convolution still runs. Without it the layers run as a convolution and a ReLU.
+    """
+    return (torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise")
+            and torch.ops.mkldnn._is_mkldnn_bf16_supported())
 
 
 def _as_convolution(layer: nn.ConvTranspose2d) -> nn.Conv2d:
