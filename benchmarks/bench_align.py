@@ -3,12 +3,15 @@
 Generated bursts with parallax (28 frames, 640x480; bracketed at sigma 0.02 and
 constant exposure at sigma 0.05), against the generator's noise-free renders of
 the reference view at each frame's exposure, in a central crop (1/8 of each
-side cut off), ignoring clipped pixels and pixels the alignment marks invalid.
+side cut off), ignoring clipped pixels, pixels the alignment marks invalid and
+pixels the true geometry shows occluded in the frame.
 
 - *ours*: `burstdepth run`'s alignment (depth + full pose, bicubic);
 - *homography*: one homography per frame fitted (OpenCV, RANSAC 1 px) to the
   pipeline's own feature tracks, bicubic warp: what a homography aligner does;
-- *align_image_stack* (Hugin) when installed; skipped otherwise, with a notice.
+- *align_image_stack* (Hugin) when installed; skipped otherwise, with a notice;
+- *true geometry*: our warp with the generator's depth and poses, the bound of
+  any depth-based alignment of the same frames.
 
 Denoised: PSNR of the merged reference against the noise-free render, beside the
 reference frame's own PSNR. Times: alignment + exposure normalisation +
@@ -129,27 +132,33 @@ def measure(seed: int, sigma: float, bracketed: bool) -> tuple[dict, dict]:
     aligned_clean = align(noise_free, depth.motion.reconstruction, depth_from_inverse_depth(depth.inverse_depth),
                           depth.confidence)
     homography_clean = homography_align(noise_free, depth.motion.tracks)
+    # the same warp with the generator's depth and poses: what a depth-based alignment can reach at best
+    truth_geometry = synthetic.true_reconstruction()
+    bound = align(burst, truth_geometry, synthetic.depth)
+    bound_clean = align(noise_free, truth_geometry, synthetic.depth)
     crop = central(synthetic.depth.shape)
-    ours, baseline, ours_clean, baseline_clean = [], [], [], []
+    psnrs = {name: [] for name in ("ours", "baseline", "ours_clean", "baseline_clean", "bound", "bound_clean")}
     for i in range(1, burst.n_frames):
-        mask = crop & aligned.valid[i]
+        mask = crop & aligned.valid[i] & bound.valid[i]  # truly occluded pixels: no alignment can show them
         truth = synthetic.reference_at_exposure[i]
-        ours.append(psnr_db(aligned.image(i), truth, mask))
-        baseline.append(psnr_db(homography[i], truth, mask))
-        ours_clean.append(psnr_db(aligned_clean.image(i), truth, mask))
-        baseline_clean.append(psnr_db(homography_clean[i], truth, mask))
+        for name, image in (("ours", aligned.image(i)), ("baseline", homography[i]),
+                            ("ours_clean", aligned_clean.image(i)), ("baseline_clean", homography_clean[i]),
+                            ("bound", bound.image(i)), ("bound_clean", bound_clean.image(i))):
+            psnrs[name].append(psnr_db(image, truth, mask))
+    median = {name: float(np.median(values)) for name, values in psnrs.items()}
     hugin = {}
     if hugin_available():
         with tempfile.TemporaryDirectory() as folder:
             h_aligned, h_masks, h_fused, hugin = hugin_align_and_fuse(burst.images, Path(folder))
         hugin["aligned_db"] = float(np.median([psnr_db(h_aligned[i], synthetic.reference_at_exposure[i],
-                                                       crop & aligned.valid[i] & h_masks[i])
+                                                       crop & aligned.valid[i] & bound.valid[i] & h_masks[i])
                                                for i in range(1, burst.n_frames)]))
     clean = synthetic.reference_at_exposure[0]
     row = {
         "seed": seed, "sigma": sigma, "bracketed": bracketed,
-        "aligned_db": float(np.median(ours)), "homography_db": float(np.median(baseline)),
-        "aligned_noise_free_db": float(np.median(ours_clean)), "homography_noise_free_db": float(np.median(baseline_clean)),
+        "aligned_db": median["ours"], "homography_db": median["baseline"],
+        "aligned_noise_free_db": median["ours_clean"], "homography_noise_free_db": median["baseline_clean"],
+        "true_geometry_db": median["bound"], "true_geometry_noise_free_db": median["bound_clean"],
         "reference_db": psnr_db(burst.images[0], clean, crop),
         "denoised_db": psnr_db(photographs.merged.denoised, clean, crop),
         "gain_error_stops": float(np.median(np.abs(np.log2(photographs.merged.gains) - synthetic.ev))),
@@ -175,8 +184,9 @@ def write_report(rows: list[dict], real: list[str], docs: Path, command: str) ->
         f"{date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores. Reproduce with `{command}`.",
         "",
         "PSNR (dB, peak 1) against the generator's noise-free render of the reference view at each frame's exposure, "
-        "central crop, clipped and invalid pixels ignored; medians over the 27 aligned frames. *Homography*: one "
-        "RANSAC homography per frame on the pipeline's feature tracks (OpenCV), bicubic warp. "
+        "central crop; clipped pixels, pixels our alignment marks invalid and pixels that the true depth shows "
+        "occluded in the frame are ignored; medians over the 27 aligned frames. *Homography*: one RANSAC "
+        "homography per frame on the pipeline's feature tracks (OpenCV), bicubic warp. "
         + ("*align_image_stack*: Hugin's `align_image_stack -m -a` on the same frames (8-bit PNG), its output "
            "masks applied too; *enfuse*: its default fusion. " if stacker else
            "**align_image_stack (Hugin) is not installed here: its columns are skipped.** ")
@@ -186,9 +196,9 @@ def write_report(rows: list[dict], real: list[str], docs: Path, command: str) ->
         f"denoised ≥ reference + {TARGETS['denoise_gain_db']:.0f} dB.",
         "",
         "| burst | seed | aligned dB | homography dB | align_image_stack dB | gap dB (to the better) | noise-free frames: "
-        "aligned / homography dB | reference dB | denoised dB | gain dB | exposure error stops | align + merge + fuse s "
-        "| align_image_stack + enfuse s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "aligned / homography dB | true geometry: noisy / noise-free dB | largest possible gap dB | reference dB | "
+        "denoised dB | gain dB | exposure error stops | align + merge + fuse s | align_image_stack + enfuse s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         kind = f"{'bracketed' if r['bracketed'] else 'constant'} σ={r['sigma']}"
@@ -200,7 +210,9 @@ def write_report(rows: list[dict], real: list[str], docs: Path, command: str) ->
             f"{r['homography_db']:.2f} | – | ")
         lines[-1] += (
             f"{r['aligned_db'] - best:+.2f} | {r['aligned_noise_free_db']:.2f} / "
-            f"{r['homography_noise_free_db']:.2f} | {r['reference_db']:.2f} | {r['denoised_db']:.2f} | "
+            f"{r['homography_noise_free_db']:.2f} | {r['true_geometry_db']:.2f} / "
+            f"{r['true_geometry_noise_free_db']:.2f} | "
+            f"{r['true_geometry_db'] - best:+.2f} | {r['reference_db']:.2f} | {r['denoised_db']:.2f} | "
             f"{r['denoised_db'] - r['reference_db']:+.2f} | {r['gain_error_stops']:.3f} | {r['seconds']:.2f} | "
             + (f"{h['align_image_stack_s'] + h['enfuse_s']:.1f} |" if h else "– |"))
     lines += [
@@ -210,6 +222,15 @@ def write_report(rows: list[dict], real: list[str], docs: Path, command: str) ->
         "*noise-free frames* column applies the same warps to the generator's noise-free frames: the alignment "
         "error alone (our aligned frames are stored at the input's bit depth, here 8 bits, as aligned/NNN.png "
         "is written; the homography's stay float).",
+        "",
+        "*True geometry*: the same warp (bicubic, same masks) with the generator's own depth and poses instead of the "
+        "estimated ones, on the noisy and on the noise-free frames. A warp cannot take out a frame's own noise, and "
+        "with the true geometry only the interpolation's error is left, so this is what a depth-based alignment of "
+        "these frames can reach. *Largest possible gap*: its noisy PSNR above the better baseline's. Where that is "
+        "below the 5 dB target, or the bound itself is below 33 dB, no alignment of these frames meets the target "
+        "as it is defined. Our aligned frames are within "
+        f"{max(r['true_geometry_db'] - r['aligned_db'] for r in rows):.2f} dB of that bound on every burst (noise-free "
+        f"frames: {max(r['true_geometry_noise_free_db'] - r['aligned_noise_free_db'] for r in rows):.2f} dB).",
         "",
         "![seed 0](align_seed0.png)",
         "",

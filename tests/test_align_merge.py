@@ -6,15 +6,12 @@ import pytest
 from burstdepth.evaluation import psnr_db
 from burstdepth.stages.align import align
 from burstdepth.stages.merge import exposure_levels, merge
-from burstdepth.types import Reconstruction
 
 
 @pytest.fixture(scope="module")
 def truly_aligned(bracketed_burst):
     """The bracketed burst aligned with its true depth and poses."""
-    n = bracketed_burst.n_frames
-    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
-                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.0, 0)
+    truth = bracketed_burst.true_reconstruction()
     return align(bracketed_burst.to_burst(), truth, bracketed_burst.depth)
 
 
@@ -28,9 +25,7 @@ def test_aligned_frames_show_the_reference_view_at_their_own_exposure(bracketed_
 
 
 def test_unknown_depth_is_invalid_in_every_other_frame(bracketed_burst):
-    n = bracketed_burst.n_frames
-    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
-                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.0, 0)
+    truth = bracketed_burst.true_reconstruction()
     depth = bracketed_burst.depth.copy()
     depth[:, :100] = 0.0
     aligned = align(bracketed_burst.to_burst(), truth, depth)
@@ -82,8 +77,7 @@ def test_occluded_pixels_are_invalid(bracketed_burst, truly_aligned):
     from burstdepth.stages.align import AlignConfig
 
     n = bracketed_burst.n_frames
-    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
-                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.0, 0)
+    truth = bracketed_burst.true_reconstruction()
     untested = align(bracketed_burst.to_burst(), truth, bracketed_burst.depth,
                      config=AlignConfig(occlusion_tolerance=np.inf))
     hidden = untested.valid & ~truly_aligned.valid  # what the occlusion test removed

@@ -8,7 +8,6 @@ from burstdepth.geometry.camera import pixel_rays, project
 from burstdepth.geometry.flow_depth import derotated_translation, flow_from_inverse_depth, inverse_depth_from_flow
 from burstdepth.stages.derotate import derotate
 from burstdepth.synth import project_reference_points
-from burstdepth.types import Reconstruction
 
 
 def _true_derotated_flow(burst, frame):
@@ -59,8 +58,7 @@ def test_derotated_frames_match_the_reference_after_the_true_flow(tiny_burst):
     """De-rotate with the true rotations; sampling at reference pixel + true flow gives the reference colour."""
     burst = tiny_burst.to_burst()
     n = tiny_burst.n_frames
-    truth = Reconstruction(tiny_burst.cam_from_world_R, tiny_burst.cam_from_world_t, np.zeros(0, int),
-                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.0, 0)
+    truth = tiny_burst.true_reconstruction()
     derotated = derotate(burst, truth)
     assert np.array_equal(derotated.images[0], burst.images[0])
     height, width = tiny_burst.depth.shape

@@ -19,7 +19,6 @@ from burstdepth.stages.init_depth import (
     triangulate_samples,
 )
 from burstdepth.synth import project_reference_points
-from burstdepth.types import Reconstruction
 
 
 def _random_points(rng, n, width, height):
@@ -69,9 +68,7 @@ def bracketed_motion(bracketed_burst):
 
 
 def test_grid_samples_triangulate_with_the_true_poses(bracketed_burst):
-    n = bracketed_burst.n_frames
-    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
-                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.05, 0)
+    truth = bracketed_burst.true_reconstruction(0.05)
     samples = triangulate_samples(bracketed_burst.to_burst(), truth)
     points, _ = project_reference_points(bracketed_burst, samples.xy)
     relative_error = np.abs(samples.inverse_depth * points[:, 2] - 1.0)
@@ -98,9 +95,7 @@ def test_the_offset_fit_recovers_the_inverse_depth_and_the_reference_shift():
 
 def test_fitting_the_reference_offset_makes_the_samples_more_accurate(bracketed_burst):
     """With the true poses and every sample kept: the reference's noise shifts a sample in all frames alike."""
-    n = bracketed_burst.n_frames
-    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
-                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.05, 0)
+    truth = bracketed_burst.true_reconstruction(0.05)
     median_error = {}
     for offset in (False, True):
         config = SampleConfig(reference_offset=offset, max_rms_factor=np.inf)

@@ -9,7 +9,6 @@ from burstdepth.errors import ReconstructionError
 from burstdepth.nets import load_default
 from burstdepth.stages.derotate import DerotatedBurst, derotate
 from burstdepth.stages.refine import RefineConfig, refine
-from burstdepth.types import Reconstruction
 
 BORDER_PX = RefineConfig().border_px
 
@@ -17,9 +16,7 @@ BORDER_PX = RefineConfig().border_px
 @pytest.fixture(scope="module")
 def scene(bracketed_burst):
     """The bracketed burst (12 frames of 320x240) de-rotated with its true poses, K and the true inverse depth."""
-    n = bracketed_burst.n_frames
-    truth = Reconstruction(bracketed_burst.cam_from_world_R, bracketed_burst.cam_from_world_t, np.zeros(0, int),
-                           np.zeros((0, 2)), np.zeros(0), np.zeros((n, 0), bool), 0.0, 0)
+    truth = bracketed_burst.true_reconstruction()
     derotated = derotate(bracketed_burst.to_burst(), truth)
     return derotated, bracketed_burst.K, (1.0 / bracketed_burst.depth).astype(np.float32)
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..geometry.camera import intrinsics_matrix, pixel_rays, project
 from ..geometry.rotation import rotation_angle, so3_exp
-from ..types import Burst
+from ..types import Burst, Reconstruction
 from .scene import Scene, random_scene
 
 EV_CYCLE = (0.0, -1.0, 1.0, -0.5, 0.5, -1.5, 1.5)  # EV offsets of bracketed frames, repeated
@@ -105,6 +105,17 @@ class SyntheticBurst:
     def camera_centres(self) -> np.ndarray:
         """(F, 3) float64 camera centres in the world (reference camera) frame, metres."""
         return -np.einsum("fji,fj->fi", self.cam_from_world_R, self.cam_from_world_t)
+
+    def true_reconstruction(self, reprojection_rms_px: float = 0.0) -> Reconstruction:
+        """The true poses as a :class:`Reconstruction` in metres, with no sparse points.
+
+        Args:
+            reprojection_rms_px: what it reports as its reprojection RMS (stages that scale their
+                outlier tests by it read this).
+        """
+        n = self.n_frames
+        return Reconstruction(self.cam_from_world_R, self.cam_from_world_t, np.zeros(0, np.int64), np.zeros((0, 2)),
+                              np.zeros(0), np.zeros((n, 0), bool), reprojection_rms_px, 0)
 
     def to_burst(self) -> Burst:
         """The input as the pipeline sees it: frames as float32 in [0, 1], files 000.png ..."""
