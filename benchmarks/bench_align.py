@@ -24,8 +24,6 @@ bracket and clip of ../shared/data: reference, denoised, fused.
 import argparse
 import dataclasses
 import json
-import os
-import platform
 import shutil
 import subprocess
 import tempfile
@@ -35,6 +33,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from timing import machine_description
 
 from burstdepth.evaluation import psnr_db
 from burstdepth.io import load_burst
@@ -181,7 +181,7 @@ def write_report(rows: list[dict], real: list[str], docs: Path, command: str) ->
     lines = [
         "# Alignment, denoising and exposure fusion",
         "",
-        f"{date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores. Reproduce with `{command}`.",
+        f"{date.today().isoformat()}, {machine_description()}. Reproduce with `{command}`.",
         "",
         "PSNR (dB, peak 1) against the generator's noise-free render of the reference view at each frame's exposure, "
         "central crop; clipped pixels, pixels our alignment marks invalid and pixels that the true depth shows "

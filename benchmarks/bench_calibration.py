@@ -17,10 +17,10 @@ pinhole view's depth, which the undistorted reference shows.
 import argparse
 import dataclasses
 import json
-import os
-import platform
 from datetime import date
 from pathlib import Path
+
+from timing import machine_description
 
 from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.distortion import distort_frames
@@ -128,7 +128,7 @@ def write_report(rows: list[dict], docs: Path, command: str, lens_rows: list[dic
     lines = [
         "# Self-calibration of the focal length and radial distortion",
         "",
-        f"{date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores. Reproduce with `{command}`.",
+        f"{date.today().isoformat()}, {machine_description()}. Reproduce with `{command}`.",
         "",
         "Generated bursts of 28 frames at 640x480. *Calibrated*: the true K; *start x*: the focal length hidden and "
         "started at x times the true one, then self-calibrated from the tracks (burstdepth.stages.calibrate). Bad "

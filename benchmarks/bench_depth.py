@@ -20,8 +20,6 @@ training run (exposure fine-tuning only, when out/ still holds them), and the
 import argparse
 import dataclasses
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -31,6 +29,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from timing import machine_description
 
 from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.camera import intrinsics_matrix
@@ -169,7 +169,7 @@ def write_report(rows: list[dict], kitchen: dict | None, cli: dict, flower: bool
     lines = [
         "# Depth: DMVS refinement against propagation",
         "",
-        f"{date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores. Reproduce with `{command}`.",
+        f"{date.today().isoformat()}, {machine_description()}. Reproduce with `{command}`.",
         "",
         "Bad pixels: |s z - z_true| above 10 % of the maximum true depth after median scale alignment (the paper's "
         f"metric); RMSE in the truth's units. *Confident*: pixels with confidence ≥ {CONFIDENT}, their share and "

@@ -18,15 +18,13 @@ constant-vector form. Times are wall-clock medians of ``--repeats`` runs.
 
 import argparse
 import json
-import os
-import platform
 from datetime import date
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from timing import median_time
+from timing import machine_description, median_time
 
 from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.camera import pixel_rays, project
@@ -133,7 +131,7 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         "# Dense initial depth: flow-depth transform, de-rotation, propagation",
         "",
         f"Generated bursts of 28 frames at 640x480 (`burstdepth.synth`), {date.today().isoformat()}, "
-        f"{platform.machine()}, {os.cpu_count()} cores. Reproduce with `{command}`.",
+        f"{machine_description()}. Reproduce with `{command}`.",
         "",
         "Depth errors as in the paper: a pixel is bad when |s z - z_true| exceeds 10 % of the maximum true depth, "
         "with s the median ratio z_true / z (the depth is known up to scale); RMSE in the truth's units "

@@ -49,6 +49,7 @@ from burstdepth.nets import (
 from burstdepth.nets.data import GAMMA
 from burstdepth.nets.model import FLOW_SCALE_PX, bfloat16_is_fast
 from plotting import dashed_line, nice_ticks
+from timing import cpu_name
 
 REPO = Path(__file__).resolve().parent.parent
 DOCS = REPO / "docs"
@@ -303,13 +304,7 @@ def plot_curves(rows: list[dict], path: Path) -> None:
 
 def _machine(threads: int) -> dict:
     """Where the benchmark ran."""
-    cpu = platform.processor() or platform.machine()
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.is_file():
-        names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
-                 if line.startswith("model name")]
-        cpu = names[0] if names else cpu
-    return {"platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count(), "torch_threads": threads,
+    return {"platform": platform.platform(), "cpu": cpu_name(), "cores": os.cpu_count(), "torch_threads": threads,
             "python": platform.python_version(), "torch": torch.__version__,
             "bfloat16_fast": bfloat16_is_fast(torch.device("cpu"))}
 

@@ -13,8 +13,6 @@ at the input resolution.
 
 import argparse
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -24,6 +22,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from timing import machine_description
 
 from burstdepth.evaluation import depth_errors
 from burstdepth.synth import generate_burst
@@ -98,7 +98,7 @@ def write_report(rows: list[dict], docs: Path) -> None:
     lines = [
         "# Large frames: working size and guided upsampling",
         "",
-        f"{date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores. Reproduce with "
+        f"{date.today().isoformat()}, {machine_description()}. Reproduce with "
         "`python benchmarks/bench_resolution.py`.",
         "",
         f"Generated bracketed bursts (seed {SEED}, 28 frames, σ = 0.02, 8-bit PNG) through the whole `burstdepth run` "

@@ -11,14 +11,12 @@ translation direction is scale-free. Times are wall-clock medians of
 
 import argparse
 import json
-import os
-import platform
 from datetime import date
 from pathlib import Path
 
 import numpy as np
 
-from timing import median_time
+from timing import machine_description, median_time
 
 from burstdepth.evaluation import motion_errors, pose_errors
 from burstdepth.geometry.camera import intrinsics_matrix, project
@@ -118,7 +116,7 @@ def write_report(rows: list[dict], kitchen: dict | None, command: str) -> str:
         "# Structure from small motion: accuracy and speed",
         "",
         f"Generated bursts of 28 frames at 640x480 (`burstdepth.synth`), {date.today().isoformat()}, "
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores. Reproduce with `{command}`.",
+        f"{machine_description()}. Reproduce with `{command}`.",
         "",
         "Errors are medians over the frames (rotation: angle of R_true^T R; translation: angle between the "
         "true and estimated t) and over the sparse points (inverse depth: |s w - w_true| / w_true with s the "

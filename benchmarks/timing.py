@@ -1,8 +1,14 @@
 """Wall-clock timing shared by the benchmarks (run as scripts: this folder is on sys.path)."""
 
+import os
+import platform
 import time
+from pathlib import Path
 
 import numpy as np
+import torch
+
+from burstdepth.nets.model import bfloat16_is_fast
 
 
 def median_time(function, repeats: int):
@@ -13,3 +19,20 @@ def median_time(function, repeats: int):
         result = function()
         times.append(time.perf_counter() - start)
     return result, float(np.median(times))
+
+
+def cpu_name() -> str:
+    """The CPU's model name from /proc/cpuinfo where there is one, else what Python knows of it."""
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def machine_description() -> str:
+    """Where a benchmark ran, for its report: architecture, CPU, cores, and whether the network's
+    bfloat16 fast path runs (the network's time differs about 5x between the two)."""
+    fast = "bfloat16 network (AMX)" if bfloat16_is_fast(torch.device("cpu")) else "float32 network (no AMX)"
+    return f"{platform.machine()}, {cpu_name()}, {os.cpu_count()} cores, {fast}"
