@@ -1,11 +1,18 @@
 """Dense initial depth on generated bursts: the flow-depth transform, de-rotation and propagation.
 
 For each generated burst (28 frames, 640x480; the bursts of bench_sfsm.py):
-structure from small motion once, then the propagated depth three ways
+structure from small motion once, then the propagated depth four ways
 
 - ``samples``: tracks + triangulated grid samples, the default constants (what ``--method propagation`` does);
+- ``no offset``: the same samples fitted without their reference offset;
 - ``tracks``: the bundle-adjusted tracks alone, the default constants;
 - ``paper``: the tracks alone with the paper's constants c1 = 1, c2 = 10, sigma_c = 0.2.
+
+A diagnosis of the samples' errors against the truth (an oracle, not a method):
+the share of samples off by more than 10 % in inverse depth, how many of those
+lie near a true depth edge (within half a KLT window and a pixel), and the
+propagated depth with those wrong samples replaced by their true inverse
+depths: the ones near edges, the others, all of them.
 
 Depth errors follow the paper: bad pixels are those with |s z - z_true| above
 10 % of the maximum true depth, s the median ratio (burstdepth.evaluation).
@@ -48,6 +55,8 @@ VARIANTS = {
 }
 DEFAULT = PropagationConfig()
 TARGETS = {"bad_pixel_median": 0.10, "propagate_s": 0.5, "derotate_s": 0.2}
+WRONG_SAMPLE = 0.1  # a sample is wrong when its inverse depth is off by more than this share (after the median scale)
+DEPTH_EDGE = 0.05  # neighbouring pixels whose true inverse depths differ by more than this share straddle an edge
 
 
 
@@ -69,6 +78,49 @@ def transform_errors_px(synthetic) -> dict[str, float]:
             for transform, values in errors.items() for stat, function in (("max", np.max), ("median", np.median))}
 
 
+def near_depth_edges(true_depth: np.ndarray, xy: np.ndarray, distance_px: float) -> np.ndarray:
+    """(P,) bool: whether each reference pixel position (P, 2) lies within ``distance_px`` of a true depth edge."""
+    inverse_depth = 1.0 / true_depth
+    edge = np.zeros(true_depth.shape, bool)
+    farther_x = np.minimum(inverse_depth[:, 1:], inverse_depth[:, :-1])
+    farther_y = np.minimum(inverse_depth[1:], inverse_depth[:-1])
+    across_x = np.abs(np.diff(inverse_depth, axis=1)) > DEPTH_EDGE * farther_x
+    across_y = np.abs(np.diff(inverse_depth, axis=0)) > DEPTH_EDGE * farther_y
+    edge[:, 1:] |= across_x
+    edge[:, :-1] |= across_x
+    edge[1:] |= across_y
+    edge[:-1] |= across_y
+    distance = cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, 5)
+    height, width = true_depth.shape
+    columns = np.clip(np.round(xy[:, 0]).astype(int), 0, width - 1)
+    rows = np.clip(np.round(xy[:, 1]).astype(int), 0, height - 1)
+    return distance[rows, columns] < distance_px
+
+
+def sample_diagnosis(synthetic, burst, points, n_tracks: int, config: InitialDepthConfig) -> dict:
+    """Where the grid samples' errors are and what they cost the propagated depth (an oracle, see the docstring)."""
+    samples = slice(n_tracks, None)
+    xy, estimate = points.xy[samples], points.inverse_depth[samples]
+    true_points, _ = project_reference_points(synthetic, xy)
+    truth = 1.0 / true_points[:, 2]
+    truth *= np.median(estimate / truth)  # into the reconstruction's gauge
+    wrong = np.abs(estimate / truth - 1.0) > WRONG_SAMPLE
+    near_edge = near_depth_edges(synthetic.depth, xy, config.samples.window_px / 2 + 1)
+
+    def bad_pixels_with_truth_at(replaced: np.ndarray) -> float:
+        inverse_depth = points.inverse_depth.copy()
+        inverse_depth[samples] = np.where(replaced, truth, estimate)
+        dense = propagate(burst.images[burst.reference], points.xy, inverse_depth, config.propagation)
+        return depth_errors(depth_from_inverse_depth(dense), synthetic.depth).bad_pixel_rate
+
+    return {"samples": int(len(xy)), "wrong_share": float(wrong.mean()),
+            "wrong_near_edges_share": float((wrong & near_edge).sum() / max(wrong.sum(), 1)),
+            "too_near_share": float((wrong & near_edge & (estimate > truth)).sum() / max((wrong & near_edge).sum(), 1)),
+            "bad_pixel_rate_near_edge_fixed": bad_pixels_with_truth_at(wrong & near_edge),
+            "bad_pixel_rate_elsewhere_fixed": bad_pixels_with_truth_at(wrong & ~near_edge),
+            "bad_pixel_rate_all_fixed": bad_pixels_with_truth_at(wrong)}
+
+
 def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> tuple[dict, dict]:
     synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
     burst = synthetic.to_burst()
@@ -78,7 +130,7 @@ def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> tuple[dic
     _, row["derotate_s"] = median_time(lambda: derotate(burst, reconstruction), repeats)
     maps = {}
     for name, config in VARIANTS.items():
-        (points, _), sample_s = median_time(lambda: sparse_points(burst, reconstruction, config), repeats)
+        (points, n_tracks), sample_s = median_time(lambda: sparse_points(burst, reconstruction, config), repeats)
         dense, propagate_s = median_time(
             lambda: propagate(burst.images[burst.reference], points.xy, points.inverse_depth, config.propagation), repeats
         )
@@ -86,6 +138,8 @@ def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> tuple[dic
         row[name] = {"points": len(points.xy), "bad_pixel_rate": errors.bad_pixel_rate, "rmse": errors.rmse,
                      "sample_s": sample_s, "propagate_s": propagate_s}
         maps[name] = dense / errors.scale  # inverse depth in the truth's scale, for the picture
+        if name == "samples":
+            row["diagnosis"] = sample_diagnosis(synthetic, burst, points, n_tracks, config)
     return row, {"reference": burst.images[burst.reference], "truth": 1.0 / synthetic.depth, **maps}
 
 
@@ -167,6 +221,35 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         "![seed 0: reference, true inverse depth, samples, no reference offset, tracks only, paper constants](init_depth.png)",
         "",
         "Bracketed σ = 0.02, seed 0: reference, true inverse depth, then the four variants (same colour scale).",
+        "",
+        "## Where the samples' errors come from",
+        "",
+        f"The default samples against the truth (an oracle, not a method): *wrong*: off by more than "
+        f"{100 * WRONG_SAMPLE:.0f} % in inverse depth after the median scale; *near edges*: within half a KLT window and a pixel "
+        f"(the window is {VARIANTS['samples'].samples.window_px} px) of a pixel whose neighbour's true inverse depth "
+        f"differs by more than {100 * DEPTH_EDGE:.0f} %. Then the propagated depth's bad pixels with the wrong "
+        "samples replaced by their true inverse depths: only those near edges, only the others, all of them.",
+        "",
+        "| burst | seed | samples | wrong % | of them near edges % | of those too near % | bad %: as estimated "
+        "| near-edge ones true | others true | all true |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        *[f"| {'bracketed' if r['bracketed'] else 'constant'} σ={r['sigma']} | {r['seed']} | "
+          f"{r['diagnosis']['samples']} | {100 * r['diagnosis']['wrong_share']:.1f} | "
+          f"{100 * r['diagnosis']['wrong_near_edges_share']:.0f} | {100 * r['diagnosis']['too_near_share']:.0f} | "
+          f"{100 * r['samples']['bad_pixel_rate']:.1f} | "
+          f"{100 * r['diagnosis']['bad_pixel_rate_near_edge_fixed']:.1f} | "
+          f"{100 * r['diagnosis']['bad_pixel_rate_elsewhere_fixed']:.1f} | "
+          f"{100 * r['diagnosis']['bad_pixel_rate_all_fixed']:.1f} |" for r in rows],
+        "",
+        "Mean over the bursts, bad pixels: as estimated "
+        f"{100 * np.mean([r['samples']['bad_pixel_rate'] for r in rows]):.1f} %, near-edge wrong samples true "
+        f"{100 * np.mean([r['diagnosis']['bad_pixel_rate_near_edge_fixed'] for r in rows]):.1f} %, the other wrong "
+        f"samples true {100 * np.mean([r['diagnosis']['bad_pixel_rate_elsewhere_fixed'] for r in rows]):.1f} %, all "
+        f"true {100 * np.mean([r['diagnosis']['bad_pixel_rate_all_fixed'] for r in rows]):.1f} %. The wrong samples "
+        f"near edges mostly come out too near ({100 * min(r['diagnosis']['too_near_share'] for r in rows):.0f} to "
+        f"{100 * max(r['diagnosis']['too_near_share'] for r in rows):.0f} % of them): a KLT window that straddles a depth edge follows the "
+        "nearer surface's occluding outline, so samples on the farther side take the nearer surface's depth, and "
+        "propagation spreads them over the farther surface.",
         "",
         "## De-rotation and the flow-depth transform",
         "",
