@@ -14,6 +14,7 @@ from burstdepth.stages.init_depth import (
     _fit_samples,
     _splat,
     _system,
+    beside_depth_edges,
     propagate,
     sparse_points,
     triangulate_samples,
@@ -116,6 +117,31 @@ def test_grid_samples_make_the_propagated_depth_better(bracketed_burst, brackete
         bad_pixel_rate[use_samples] = depth_errors(depth_from_inverse_depth(dense), bracketed_burst.depth).bad_pixel_rate
     assert bad_pixel_rate[True] < bad_pixel_rate[False] - 0.02
     assert bad_pixel_rate[True] < 0.25
+
+
+def test_samples_beside_a_depth_edge_are_dropped_on_its_nearer_side():
+    """A near surface left of x = 100, a far one right of it, and far-side samples that took the near depth."""
+    ys, xs = np.mgrid[0:200:6, 0:200:6]
+    xy = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(float)
+    inverse_depth = np.where(xy[:, 0] < 100, 1.0, 0.5)
+    fattened = (xy[:, 0] >= 100) & (xy[:, 0] < 108)
+    inverse_depth[fattened] = 0.98
+    dropped = beside_depth_edges(xy, inverse_depth, 24.0, 0.15)
+    assert dropped[fattened].all()
+    assert not dropped[xy[:, 0] >= 100 + 8].any()  # the far surface keeps all its own samples
+    assert dropped[xy[:, 0] < 100].mean() < 0.25 and not dropped[xy[:, 0] < 60].any()  # a band of the near one
+    assert not beside_depth_edges(xy, np.full(len(xy), 0.7), 24.0, 0.15).any()  # no edge, nothing dropped
+
+
+def test_dropping_the_samples_beside_depth_edges_makes_the_propagated_depth_better(bracketed_burst, bracketed_motion):
+    burst, reconstruction = bracketed_motion
+    bad_pixel_rate = {}
+    for radius in (0.0, SampleConfig().edge_radius_px):
+        config = InitialDepthConfig(samples=SampleConfig(edge_radius_px=radius))
+        points, _ = sparse_points(burst, reconstruction, config)
+        dense = propagate(burst.images[0], points.xy, points.inverse_depth, config.propagation)
+        bad_pixel_rate[radius] = depth_errors(depth_from_inverse_depth(dense), bracketed_burst.depth).bad_pixel_rate
+    assert bad_pixel_rate[SampleConfig().edge_radius_px] < bad_pixel_rate[0.0] - 0.01
 
 
 def test_a_flat_frame_gives_no_samples(bracketed_motion):

@@ -5,6 +5,7 @@ import pytest
 
 from burstdepth.evaluation import depth_errors
 from burstdepth.pipeline import PipelineConfig, estimate_depth, make_photographs
+from burstdepth.stages.init_depth import InitialDepthConfig, SampleConfig
 from burstdepth.stages.upsample import downscaled_burst, guided_upsample, working_size
 
 
@@ -57,8 +58,11 @@ def test_a_downscaled_burst_has_matching_intrinsics(bracketed_burst):
 
 def test_depth_at_a_working_size_comes_back_at_the_input_resolution(bracketed_burst):
     burst = bracketed_burst.to_burst()
-    full = estimate_depth(burst, PipelineConfig(), "propagation")
-    result = estimate_depth(burst, PipelineConfig(working_long_side=256), "propagation")
+    # the resampling alone: the samples beside depth edges are dropped within a radius in working pixels,
+    # which covers a larger share of a 256-pixel-wide image
+    keep_edge_samples = InitialDepthConfig(samples=SampleConfig(edge_radius_px=0.0))
+    full = estimate_depth(burst, PipelineConfig(initial_depth=keep_edge_samples), "propagation")
+    result = estimate_depth(burst, PipelineConfig(initial_depth=keep_edge_samples, working_long_side=256), "propagation")
     assert result.working_size == (256, 192) and full.working_size == (320, 240)
     assert {"downscale", "upsample"} <= set(result.timings_s)
     assert result.inverse_depth.shape == (240, 320)

@@ -41,6 +41,7 @@ import cv2
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.spatial import cKDTree
 
 from ..errors import ReconstructionError
 from ..geometry.flow_depth import derotated_translation, flow_basis
@@ -168,6 +169,13 @@ class SampleConfig:
     min_frame_fraction: float = 0.5  # a sample must be seen in at least this share of the other frames
     max_rms_factor: float = 2.0  # samples whose RMS residual (or reference offset) exceeds this times the tracks' reprojection RMS are dropped
     reference_offset: bool = True  # fit each sample's reference position too (beyond; see triangulate_samples)
+    # samples nearer than another within edge_radius_px by more than edge_step (relative inverse depth) are
+    # dropped (0: keep all). On generated bursts outside the benchmarks (seeds 50-55) the propagated bad pixels
+    # fall from 9.8 % on average to 8.3 % at 18 px, 7.6 % at 24 px, 6.7 % at 36 px (step 0.15; 0.1 and 0.2 were
+    # no better); the real kitchen frames lose 0.2-0.9 points over that range, and near objects thinner than
+    # the radius lose their samples, so the radius stays moderate
+    edge_radius_px: float = 24.0
+    edge_step: float = 0.15
     threads: int = 2
 
 
@@ -212,11 +220,18 @@ def triangulate_samples(
 
     Observations far from the fit are dropped and the fit repeated.
 
+    **Beyond**, the samples beside depth edges are dropped on the nearer side
+    (see :func:`beside_depth_edges`): a KLT window that straddles a depth edge
+    follows the nearer surface's outline, so the samples on the farther side
+    take the nearer depth, and propagation would spread it over the farther
+    surface. docs/init_depth.md measures what these samples cost.
+
     Returns:
-        The samples that KLT could follow into enough frames and whose fit is
+        The samples that KLT could follow into enough frames, whose fit is
         as consistent as the bundle adjustment's tracks (RMS residual, and
         the reference offset |d|, at most ``max_rms_factor`` times their
-        reprojection RMS); possibly none (flat or unmoving scene).
+        reprojection RMS) and that are not beside a depth edge on its nearer
+        side; possibly none (flat or unmoving scene).
     """
     K = burst.K
     ref = burst.reference
@@ -266,7 +281,35 @@ def triangulate_samples(
     limit_px = config.max_rms_factor * reconstruction.reprojection_rms_px
     keep = (n_used >= config.min_frame_fraction * len(others)) & (denominator > 0) & (w > 0)
     keep &= (rms_px <= limit_px) & (np.linalg.norm(offset, axis=-1) <= limit_px)
-    return SparseDepth((grid + offset)[keep].astype(np.float64), w[keep], rms_px[keep])
+    xy, w, rms_px = (grid + offset)[keep].astype(np.float64), w[keep], rms_px[keep]
+    if config.edge_radius_px > 0:
+        away = ~beside_depth_edges(xy, w, config.edge_radius_px, config.edge_step)
+        xy, w, rms_px = xy[away], w[away], rms_px[away]
+    return SparseDepth(xy, w, rms_px)
+
+
+def beside_depth_edges(xy: np.ndarray, inverse_depth: np.ndarray, radius_px: float, step: float) -> np.ndarray:
+    """(P,) bool: samples with a sample within ``radius_px`` whose inverse depth is lower by more than ``step``.
+
+    These are the nearer samples beside a depth edge: the true ones on the
+    nearer surface and the ones on the farther surface that took the nearer
+    depth. Dropping both leaves the edge to the colour-guided propagation.
+
+    Args:
+        xy: (P, 2) reference pixel positions.
+        inverse_depth: (P,) positive inverse depths.
+        radius_px: how far to look, pixels.
+        step: relative step, a sample being dropped when ``w (1 - step) > w_other``.
+
+    >>> beside_depth_edges(np.array([[0.0, 0], [5, 0], [50, 0]]), np.array([1.0, 0.5, 1.0]), 10.0, 0.15).tolist()
+    [True, False, False]
+    """
+    pairs = cKDTree(xy).query_pairs(radius_px, output_type="ndarray")
+    first, second = pairs[:, 0], pairs[:, 1]
+    beside = np.zeros(len(xy), bool)
+    beside[first[inverse_depth[first] * (1.0 - step) > inverse_depth[second]]] = True
+    beside[second[inverse_depth[second] * (1.0 - step) > inverse_depth[first]]] = True
+    return beside
 
 
 def _fit_samples(g: np.ndarray, flow: np.ndarray, used: np.ndarray, with_offset: bool
