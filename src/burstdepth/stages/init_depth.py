@@ -215,8 +215,8 @@ def triangulate_samples(
     because the baselines differ from frame to frame. The sample then sits at
     the grid pixel plus d. Without it: w = sum_i g_i . v_i / sum_i |g_i|^2.
     On the nine generated bursts of docs/init_depth.md the propagated depth's
-    bad pixels fall from 14.9 to 13.6 % on average: by 6.9 points at most,
-    and rise by 0.3 points at most.
+    bad pixels fall from 13.1 to 11.6 % on average (with the edge drop below):
+    by 6.1 points at most, and rise by 1.5 points at most.
 
     Observations far from the fit are dropped and the fit repeated.
 
@@ -224,7 +224,8 @@ def triangulate_samples(
     (see :func:`beside_depth_edges`): a KLT window that straddles a depth edge
     follows the nearer surface's outline, so the samples on the farther side
     take the nearer depth, and propagation would spread it over the farther
-    surface. docs/init_depth.md measures what these samples cost.
+    surface. On the same nine bursts the propagated bad pixels fall from
+    13.6 to 11.6 % on average, on every burst (docs/init_depth.md).
 
     Returns:
         The samples that KLT could follow into enough frames, whose fit is
