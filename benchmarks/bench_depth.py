@@ -29,15 +29,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
-from timing import machine_description
+from timing import bfloat16_network, machine_description
 
 from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.camera import intrinsics_matrix
 from burstdepth.io import load_burst
 from burstdepth.nets import load_weights
-from burstdepth.nets.model import bfloat16_is_fast
 from burstdepth.nets.loading import SHIPPED_WEIGHTS
 from burstdepth.outputs import depth_from_inverse_depth, inverse_depth_preview
 from burstdepth.pipeline import PipelineConfig, estimate_depth
@@ -52,7 +50,8 @@ DATA = ROOT.parent / "shared" / "data"
 KITCHEN = DATA / "kitchen-7scenes"
 FLOWER = DATA / "flower" / "Flower.avi"
 PRETRAINED = SHIPPED_WEIGHTS.with_name("residual_flow_pretrained.pt")
-FIRST_RUN = ROOT / "out" / "residual_flow_train_per_image" / "residual_flow.pt"  # docs/training.md, before the small-motion stage
+# the first training command of docs/training.md: its weights before the small-motion stage
+FIRST_RUN = ROOT / "out" / "residual_flow_train_per_image" / "residual_flow.pt"
 # (seed, sigma, bracketed): two bursts of each kind
 BURSTS = [(0, 0.02, True), (1, 0.02, True), (3, 0.05, True), (4, 0.05, True),
           (6, 0.02, False), (7, 0.02, False), (9, 0.05, False), (10, 0.05, False)]
@@ -218,8 +217,8 @@ def write_report(rows: list[dict], kitchen: dict | None, cli: dict, flower: bool
         f"`burstdepth run --depth-only` on a saved 28-frame 640x480 bracketed burst, median of {cli['repeats']}: "
         f"**{cli['wall_s']:.1f} s** (target ≤ {TARGETS['run_s']:.0f} s), including Python start-up, reading the PNGs "
         f"and writing every output. Stages: {stages}."
-        + ("" if bfloat16_is_fast(torch.device("cpu")) else " This CPU has no AMX, so the network runs in float32, "
-           "about 9x slower than the bfloat16 path of the 2-core AMX machine the target is set for (docs/training.md)."),
+        + ("" if bfloat16_network() else " This CPU has no AMX, so the network runs in float32, about 9x slower "
+           "than the bfloat16 path of the 2-core AMX machine the target is set for (docs/training.md)."),
         "",
         "## Pictures",
         "",

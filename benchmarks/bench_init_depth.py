@@ -234,8 +234,8 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         "## Where the samples' errors come from",
         "",
         f"The default samples against the truth (an oracle, not a method): *wrong*: off by more than "
-        f"{100 * WRONG_SAMPLE:.0f} % in inverse depth after the median scale; *near edges*: within half a KLT window and a pixel "
-        f"(the window is {VARIANTS['samples'].samples.window_px} px) of a pixel whose neighbour's true inverse depth "
+        f"{100 * WRONG_SAMPLE:.0f} % in inverse depth after the median scale; *near edges*: within half a KLT "
+        f"window and a pixel (the window is {VARIANTS['samples'].samples.window_px} px) of a pixel whose neighbour's true inverse depth "
         f"differs by more than {100 * DEPTH_EDGE:.0f} %. Then the propagated depth's bad pixels with the wrong "
         "samples replaced by their true inverse depths: only those near edges, only the others, all of them.",
         "",
@@ -256,8 +256,9 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         f"samples true {100 * np.mean([r['diagnosis']['bad_pixel_rate_elsewhere_fixed'] for r in rows]):.1f} %, all "
         f"true {100 * np.mean([r['diagnosis']['bad_pixel_rate_all_fixed'] for r in rows]):.1f} %. The wrong samples "
         f"near edges mostly come out too near ({100 * min(r['diagnosis']['too_near_share'] for r in rows):.0f} to "
-        f"{100 * max(r['diagnosis']['too_near_share'] for r in rows):.0f} % of them): a KLT window that straddles a depth edge follows the "
-        "nearer surface's occluding outline, so samples on the farther side take the nearer surface's depth, and "
+        f"{100 * max(r['diagnosis']['too_near_share'] for r in rows):.0f} % of them): a KLT window that straddles "
+        "a depth edge follows the nearer surface's occluding outline, so samples on the farther side take the "
+        "nearer surface's depth, and "
         "propagation spreads them over the farther surface.",
         "",
         "## De-rotation and the flow-depth transform",

@@ -6,9 +6,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
-
-from burstdepth.nets.model import bfloat16_is_fast
 
 
 def median_time(function, repeats: int):
@@ -31,8 +28,17 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+def bfloat16_network() -> bool:
+    """Whether the network takes its bfloat16 fast path on this CPU (AMX), as the pipeline decides it."""
+    import torch  # here, not at the top: most benchmarks never load the network
+
+    from burstdepth.nets.model import bfloat16_is_fast
+
+    return bfloat16_is_fast(torch.device("cpu"))
+
+
 def machine_description() -> str:
     """Where a benchmark ran, for its report: architecture, CPU, cores, and whether the network's
-    bfloat16 fast path runs (the network's time differs about 5x between the two)."""
-    fast = "bfloat16 network (AMX)" if bfloat16_is_fast(torch.device("cpu")) else "float32 network (no AMX)"
+    bfloat16 fast path runs (the network's time differs several-fold between the two)."""
+    fast = "bfloat16 network (AMX)" if bfloat16_network() else "float32 network (no AMX)"
     return f"{platform.machine()}, {cpu_name()}, {os.cpu_count()} cores, {fast}"

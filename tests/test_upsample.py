@@ -62,7 +62,8 @@ def test_depth_at_a_working_size_comes_back_at_the_input_resolution(bracketed_bu
     # which covers a larger share of a 256-pixel-wide image
     keep_edge_samples = InitialDepthConfig(samples=SampleConfig(edge_radius_px=0.0))
     full = estimate_depth(burst, PipelineConfig(initial_depth=keep_edge_samples), "propagation")
-    result = estimate_depth(burst, PipelineConfig(initial_depth=keep_edge_samples, working_long_side=256), "propagation")
+    at_working_size = PipelineConfig(initial_depth=keep_edge_samples, working_long_side=256)
+    result = estimate_depth(burst, at_working_size, "propagation")
     assert result.working_size == (256, 192) and full.working_size == (320, 240)
     assert {"downscale", "upsample"} <= set(result.timings_s)
     assert result.inverse_depth.shape == (240, 320)
