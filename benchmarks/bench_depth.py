@@ -10,8 +10,9 @@ have |s z - z_true| above 10 % of the maximum true depth, s the median ratio.
 The ablations reuse each burst's cameras and propagated depth and change one
 thing of the refinement: the paper's capture order, the paper's constant-vector
 transform, the weights without any fine-tuning, the weights of the first
-training run (exposure fine-tuning only, when out/ still holds them), and the
-180-degree rotation averaging. The wall time is that of the
+training run (exposure fine-tuning only, when out/ still holds them), the
+180-degree rotation averaging, and every frame instead of the 8 of largest
+baseline (RefineConfig.max_frames). The wall time is that of the
 ``burstdepth run`` command on 28 VGA frames, as a user sees it.
 
     python benchmarks/bench_depth.py     # writes docs/depth.md, docs/depth_results.json, docs/depth_*.png
@@ -61,6 +62,7 @@ ABLATIONS = {
     "no fine-tuning": {"weights": PRETRAINED},
     "exposure fine-tuning only": {"weights": FIRST_RUN},
     "rotation averaging": {"refine": RefineConfig(rotation_average=True)},
+    "all frames": {"refine": RefineConfig(max_frames=None)},
 }
 TARGETS = {"bad_median": 0.025, "bad_worst": 0.04, "bad_kitchen": 0.06, "rmse_ratio": 0.7, "run_s": 10.0}
 CONFIDENT = 0.5  # the confidence split reported beside the errors
@@ -116,8 +118,9 @@ def kitchen_burst(sigma: float, bracketed: bool) -> tuple[Burst, np.ndarray, np.
     return burst, raw.astype(np.float32) / 1000.0, valid
 
 
-def time_cli_run(repeats: int) -> dict:
-    """Median wall seconds of ``burstdepth run --depth-only`` on a saved 28-frame VGA burst, and its stage times."""
+def time_cli_run(repeats: int, options: tuple[str, ...] = ()) -> dict:
+    """Median wall seconds of ``burstdepth run --depth-only [options]`` on a saved 28-frame VGA burst, and its
+    stage times."""
     synthetic = generate_burst(seed=0, n_frames=28, width=640, height=480, sigma=0.02, bracketed=True)
     walls, stages = [], []
     with tempfile.TemporaryDirectory() as folder:
@@ -126,7 +129,7 @@ def time_cli_run(repeats: int) -> dict:
             out = Path(folder) / f"out{repeat}"
             start = time.perf_counter()
             subprocess.run([sys.executable, "-m", "burstdepth", "run", str(Path(folder) / "frames"), "--depth-only",
-                            "--intrinsics", str(Path(folder) / "intrinsics.json"), "--out", str(out), "--quiet"],
+                            "--intrinsics", str(Path(folder) / "intrinsics.json"), "--out", str(out), "--quiet", *options],
                            check=True)
             walls.append(time.perf_counter() - start)
             stages.append(json.loads((out / "timings.json").read_text())["seconds"])
@@ -186,6 +189,10 @@ def write_report(rows: list[dict], kitchen: dict | None, cli: dict, flower: bool
         + "".join(f"| {name} bad % " for name in ABLATIONS) + "|",
         "|---|---|---|---|---|---|---|" + "---|" * len(ABLATIONS),
     ]
+    notes = ("Ablations, each changing one thing of the dmvs refinement: the paper's capture order, the paper's "
+             "constant-vector transform, the pre-trained weights (no fine-tuning), the first training run's weights "
+             "(exposure fine-tuning only), the 180-degree rotation averaging, and every frame instead of the "
+             f"{RefineConfig().max_frames} of largest baseline.")
     missing = [name for name in ABLATIONS if not any(name in row for row in rows)]
     for row in rows + ([kitchen] if kitchen else []):
         name = row["name"]
@@ -198,6 +205,8 @@ def write_report(rows: list[dict], kitchen: dict | None, cli: dict, flower: bool
         )
     lines += [
         "",
+        notes,
+        "",
         *([f"–: not run ({', '.join(missing)}: its weights are not in this checkout; they come from the first "
            f"training command of docs/training.md, in {FIRST_RUN.relative_to(ROOT)}).", ""] if missing else []),
         f"Generated bursts: dmvs bad pixels median {_pct(float(np.median(bad)))} %, worst {_pct(max(bad))} % "
@@ -206,17 +215,20 @@ def write_report(rows: list[dict], kitchen: dict | None, cli: dict, flower: bool
     ]
     if kitchen:
         lines.append(f"Kitchen: dmvs {_pct(kitchen['dmvs']['bad_pixel_rate'])} % bad pixels "
-                     f"(target ≤ {100 * TARGETS['bad_kitchen']:.0f} %).")
+                     f"(target ≤ {100 * TARGETS['bad_kitchen']:.0f} %); `benchmarks/bench_kitchen.py` "
+                     "(docs/kitchen.md) looks for where that error comes from.")
     else:
         lines.append(f"Kitchen: skipped ({KITCHEN} not found).")
-    stages = ", ".join(f"{name} {seconds:.2f} s" for name, seconds in cli["stages_s"].items())
+    default, every = cli["default"], cli["all frames"]
+    stages = ", ".join(f"{name} {seconds:.2f} s" for name, seconds in default["stages_s"].items())
     lines += [
         "",
         "## Wall time",
         "",
-        f"`burstdepth run --depth-only` on a saved 28-frame 640x480 bracketed burst, median of {cli['repeats']}: "
-        f"**{cli['wall_s']:.1f} s** (target ≤ {TARGETS['run_s']:.0f} s), including Python start-up, reading the PNGs "
-        f"and writing every output. Stages: {stages}."
+        f"`burstdepth run --depth-only` on a saved 28-frame 640x480 bracketed burst, median of {default['repeats']}: "
+        f"**{default['wall_s']:.1f} s** (target ≤ {TARGETS['run_s']:.0f} s), including Python start-up, reading the "
+        f"PNGs and writing every output. Stages: {stages}. With `--refine-frames 0` (every frame, as the paper): "
+        f"{every['wall_s']:.1f} s, of which refine {every['stages_s']['refine']:.2f} s."
         + ("" if bfloat16_network() else " This CPU has no AMX, so the network runs in float32, about 9x slower "
            "than the bfloat16 path of the 2-core AMX machine the target is set for (docs/training.md)."),
         "",
@@ -269,7 +281,8 @@ def main() -> None:
         result = estimate_depth(clip, PipelineConfig(), "dmvs", predictor=predictors[SHIPPED_WEIGHTS])
         picture({"reference": clip.frame(clip.reference), "propagation": result.initial.inverse_depth,
                  "dmvs": result.inverse_depth, "confidence": result.confidence}, args.docs / "depth_flower.png")
-    cli = time_cli_run(1 if args.quick else args.repeats)
+    repeats = 1 if args.quick else args.repeats
+    cli = {"default": time_cli_run(repeats), "all frames": time_cli_run(repeats, ("--refine-frames", "0"))}
     (args.docs / "depth_results.json").write_text(json.dumps({"bursts": rows, "kitchen": kitchen, "cli": cli}, indent=2))
     write_report(rows, kitchen, cli, flower, args.docs, "python benchmarks/bench_depth.py" + (" --quick" if args.quick else ""))
 

@@ -10,10 +10,11 @@ import cv2
 import numpy as np
 import pytest
 
-from burstdepth.cli import main
+from burstdepth.cli import _parser, _pipeline_config, main
 from burstdepth.evaluation import depth_errors, psnr_db
 from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.outputs import read_depth_png
+from burstdepth.stages.refine import RefineConfig
 
 
 @pytest.fixture(scope="module")
@@ -107,6 +108,14 @@ def test_dmvs_writes_depth_confidence_and_a_point_cloud(burst_dir, bracketed_bur
     assert {"align", "merge", "refocus"} <= set(json.loads((out / "timings.json").read_text())["seconds"])
     assert cv2.imread(str(out / "refocus.png")).shape == (240, 320, 3)
     assert (out / "report.html").read_text().count('src="data:image/png;base64,') == 8
+
+
+def test_refine_frames_reaches_the_refinement():
+    parsed = _parser().parse_args(["run", "frames", "--out", "out", "--refine-frames", "3"])
+    assert _pipeline_config(parsed).refine.max_frames == 3
+    every = _parser().parse_args(["run", "frames", "--out", "out", "--refine-frames", "0"])
+    assert _pipeline_config(every).refine.max_frames is None  # 0: every frame
+    assert _pipeline_config(_parser().parse_args(["run", "frames", "--out", "out"])).refine == RefineConfig()
 
 
 @pytest.mark.parametrize("weights, message", [("missing.pt", "missing"), ("corrupt.pt", "corrupt")])

@@ -72,13 +72,24 @@ def test_refinement_brings_a_biased_depth_towards_the_truth(scene, network, orde
 def test_a_perfect_network_keeps_the_true_depth(scene, order, transform):
     """Zero residuals on the true depth: flow -> depth -> fusion reproduces the depth."""
     derotated, K, truth = scene
-    config = RefineConfig(order=order, transform=transform)
+    config = RefineConfig(order=order, transform=transform, max_frames=None)
     refined = refine(derotated, K, truth, zero_residual, config)
     np.testing.assert_allclose(refined.inverse_depth, truth, rtol=1e-5)
     kept = [i for i in range(1, derotated.images.shape[0]) if refined.baseline_px[i] >= config.min_baseline_px]
     expected = kept if order == "capture" else sorted(kept, key=lambda i: refined.baseline_px[i])
     assert list(refined.frames_used) == expected
     assert 0 < len(kept) < derotated.images.shape[0] - 1  # some frames moved too little and were skipped
+
+
+@pytest.mark.parametrize("order", ["capture", "baseline"])
+def test_max_frames_keeps_the_largest_baselines(scene, order):
+    derotated, K, truth = scene
+    refined = refine(derotated, K, truth, zero_residual, RefineConfig(order=order, max_frames=3))
+    largest = np.argsort(refined.baseline_px)[::-1][:3]
+    assert sorted(refined.frames_used) == sorted(largest.tolist())
+    if order == "baseline":
+        assert list(refined.frames_used) == sorted(largest.tolist(), key=lambda i: refined.baseline_px[i])
+    np.testing.assert_allclose(refined.inverse_depth, truth, rtol=1e-5)
 
 
 def test_confidence_is_zero_where_the_reference_clips(scene):
@@ -165,3 +176,8 @@ def test_too_small_a_motion_raises(scene):
 def test_unknown_order_is_refused():
     with pytest.raises(ValueError, match="order"):
         RefineConfig(order="random")
+
+
+def test_max_frames_below_one_is_refused():
+    with pytest.raises(ValueError, match="max_frames"):
+        RefineConfig(max_frames=0)

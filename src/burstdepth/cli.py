@@ -52,7 +52,7 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
         track=TrackConfig(equalization=args.equalization),
         calibrate=calibrate,
         bundle_adjust=BundleAdjustConfig(rotation_model=args.rotation_model),
-        refine=RefineConfig(order=args.order, transform=args.transform),
+        refine=RefineConfig(order=args.order, transform=args.transform, max_frames=args.refine_frames or None),
         plane_sweep=PlaneSweepConfig(labels=args.labels, scale=args.scale),
         equalize_input=args.equalize_input,
         working_long_side=args.working_size or None,
@@ -292,7 +292,7 @@ def _label_count(text: str) -> int:
 
 def _non_negative_int(text: str) -> int:
     if not text.isdigit():
-        raise argparse.ArgumentTypeError(f"expected a whole number of pixels (0 or more), got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a whole number (0 or more), got {text!r}")
     return int(text)
 
 
@@ -358,6 +358,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="dmvs frame order: by increasing baseline with fusion (default), or the paper's capture order")
     run.add_argument("--transform", choices=("exact", "paper"), default="exact",
                      help="flow-depth transform: exact per-pixel (default) or the paper's constant-vector form")
+    run.add_argument("--refine-frames", type=_non_negative_int, default=RefineConfig.max_frames,
+                     help="dmvs refines with this many frames at most, those of the largest baselines "
+                          f"(default {RefineConfig.max_frames}; 0: every frame, as the paper)")
     run.add_argument("--weights", type=Path, help="network weights file (default: the shipped weights)")
     run.add_argument("--depth-only", action="store_true",
                      help="stop after the depth: no aligned frames, denoised or fused image")

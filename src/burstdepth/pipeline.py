@@ -234,7 +234,9 @@ def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Metho
     progress("de-rotating the frames")
     with _timed(timings_s, "derotate"):
         derotated = derotate(burst, motion.reconstruction, config.refine.transform)
-    progress(f"refining the depth with the residual-flow network over {burst.n_frames - 1} frames")
+    others, limit = burst.n_frames - 1, config.refine.max_frames
+    used = others if limit is None or limit >= others else f"the {limit} of largest baseline among the {others} other"
+    progress(f"refining the depth with the residual-flow network over {used} frames")
     with _timed(timings_s, "refine"):
         refined = refine(derotated, burst.K, dense, predictor, config.refine)
     known = np.isfinite(refined.inverse_depth) & (refined.inverse_depth > 0)

@@ -24,6 +24,12 @@ Two orders (RefineConfig.order):
 A frame gives nothing at a pixel whose refined flow lands outside the frame or
 on its invalid (de-rotation) border, nor where a_i vanishes (the epipole).
 
+**Beyond**: only the ``max_frames`` frames of largest baseline are refined with
+(8 by default; the paper uses every frame). The network's flow error is about
+the same whatever the baseline, so the frames of small baseline say least
+about the depth; in the "baseline" fusion they weigh least too. Fewer frames
+cost less network time in proportion.
+
 **Beyond**, optional (``rotation_average``, off by default): the network's
 output is averaged with its output on the pair rotated by 180 degrees, at
 twice the network time. Both
@@ -72,6 +78,11 @@ class RefineConfig:
     order: Literal["baseline", "capture"] = "baseline"  # visiting order and fusion (module docstring)
     transform: Transform = "exact"  # flow-depth transform, "exact" or the paper's constant-vector form
     min_baseline_px: float = 0.2  # frames with a smaller baseline are skipped, px
+    # refine with this many frames at most, those of the largest baselines (None: all). On generated 28-frame
+    # bursts outside the benchmarks (seeds 50-55) the refinement moves the propagated depth's bad pixels by
+    # 0.2 points at most; the 8 frames of largest baseline keep all but 0.1 point of that at a third of the
+    # network time (docs/depth.md, column "all frames")
+    max_frames: int | None = 8
     prior_baseline_px: float = 8.0  # "baseline" order: the initial depth weighs like a frame of this baseline, px (docs/depth.md)
     rotation_average: bool = False  # average the network with its 180-degree rotated twin (2x the time)
     border_px: int = 16  # frames give nothing this close to the image border, where the network sees its padding
@@ -91,6 +102,8 @@ class RefineConfig:
             raise ValueError("the confidence scales and the photometric window must be positive")
         if self.min_baseline_px < 0 or self.prior_baseline_px < 0 or self.border_px < 0:
             raise ValueError("min_baseline_px, prior_baseline_px and border_px must be >= 0")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise ValueError(f"max_frames must be at least 1 (or None: all frames), got {self.max_frames}")
         if not 0 <= self.clip_level < 0.5:
             raise ValueError(f"clip_level must be in [0, 0.5), got {self.clip_level}")
 
@@ -154,7 +167,8 @@ def frame_baselines(
 
 
 def visiting_order(baseline_px: np.ndarray, reference: int, config: RefineConfig) -> tuple[int, ...]:
-    """The frames to refine with, in the order visited; frames without motion or below ``min_baseline_px`` are left out.
+    """The frames to refine with, in the order visited; frames without motion or below ``min_baseline_px`` are left
+    out, and of the others only the ``max_frames`` of largest baseline are kept.
 
     "capture": the frames after the reference, then those before it, each in capture order.
     "baseline": by increasing baseline (ties in capture order).
@@ -162,9 +176,14 @@ def visiting_order(baseline_px: np.ndarray, reference: int, config: RefineConfig
     >>> baseline_px = np.array([0.9, 0.0, 1.5, 0.1, 0.6])
     >>> visiting_order(baseline_px, 1, RefineConfig(order="capture")), visiting_order(baseline_px, 1, RefineConfig())
     ((2, 4, 0), (4, 0, 2))
+    >>> visiting_order(baseline_px, 1, RefineConfig(order="capture", max_frames=2))
+    (2, 0)
     """
     capture = list(range(reference + 1, len(baseline_px))) + list(range(reference))
     kept = [i for i in capture if baseline_px[i] > 0 and baseline_px[i] >= config.min_baseline_px]
+    if config.max_frames is not None and len(kept) > config.max_frames:
+        largest = set(sorted(kept, key=lambda i: -baseline_px[i])[:config.max_frames])  # stable: ties by capture
+        kept = [i for i in kept if i in largest]
     if config.order == "baseline":
         kept = sorted(kept, key=lambda i: baseline_px[i])
     return tuple(kept)
