@@ -1,0 +1,241 @@
+"""Where the kitchen frames' depth error comes from: a diagnosis of the propagated depth.
+
+docs/depth.md measures a third of the kitchen's pixels bad, several times the
+generated bursts' rate. This script changes one thing at a time on the real
+7-Scenes frames of ../shared/data (Kinect depth as the truth) and reports the
+propagated depth's bad pixels (the dmvs refinement changes them by about a
+point, docs/depth.md):
+
+- the capture: the frames as recorded, or with simulated noise and bracketing;
+- the intrinsics: other focal lengths, the self-calibrated focal length and lens;
+- a radial distortion taken out of the frames before the pipeline;
+- whether the Kinect depth explains the colour frames' tracks: per frame, the
+  pose that best projects the tracks' 3-D points (cv2.solvePnP) from our
+  inverse depths, and from the Kinect depth at the same pixels;
+- an oracle: our depth corrected by the low-order map (affine in inverse
+  depth, and a tilt across the image) that best fits the Kinect depth.
+
+    python benchmarks/bench_kitchen.py     # writes docs/kitchen.md and docs/kitchen_results.json
+"""
+
+import argparse
+import dataclasses
+import json
+from datetime import date
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bench_depth import DOCS, KITCHEN, kitchen_burst
+from timing import machine_description
+
+from burstdepth.evaluation import depth_errors
+from burstdepth.geometry.camera import intrinsics_matrix
+from burstdepth.geometry.distortion import distort_pixels, undistort_frames
+from burstdepth.pipeline import PipelineConfig, estimate_depth
+from burstdepth.types import Burst
+
+GIVEN_FOCAL_PX = 585.0  # the 7-Scenes intrinsics (those of the depth camera; the colour camera is not calibrated)
+SMOOTH_WINDOW_PX = 9  # tracks whose Kinect depth varies by more than SMOOTH_STEP in this window are left out
+SMOOTH_STEP = 0.05  # relative
+
+
+def _bad_pct(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> float:
+    depth = np.where(inverse_depth > 0, 1.0 / np.maximum(inverse_depth, 1e-12), 0.0)
+    return 100.0 * depth_errors(depth, truth, valid).bad_pixel_rate
+
+
+def _propagated(burst: Burst, config: PipelineConfig = PipelineConfig()):
+    return estimate_depth(burst, config, "propagation")
+
+
+def captures() -> list[dict]:
+    """Propagated bad pixels of the frames as recorded and with simulated noise and bracketing."""
+    rows = []
+    for sigma, bracketed in [(0.0, False), (0.02, False), (0.0, True), (0.02, True)]:
+        burst, truth, valid = kitchen_burst(sigma, bracketed)
+        result = _propagated(burst)
+        rows.append({"sigma": sigma, "bracketed": bracketed, "bad_pct": _bad_pct(result.inverse_depth, truth, valid),
+                     "reprojection_rms_px": result.motion.reconstruction.reprojection_rms_px})
+    return rows
+
+
+def intrinsics(burst: Burst, truth: np.ndarray, valid: np.ndarray) -> list[dict]:
+    """Propagated bad pixels with other focal lengths and with self-calibration."""
+    rows = []
+    for focal in (500.0, 525.0, 550.0, GIVEN_FOCAL_PX):
+        K = intrinsics_matrix(focal, focal, 320.0, 240.0)
+        result = _propagated(dataclasses.replace(burst, K=K))
+        rows.append({"lens": f"focal {focal:.0f} px", "bad_pct": _bad_pct(result.inverse_depth, truth, valid)})
+    for calibrate in ("focal", "focal+distortion"):
+        result = _propagated(burst, PipelineConfig(calibrate=calibrate))
+        k1, k2 = result.motion.distortion
+        found = f"{result.motion.K[0, 0]:.0f} px" + (f", k1 {k1:+.2f}, k2 {k2:+.2f}" if calibrate != "focal" else "")
+        rows.append({"lens": f"self-calibrated {calibrate} ({found})",
+                     "bad_pct": _bad_pct(result.inverse_depth, truth, valid)})
+    return rows
+
+
+def distortions(burst: Burst, truth: np.ndarray, valid: np.ndarray) -> list[dict]:
+    """Propagated bad pixels after undistorting the frames with a given k1 (truth resampled alike)."""
+    K = burst.K
+    height, width = truth.shape
+    grid = np.stack(np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64)), axis=-1)
+    rows = []
+    for k1 in (-0.2, -0.1, 0.0, 0.1, 0.2):
+        source = np.nan_to_num(distort_pixels(K, (k1, 0.0), grid), nan=-1.0).astype(np.float32)
+
+        def resample(image: np.ndarray) -> np.ndarray:
+            return cv2.remap(image, source[..., 0], source[..., 1], cv2.INTER_NEAREST, borderValue=0)
+
+        undistorted = dataclasses.replace(burst, images=undistort_frames(burst.as_float().images, K, (k1, 0.0)))
+        result = _propagated(undistorted)
+        rows.append({"k1": k1, "bad_pct": _bad_pct(result.inverse_depth, resample(truth),
+                                                    resample(valid.astype(np.uint8)) > 0)})
+    return rows
+
+
+def _smooth_truth(truth: np.ndarray, valid: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Kinect depth (P,) at the pixels xy (P, 2) and whether it is valid and smooth around them (P,)."""
+    kernel = np.ones((SMOOTH_WINDOW_PX, SMOOTH_WINDOW_PX), np.uint8)
+    highest = cv2.dilate(np.where(valid, truth, 0.0).astype(np.float32), kernel)
+    lowest = -cv2.dilate(-np.where(valid, truth, 1e6).astype(np.float32), kernel)
+    cols, rows = np.clip(np.round(xy).astype(int), 0, [truth.shape[1] - 1, truth.shape[0] - 1]).T
+    depth = truth[rows, cols]
+    usable = valid[rows, cols] & (depth > 0) & (highest[rows, cols] - lowest[rows, cols] < SMOOTH_STEP * depth)
+    return depth, usable
+
+
+def _pose_fit_rms_px(motion, inverse_depth: np.ndarray, usable: np.ndarray) -> float:
+    """RMS reprojection error (px) of the tracks' points with ``inverse_depth`` (P,), best pose per frame."""
+    reconstruction, tracks, K = motion.reconstruction, motion.tracks, motion.K
+    xy = reconstruction.reference_xy
+    rays = np.c_[(xy[:, 0] - K[0, 2]) / K[0, 0], (xy[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(xy))]
+    points = rays / inverse_depth[:, None]
+    errors = []
+    for frame in range(tracks.xy.shape[0]):
+        if frame == reconstruction.reference:
+            continue
+        used = usable & reconstruction.inliers[frame]
+        observed = tracks.xy[frame, reconstruction.track_indices[used]]
+        rotation, _ = cv2.Rodrigues(reconstruction.cam_from_world_R[frame])
+        translation = reconstruction.cam_from_world_t[frame].reshape(3, 1).copy()
+        _, rotation, translation = cv2.solvePnP(points[used], observed, K, None, rotation, translation,
+                                                useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+        projected, _ = cv2.projectPoints(points[used], rotation, translation, K, None)
+        errors.append(np.linalg.norm(projected.reshape(-1, 2) - observed, axis=1))
+    return float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
+
+
+def consistency_and_oracle(burst: Burst, truth: np.ndarray, valid: np.ndarray) -> dict:
+    """Pose-fit RMS of the tracks with our and with the Kinect depth; oracle low-order corrections."""
+    result = _propagated(burst)
+    reconstruction = result.motion.reconstruction
+    w = reconstruction.inverse_depth
+    kinect, usable = _smooth_truth(truth, valid, reconstruction.reference_xy)
+    usable &= w > 0
+    kinect_w = np.where(usable, 1.0 / np.where(kinect > 0, kinect, 1.0), 1.0)
+    out = {"tracks_used": int(usable.sum()), "tracks": int(len(w)),
+           "pose_fit_rms_px": {"ours": _pose_fit_rms_px(result.motion, w, usable),
+                               "kinect": _pose_fit_rms_px(result.motion, kinect_w, usable)},
+           "propagated_bad_pct": _bad_pct(result.inverse_depth, truth, valid), "oracle_bad_pct": {}}
+    height, width = truth.shape
+    x, y = reconstruction.reference_xy[:, 0] / width - 0.5, reconstruction.reference_xy[:, 1] / height - 0.5
+    gx, gy = np.meshgrid(np.arange(width) / width - 0.5, np.arange(height) / height - 0.5)
+    dense = result.inverse_depth.astype(np.float64)
+    models = {"affine in inverse depth": ([w, np.ones_like(w)], [dense, 1.0]),
+              "affine and a tilt across the image": ([w, np.ones_like(w), x, y], [dense, 1.0, gx, gy])}
+    for name, (sparse_terms, dense_terms) in models.items():
+        A = np.stack(sparse_terms, axis=1)[usable]
+        coefficients = np.linalg.lstsq(A, kinect_w[usable], rcond=None)[0]
+        for _ in range(3):  # refit without the worst tracks
+            residual = np.abs(A @ coefficients - kinect_w[usable])
+            inliers = residual < 3.0 * np.median(residual)
+            coefficients = np.linalg.lstsq(A[inliers], kinect_w[usable][inliers], rcond=None)[0]
+        corrected = sum(c * term for c, term in zip(coefficients, dense_terms))
+        out["oracle_bad_pct"][name] = _bad_pct(corrected, truth, valid)
+    return out
+
+
+def write_report(results: dict, docs: Path) -> None:
+    c = results["consistency"]
+    lines = [
+        "# The kitchen frames: where the depth error comes from",
+        "",
+        f"{date.today().isoformat()}, {machine_description()}. Reproduce with `python benchmarks/bench_kitchen.py`.",
+        "",
+        "The 14 real 7-Scenes frames of docs/depth.md, against the Kinect depth; bad pixels of the *propagated* "
+        "depth (the paper's metric; the dmvs refinement moves them by about a point, docs/depth.md). One thing "
+        "changes per row.",
+        "",
+        "## Capture",
+        "",
+        "| noise σ | bracketed | bad % | tracks' reprojection RMS px |",
+        "|---|---|---|---|",
+        *[f"| {r['sigma']} | {'yes' if r['bracketed'] else 'no'} | {r['bad_pct']:.1f} | {r['reprojection_rms_px']:.3f} |"
+          for r in results["captures"]],
+        "",
+        f"The frames as recorded: {results['captures'][0]['bad_pct']:.1f} % bad; with the simulated noise and "
+        f"bracketing of docs/depth.md: {results['captures'][-1]['bad_pct']:.1f} %.",
+        "",
+        "## Intrinsics (bracketed σ 0.02)",
+        "",
+        "| lens | bad % |",
+        "|---|---|",
+        *[f"| {r['lens']} | {r['bad_pct']:.1f} |" for r in results["intrinsics"]],
+        "",
+        f"Radial distortion taken out of the frames first (k1, focal {GIVEN_FOCAL_PX:.0f} px; the truth resampled "
+        "alike):",
+        "",
+        "| k1 | bad % |",
+        "|---|---|",
+        *[f"| {r['k1']:+.1f} | {r['bad_pct']:.1f} |" for r in results["distortions"]],
+        "",
+        "## Does the Kinect depth explain the colour frames?",
+        "",
+        f"{c['tracks_used']} of the {c['tracks']} bundle-adjusted tracks, where the Kinect depth is valid and "
+        f"smooth (within {100 * SMOOTH_STEP:.0f} % over {SMOOTH_WINDOW_PX}x{SMOOTH_WINDOW_PX} px): per frame, the "
+        "pose that best projects their 3-D points onto the tracked positions (cv2.solvePnP), RMS over all frames:",
+        "",
+        f"- points from our inverse depths: {c['pose_fit_rms_px']['ours']:.3f} px;",
+        f"- points from the Kinect depth at the same pixels: {c['pose_fit_rms_px']['kinect']:.3f} px.",
+        "",
+        f"The best poses found leave the Kinect depth {c['pose_fit_rms_px']['kinect']:.2f} px from the colour "
+        f"tracks, {c['pose_fit_rms_px']['kinect'] / c['pose_fit_rms_px']['ours']:.1f} times our own depth's RMS: "
+        "either the Kinect depth is off for the colour camera at these pixels by more than the tracks' noise (the "
+        "two cameras are not registered to each other, ../shared/data/README.md), or the colour camera is not the "
+        "pinhole of these intrinsics and our depth bends to absorb the difference.",
+        "",
+        "## Oracle: a low-order correction of our depth",
+        "",
+        "Our propagated inverse depth corrected by the map that best fits the Kinect depth at those tracks "
+        f"(robust least squares), against {c['propagated_bad_pct']:.1f} % without:",
+        "",
+        *[f"- {name}: {value:.1f} % bad" for name, value in c["oracle_bad_pct"].items()],
+        "",
+        "A global distortion of the depth (an inverse-depth offset, which small motion barely tells from a "
+        "rotation, or a tilt) is thus not the error's main part: even corrected with the truth's help, "
+        f"{min(c['oracle_bad_pct'].values()):.1f} % of the pixels stay bad.",
+        "",
+    ]
+    (docs / "kitchen.md").write_text("\n".join(lines))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--docs", type=Path, default=DOCS)
+    args = parser.parse_args()
+    if not KITCHEN.is_dir():
+        raise SystemExit(f"bench_kitchen: {KITCHEN} not found")
+    burst, truth, valid = kitchen_burst(0.02, bracketed=True)
+    results = {"captures": captures(), "intrinsics": intrinsics(burst, truth, valid),
+               "distortions": distortions(burst, truth, valid),
+               "consistency": consistency_and_oracle(burst, truth, valid)}
+    (args.docs / "kitchen_results.json").write_text(json.dumps(results, indent=2))
+    write_report(results, args.docs)
+    print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
