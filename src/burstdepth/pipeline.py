@@ -235,8 +235,9 @@ def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Metho
     with _timed(timings_s, "derotate"):
         derotated = derotate(burst, motion.reconstruction, config.refine.transform)
     others, limit = burst.n_frames - 1, config.refine.max_frames
-    used = others if limit is None or limit >= others else f"the {limit} of largest baseline among the {others} other"
-    progress(f"refining the depth with the residual-flow network over {used} frames")
+    used = f"{others} frames" if limit is None or limit >= others else (
+        f"{limit} of the {others} other frames (those of largest baseline)")
+    progress(f"refining the depth with the residual-flow network over {used}")
     with _timed(timings_s, "refine"):
         refined = refine(derotated, burst.K, dense, predictor, config.refine)
     known = np.isfinite(refined.inverse_depth) & (refined.inverse_depth > 0)
