@@ -33,7 +33,8 @@ from timing import machine_description
 from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.camera import intrinsics_matrix
 from burstdepth.geometry.distortion import distort_pixels, undistort_frames
-from burstdepth.pipeline import PipelineConfig, estimate_depth
+from burstdepth.outputs import depth_from_inverse_depth
+from burstdepth.pipeline import DepthResult, PipelineConfig, estimate_depth
 from burstdepth.types import Burst
 
 GIVEN_FOCAL_PX = 585.0  # the 7-Scenes intrinsics (those of the depth camera; the colour camera is not calibrated)
@@ -42,11 +43,10 @@ SMOOTH_STEP = 0.05  # relative
 
 
 def _bad_pct(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> float:
-    depth = np.where(inverse_depth > 0, 1.0 / np.maximum(inverse_depth, 1e-12), 0.0)
-    return 100.0 * depth_errors(depth, truth, valid).bad_pixel_rate
+    return 100.0 * depth_errors(depth_from_inverse_depth(inverse_depth), truth, valid).bad_pixel_rate
 
 
-def _propagated(burst: Burst, config: PipelineConfig = PipelineConfig()):
+def _propagated(burst: Burst, config: PipelineConfig = PipelineConfig()) -> DepthResult:
     return estimate_depth(burst, config, "propagation")
 
 
@@ -61,12 +61,13 @@ def captures() -> list[dict]:
     return rows
 
 
-def intrinsics(burst: Burst, truth: np.ndarray, valid: np.ndarray) -> list[dict]:
-    """Propagated bad pixels with other focal lengths and with self-calibration."""
+def intrinsics(burst: Burst, truth: np.ndarray, valid: np.ndarray, given: DepthResult) -> list[dict]:
+    """Propagated bad pixels with other focal lengths and with self-calibration; ``given``: the run with the
+    burst's own intrinsics."""
     rows = []
     for focal in (500.0, 525.0, 550.0, GIVEN_FOCAL_PX):
         K = intrinsics_matrix(focal, focal, 320.0, 240.0)
-        result = _propagated(dataclasses.replace(burst, K=K))
+        result = given if focal == GIVEN_FOCAL_PX else _propagated(dataclasses.replace(burst, K=K))
         rows.append({"lens": f"focal {focal:.0f} px", "bad_pct": _bad_pct(result.inverse_depth, truth, valid)})
     for calibrate in ("focal", "focal+distortion"):
         result = _propagated(burst, PipelineConfig(calibrate=calibrate))
@@ -128,9 +129,9 @@ def _pose_fit_rms_px(motion, inverse_depth: np.ndarray, usable: np.ndarray) -> f
     return float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
 
 
-def consistency_and_oracle(burst: Burst, truth: np.ndarray, valid: np.ndarray) -> dict:
-    """Pose-fit RMS of the tracks with our and with the Kinect depth; oracle low-order corrections."""
-    result = _propagated(burst)
+def consistency_and_oracle(result: DepthResult, truth: np.ndarray, valid: np.ndarray) -> dict:
+    """Pose-fit RMS of the tracks of a propagated ``result`` with our and with the Kinect depth; oracle
+    low-order corrections."""
     reconstruction = result.motion.reconstruction
     w = reconstruction.inverse_depth
     kinect, usable = _smooth_truth(truth, valid, reconstruction.reference_xy)
@@ -229,9 +230,10 @@ def main() -> None:
     if not KITCHEN.is_dir():
         raise SystemExit(f"bench_kitchen: {KITCHEN} not found")
     burst, truth, valid = kitchen_burst(0.02, bracketed=True)
-    results = {"captures": captures(), "intrinsics": intrinsics(burst, truth, valid),
+    given = _propagated(burst)
+    results = {"captures": captures(), "intrinsics": intrinsics(burst, truth, valid, given),
                "distortions": distortions(burst, truth, valid),
-               "consistency": consistency_and_oracle(burst, truth, valid)}
+               "consistency": consistency_and_oracle(given, truth, valid)}
     (args.docs / "kitchen_results.json").write_text(json.dumps(results, indent=2))
     write_report(results, args.docs)
     print(json.dumps(results, indent=2))
