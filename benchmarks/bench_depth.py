@@ -2,7 +2,8 @@
 
 Generated bursts of 28 frames at 640x480 (bracketed and constant exposure, noise
 sigma 0.02 and 0.05), the real Kinect kitchen frames of ../shared/data (with
-simulated noise and bracketing, Kinect depth as the truth), and the real
+simulated noise and bracketing, the Kinect depth registered to the colour
+camera as the truth: benchmarks/kinect.py), and the real
 hand-held clip ../shared/data/flower/Flower.avi (no truth: a picture).
 
 Depth errors follow the paper (burstdepth.evaluation.depth_errors): bad pixels
@@ -20,6 +21,7 @@ baseline (RefineConfig.max_frames). The wall time is that of the
 
 import argparse
 import dataclasses
+import functools
 import json
 import subprocess
 import sys
@@ -31,6 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+import kinect
 from timing import bfloat16_network, machine_description
 
 from burstdepth.evaluation import depth_errors
@@ -107,15 +110,42 @@ def evaluate(burst: Burst, truth: np.ndarray, predictors: dict, valid: np.ndarra
     return row, maps
 
 
-def kitchen_burst(sigma: float, bracketed: bool) -> tuple[Burst, np.ndarray, np.ndarray]:
-    """The 14 kitchen frames re-exposed (simulate_capture), the Kinect depth of the reference (m) and its validity."""
+def kinect_depth(colour_file: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The Kinect depth (H, W) float32 m beside a 7-Scenes colour frame, as recorded, and its validity (H, W) bool."""
+    raw = cv2.imread(str(colour_file).replace(".color.jpg", ".depth.png"), cv2.IMREAD_UNCHANGED)
+    valid = (raw > 0) & (raw < 65535)
+    return np.where(valid, raw, 0).astype(np.float32) / np.float32(1000.0), valid
+
+
+@functools.cache
+def kitchen_registration() -> kinect.Registration:
+    """The depth camera registered to the colour camera (kinect.register) on the first, middle and last frame."""
     files = sorted(KITCHEN.glob("frame-*.color.jpg"))
-    real = load_burst(files, intrinsics_matrix(585.0, 585.0, 320.0, 240.0))
+    frames = []
+    for file in (files[0], files[len(files) // 2], files[-1]):
+        colour = cv2.cvtColor(cv2.imread(str(file)), cv2.COLOR_BGR2RGB)
+        frames.append((*kinect_depth(file), colour))
+    return kinect.register(frames)
+
+
+def kitchen_burst(sigma: float, bracketed: bool, registered: bool = True) -> tuple[Burst, np.ndarray, np.ndarray]:
+    """The 14 kitchen frames re-exposed (simulate_capture), the Kinect depth of the reference (m) and its validity.
+
+    registered: the depth warped into the colour camera and the colour camera's fitted focal length
+    (kitchen_registration); else the depth map as recorded and 7-Scenes' default intrinsics (585 px, the
+    depth camera's), as this benchmark did before 2026-12-17.
+    """
+    files = sorted(KITCHEN.glob("frame-*.color.jpg"))
+    depth, valid = kinect_depth(files[0])
+    focal = kinect.DEPTH_FOCAL_PX
+    if registered:
+        registration = kitchen_registration()
+        depth, valid = kinect.depth_in_colour(depth, valid, registration)
+        focal = registration.colour_focal_px
+    real = load_burst(files, intrinsics_matrix(focal, focal, *kinect.PRINCIPAL_POINT))
     frames = simulate_capture(real.as_float().images, exposure_offsets(real.n_frames, bracketed), sigma, seed=0)
     burst = dataclasses.replace(real, images=frames.astype(np.float32) / np.float32(255.0))
-    raw = cv2.imread(str(files[0]).replace(".color.jpg", ".depth.png"), cv2.IMREAD_UNCHANGED)
-    valid = (raw > 0) & (raw < 65535)
-    return burst, raw.astype(np.float32) / 1000.0, valid
+    return burst, depth, valid
 
 
 def time_cli_run(repeats: int, options: tuple[str, ...] = ()) -> dict:
@@ -179,7 +209,9 @@ def write_report(rows: list[dict], kitchen: dict | None, cli: dict, flower: bool
         f"metric); RMSE in the truth's units. *Confident*: pixels with confidence ≥ {CONFIDENT}, their share and "
         "their bad-pixel rate. Generated bursts: 28 frames, 640x480 (`burstdepth.synth`). Kitchen: the 14 real "
         "7-Scenes frames, re-exposed with simulated bracketing and noise (`burstdepth.synth.simulate_capture`), "
-        "against the Kinect depth (not registered to the colour image: a floor of a few percent bad pixels).",
+        "against the Kinect depth registered to the colour camera, and with the colour camera's focal length, both "
+        "fitted on the images (`benchmarks/kinect.py`, docs/kitchen.md; before 2026-12-17 the depth map as recorded "
+        "and 7-Scenes' 585 px, the depth camera's).",
         "",
         f"Targets: bad pixels median ≤ {100 * TARGETS['bad_median']:.1f} %, worst ≤ {100 * TARGETS['bad_worst']:.0f} % "
         f"(generated), ≤ {100 * TARGETS['bad_kitchen']:.0f} % (kitchen); RMSE ≤ {TARGETS['rmse_ratio']} x propagation's "

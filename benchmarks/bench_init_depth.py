@@ -1,10 +1,11 @@
 """Dense initial depth on generated bursts: the flow-depth transform, de-rotation and propagation.
 
 For each generated burst (28 frames, 640x480; the bursts of bench_sfsm.py):
-structure from small motion once, then the propagated depth five ways
+structure from small motion once, then the propagated depth six ways
 
 - ``samples``: tracks + triangulated grid samples, the default constants (what ``--method propagation`` does);
 - ``no offset``: the same samples fitted without their reference offset;
+- ``isotropic fit``: the same samples fitted without the structure-tensor weighting and its tests;
 - ``edge samples kept``: the same samples without dropping those beside depth edges;
 - ``tracks``: the bundle-adjusted tracks alone, the default constants;
 - ``paper``: the tracks alone with the paper's constants c1 = 1, c2 = 10, sigma_c = 0.2.
@@ -51,6 +52,7 @@ BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for se
 VARIANTS = {
     "samples": InitialDepthConfig(),
     "no offset": InitialDepthConfig(samples=SampleConfig(reference_offset=False)),
+    "isotropic fit": InitialDepthConfig(samples=SampleConfig(structure_weighting=False, max_relative_error=0.0)),
     "edge samples kept": InitialDepthConfig(samples=SampleConfig(edge_radius_px=0.0)),
     "tracks": InitialDepthConfig(use_samples=False),
     "paper": InitialDepthConfig(use_samples=False, propagation=PropagationConfig.paper()),
@@ -163,16 +165,18 @@ def picture(maps: dict, path: Path) -> None:
 def _table(rows: list[dict]) -> list[str]:
     lines = [
         "| burst | seed | tracks | samples: points / bad % / RMSE | no reference offset: points / bad % / RMSE "
-        "| edge samples kept: points / bad % / RMSE | tracks only: bad % / RMSE | paper constants: bad % / RMSE "
+        "| isotropic fit: points / bad % / RMSE | edge samples kept: points / bad % / RMSE | tracks only: bad % / RMSE | paper constants: bad % / RMSE "
         "| sample s | propagate s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         kind = f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
-        s, o, e, t, p = row["samples"], row["no offset"], row["edge samples kept"], row["tracks"], row["paper"]
+        s, o, i, e = row["samples"], row["no offset"], row["isotropic fit"], row["edge samples kept"]
+        t, p = row["tracks"], row["paper"]
         lines.append(
             f"| {kind} | {row['seed']} | {row['n_tracks']} | {s['points']} / {100 * s['bad_pixel_rate']:.1f} / {s['rmse']:.3f} "
             f"| {o['points']} / {100 * o['bad_pixel_rate']:.1f} / {o['rmse']:.3f} "
+            f"| {i['points']} / {100 * i['bad_pixel_rate']:.1f} / {i['rmse']:.3f} "
             f"| {e['points']} / {100 * e['bad_pixel_rate']:.1f} / {e['rmse']:.3f} "
             f"| {100 * t['bad_pixel_rate']:.1f} / {t['rmse']:.3f} | {100 * p['bad_pixel_rate']:.1f} / {p['rmse']:.3f} "
             f"| {s['sample_s']:.3f} | {s['propagate_s']:.3f} |"
@@ -201,6 +205,7 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         f"σc = {DEFAULT.colour_sigma:g}. Each sample's fit includes its reference offset (the shift that the "
         "reference's noise gives its KLT match in every frame alike; `SampleConfig.reference_offset`).",
         "- **no reference offset**: the same samples fitted with the inverse depth alone (the default before 2026-12-12).",
+        "- **isotropic fit**: the same samples fitted in plain pixels, without weighting the residuals by the patch's structure tensor and without its tests (edges along the epipolar lines, the standard error of w); the default before 2026-12-17 (`SampleConfig.structure_weighting`, `max_relative_error`).",
         f"- **edge samples kept**: the same samples without dropping the nearer ones beside depth edges (a sample is "
         f"dropped when one within {VARIANTS['samples'].samples.edge_radius_px:g} px is farther by more than "
         f"{100 * VARIANTS['samples'].samples.edge_step:.0f} % in inverse depth; the default since 2026-12-16; "
@@ -226,10 +231,11 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         f"Slowest propagation {propagate_s:.3f} s (target ≤ {TARGETS['propagate_s']} s); "
         f"grid sampling (KLT of the grid into 27 frames and the fits) {max(r['samples']['sample_s'] for r in rows):.3f} s at most.",
         "",
-        "![seed 0: reference, true inverse depth, samples, no reference offset, edge samples kept, tracks only, paper "
+        "![seed 0: reference, true inverse depth, samples, no reference offset, isotropic fit, edge samples kept, "
+        "tracks only, paper "
         "constants](init_depth.png)",
         "",
-        "Bracketed σ = 0.02, seed 0: reference, true inverse depth, then the five variants (same colour scale).",
+        "Bracketed σ = 0.02, seed 0: reference, true inverse depth, then the six variants (same colour scale).",
         "",
         "## Where the samples' errors come from",
         "",

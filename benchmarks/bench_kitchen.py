@@ -6,6 +6,10 @@ generated bursts' rate. This script changes one thing at a time on the real
 propagated depth's bad pixels (the dmvs refinement changes them by about a
 point, docs/depth.md):
 
+- the truth: the Kinect depth registered to the colour camera (benchmarks/kinect.py,
+  fitted on the images alone) with the colour camera's fitted focal length, as
+  docs/depth.md now uses it, against the depth map as recorded with 7-Scenes'
+  default 585 px (the depth camera's), as it did before;
 - the capture: the frames as recorded, or with simulated noise and bracketing;
 - the intrinsics: other focal lengths, the self-calibrated focal length and lens;
 - a radial distortion taken out of the frames before the pipeline;
@@ -27,7 +31,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from bench_depth import DOCS, KITCHEN, kitchen_burst
+import kinect
+from bench_depth import DOCS, KITCHEN, kitchen_burst, kitchen_registration
 from timing import machine_description
 
 from burstdepth.evaluation import depth_errors
@@ -37,7 +42,6 @@ from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.pipeline import DepthResult, PipelineConfig, estimate_depth
 from burstdepth.types import Burst
 
-GIVEN_FOCAL_PX = 585.0  # the 7-Scenes intrinsics (those of the depth camera; the colour camera is not calibrated)
 SMOOTH_WINDOW_PX = 9  # tracks whose Kinect depth varies by more than SMOOTH_STEP in this window are left out
 SMOOTH_STEP = 0.05  # relative
 
@@ -48,6 +52,17 @@ def _bad_pct(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray) ->
 
 def _propagated(burst: Burst, config: PipelineConfig = PipelineConfig()) -> DepthResult:
     return estimate_depth(burst, config, "propagation")
+
+
+def protocols() -> list[dict]:
+    """Propagated bad pixels and RMSE against the registered truth and against the depth map as recorded."""
+    rows = []
+    for registered in (False, True):
+        burst, truth, valid = kitchen_burst(0.02, True, registered=registered)
+        errors = depth_errors(depth_from_inverse_depth(_propagated(burst).inverse_depth), truth, valid)
+        rows.append({"registered": registered, "focal_px": float(burst.K[0, 0]), "valid_share": float(valid.mean()),
+                     "bad_pct": 100.0 * errors.bad_pixel_rate, "rmse_m": errors.rmse})
+    return rows
 
 
 def captures() -> list[dict]:
@@ -65,10 +80,12 @@ def intrinsics(burst: Burst, truth: np.ndarray, valid: np.ndarray, given: DepthR
     """Propagated bad pixels with other focal lengths and with self-calibration; ``given``: the run with the
     burst's own intrinsics."""
     rows = []
-    for focal in (500.0, 525.0, 550.0, GIVEN_FOCAL_PX):
+    given_focal = float(burst.K[0, 0])
+    for focal in (500.0, given_focal, 550.0, 585.0):
         K = intrinsics_matrix(focal, focal, 320.0, 240.0)
-        result = given if focal == GIVEN_FOCAL_PX else _propagated(dataclasses.replace(burst, K=K))
-        rows.append({"lens": f"focal {focal:.0f} px", "bad_pct": _bad_pct(result.inverse_depth, truth, valid)})
+        result = given if focal == given_focal else _propagated(dataclasses.replace(burst, K=K))
+        lens = f"focal {focal:.0f} px" + (" (the registration's, given)" if focal == given_focal else "")
+        rows.append({"lens": lens, "bad_pct": _bad_pct(result.inverse_depth, truth, valid)})
     for calibrate in ("focal", "focal+distortion"):
         result = _propagated(burst, PipelineConfig(calibrate=calibrate))
         k1, k2 = result.motion.distortion
@@ -160,7 +177,8 @@ def consistency_and_oracle(result: DepthResult, truth: np.ndarray, valid: np.nda
 
 
 def write_report(results: dict, docs: Path) -> None:
-    c = results["consistency"]
+    c, r = results["consistency"], results["registration"]
+    recorded, registered = results["protocols"]
     lines = [
         "# The kitchen frames: where the depth error comes from",
         "",
@@ -169,6 +187,28 @@ def write_report(results: dict, docs: Path) -> None:
         "The 14 real 7-Scenes frames of docs/depth.md, against the Kinect depth; bad pixels of the *propagated* "
         "depth (the paper's metric; the dmvs refinement moves them by about a point, docs/depth.md). One thing "
         "changes per row.",
+        "",
+        "## The truth: the Kinect depth registered to the colour camera",
+        "",
+        "7-Scenes records the colour and depth images raw, neither calibrated nor registered; its default "
+        f"intrinsics ({kinect.DEPTH_FOCAL_PX:.0f} px) are the depth camera's. `benchmarks/kinect.py` fits the colour "
+        "camera's focal length and the baseline between the cameras so that the depth map's edges fall on the "
+        "colour image's gradients (first, middle and last frame; no depth estimate involved), and warps the depth "
+        f"into the colour camera. Fitted: focal {r['colour_focal_px']:.0f} px, baseline "
+        f"({100 * r['baseline_m'][0]:+.2f}, {100 * r['baseline_m'][1]:+.2f}) cm; mean colour gradient on the depth "
+        f"edges {r['edge_score']:.1f} registered against {r['unregistered_score']:.1f} as recorded. The depth map as "
+        f"recorded is thus magnified by {kinect.DEPTH_FOCAL_PX / r['colour_focal_px']:.2f} against the colour "
+        "image: a point at the image's corners is "
+        f"{400 * (1 - r['colour_focal_px'] / kinect.DEPTH_FOCAL_PX):.0f} px off (before the baseline's shift), "
+        "not the few pixels ../shared/data/README.md expects.",
+        "",
+        "| truth | focal given to the pipeline px | truth's share of pixels % | bad % | RMSE m |",
+        "|---|---|---|---|---|",
+        *[f"| {'registered' if row['registered'] else 'as recorded'} | {row['focal_px']:.0f} | "
+          f"{100 * row['valid_share']:.0f} | {row['bad_pct']:.1f} | {row['rmse_m']:.3f} |" for row in results["protocols"]],
+        "",
+        f"Registered: {registered['bad_pct']:.1f} % bad against {recorded['bad_pct']:.1f} % with the depth map as "
+        "recorded and 585 px. Every row below uses the registered truth and the fitted focal length.",
         "",
         "## Capture",
         "",
@@ -186,8 +226,8 @@ def write_report(results: dict, docs: Path) -> None:
         "|---|---|",
         *[f"| {r['lens']} | {r['bad_pct']:.1f} |" for r in results["intrinsics"]],
         "",
-        f"Radial distortion taken out of the frames first (k1, focal {GIVEN_FOCAL_PX:.0f} px; the truth resampled "
-        "alike):",
+        f"Radial distortion taken out of the frames first (k1, focal {r['colour_focal_px']:.0f} px; the truth "
+        "resampled alike):",
         "",
         "| k1 | bad % |",
         "|---|---|",
@@ -204,9 +244,8 @@ def write_report(results: dict, docs: Path) -> None:
         "",
         f"The best poses found leave the Kinect depth {c['pose_fit_rms_px']['kinect']:.2f} px from the colour "
         f"tracks, {c['pose_fit_rms_px']['kinect'] / c['pose_fit_rms_px']['ours']:.1f} times our own depth's RMS: "
-        "either the Kinect depth is off for the colour camera at these pixels by more than the tracks' noise (the "
-        "two cameras are not registered to each other, ../shared/data/README.md), or the colour camera is not the "
-        "pinhole of these intrinsics and our depth bends to absorb the difference.",
+        "where the registered Kinect depth is off for the colour camera by more than the tracks' noise, or the "
+        "colour camera is not the pinhole of these intrinsics and our depth bends to absorb the difference.",
         "",
         "## Oracle: a low-order correction of our depth",
         "",
@@ -216,8 +255,9 @@ def write_report(results: dict, docs: Path) -> None:
         *[f"- {name}: {value:.1f} % bad" for name, value in c["oracle_bad_pct"].items()],
         "",
         "A global distortion of the depth (an inverse-depth offset, which small motion barely tells from a "
-        "rotation, or a tilt) is thus not the error's main part: even corrected with the truth's help, "
-        f"{min(c['oracle_bad_pct'].values()):.1f} % of the pixels stay bad.",
+        f"rotation, or a tilt) explains at most {c['propagated_bad_pct'] - min(c['oracle_bad_pct'].values()):.1f} "
+        f"points: even corrected with the truth's help, {min(c['oracle_bad_pct'].values()):.1f} % of the pixels "
+        "stay bad.",
         "",
     ]
     (docs / "kitchen.md").write_text("\n".join(lines))
@@ -231,7 +271,11 @@ def main() -> None:
         raise SystemExit(f"bench_kitchen: {KITCHEN} not found")
     burst, truth, valid = kitchen_burst(0.02, bracketed=True)
     given = _propagated(burst)
-    results = {"captures": captures(), "intrinsics": intrinsics(burst, truth, valid, given),
+    registration = kitchen_registration()
+    results = {"registration": {"colour_focal_px": registration.colour_focal_px,
+                                "baseline_m": list(registration.baseline_m), "edge_score": registration.edge_score,
+                                "unregistered_score": registration.unregistered_score},
+               "protocols": protocols(), "captures": captures(), "intrinsics": intrinsics(burst, truth, valid, given),
                "distortions": distortions(burst, truth, valid),
                "consistency": consistency_and_oracle(given, truth, valid)}
     (args.docs / "kitchen_results.json").write_text(json.dumps(results, indent=2))

@@ -13,6 +13,7 @@ from burstdepth.stages.init_depth import (
     SampleConfig,
     _fit_samples,
     _splat,
+    _structure_metric,
     _system,
     beside_depth_edges,
     propagate,
@@ -92,6 +93,48 @@ def test_the_offset_fit_recovers_the_inverse_depth_and_the_reference_shift():
     assert np.all(denominator > 0)
     plain_w, plain_d, _ = _fit_samples(g, flow, used, with_offset=False)
     assert np.median(np.abs(plain_w / w - 1)) > 0.01 and not plain_d.any()
+
+
+def test_the_structure_metric_of_an_edge_a_corner_and_a_flat_patch():
+    grey = np.zeros((60, 90), np.uint8)
+    grey[:, 30:] = 200  # a vertical edge at x = 30
+    grey[40:, 60:] = 0  # a corner at (60, 40)
+    grid = np.array([[30, 15], [60, 40], [10, 15]], np.float32)  # on the edge, on the corner, on flat ground
+    edge, corner, flat = _structure_metric(grey, grid, 15)
+    np.testing.assert_allclose(edge, [[1, 0], [0, 0]], atol=1e-6)  # gradient along x only
+    assert np.linalg.eigvalsh(corner)[0] > 0.3 and np.isclose(np.linalg.eigvalsh(corner)[1], 1.0)
+    np.testing.assert_array_equal(flat, np.eye(2))
+
+
+def test_the_weighted_fit_ignores_the_slide_along_an_edge():
+    """Flows w g_i + d plus a 1 px slide along each sample's edge: exact in the edge's metric, not in plain terms."""
+    rng = np.random.default_rng(5)
+    g = rng.normal(0.0, 1.5, (12, 40, 2))
+    w, d = rng.uniform(0.3, 1.0, 40), rng.normal(0.0, 0.2, (40, 2))
+    angle = rng.uniform(0, np.pi, 40)
+    normal = np.stack([np.cos(angle), np.sin(angle)], axis=-1)  # (40, 2) across each edge
+    along = np.stack([-normal[:, 1], normal[:, 0]], axis=-1)
+    flow = w[None, :, None] * g + d[None] + rng.normal(0.0, 1.0, (12, 40, 1)) * along[None]
+    used = np.ones((12, 40), bool)
+    metric = np.einsum("pi,pj->pij", normal, normal)
+    fitted_w, fitted_d, _ = _fit_samples(g, flow, used, True, metric)
+    np.testing.assert_allclose(fitted_w, w, rtol=1e-9)
+    np.testing.assert_allclose(np.sum(fitted_d * normal, axis=-1), np.sum(d * normal, axis=-1), atol=1e-9)
+    plain_w, _, _ = _fit_samples(g, flow, used, True)
+    assert np.median(np.abs(plain_w / w - 1)) > 0.05
+
+
+def test_structure_weighting_keeps_more_samples_and_more_accurate_ones(bracketed_burst):
+    """With the true poses: the weighted fit keeps edge samples that the plain one throws out, and errs less."""
+    truth = bracketed_burst.true_reconstruction(0.05)
+    errors = {}
+    for weighting in (False, True):
+        samples = triangulate_samples(bracketed_burst.to_burst(), truth, SampleConfig(structure_weighting=weighting))
+        points, _ = project_reference_points(bracketed_burst, samples.xy)
+        errors[weighting] = np.abs(samples.inverse_depth * points[:, 2] - 1.0)
+    assert len(errors[True]) > 1.2 * len(errors[False])
+    assert np.median(errors[True]) < np.median(errors[False])
+    assert np.percentile(errors[True], 90) < np.percentile(errors[False], 90)
 
 
 def test_fitting_the_reference_offset_makes_the_samples_more_accurate(bracketed_burst):

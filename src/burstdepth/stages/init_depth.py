@@ -169,6 +169,14 @@ class SampleConfig:
     min_frame_fraction: float = 0.5  # a sample must be seen in at least this share of the other frames
     max_rms_factor: float = 2.0  # samples whose RMS residual (or reference offset) exceeds this times the tracks' reprojection RMS are dropped
     reference_offset: bool = True  # fit each sample's reference position too (beyond; see triangulate_samples)
+    # weigh each sample's flow residuals by its patch's structure tensor (beyond; see triangulate_samples)
+    structure_weighting: bool = True
+    # samples whose inverse depth has a standard error (RMS residual / sqrt(fit denominator)) above this share
+    # of it are dropped (0: keep all)
+    max_relative_error: float = 0.1
+    # with the weighting, a sample is dropped when its patch's gradients see less than this share of the flow's depth
+    # information (the fit's denominator against the isotropic one's): an edge along the epipolar lines
+    min_edge_information: float = 0.3
     # samples nearer than another within edge_radius_px by more than edge_step (relative inverse depth) are
     # dropped (0: keep all). On generated bursts outside the benchmarks (seeds 50-55) the propagated bad pixels
     # fall from 9.8 % on average to 8.3 % at 18 px, 7.6 % at 24 px, 6.7 % at 36 px (step 0.15; 0.1 and 0.2 were
@@ -218,6 +226,31 @@ def triangulate_samples(
     bad pixels fall from 13.1 to 11.6 % on average (with the edge drop below):
     by 6.1 points at most, and rise by 1.5 points at most.
 
+    **Beyond**, with ``structure_weighting`` (the default): KLT's error is
+    not isotropic. Its covariance is about sigma^2 G^-1, G the structure tensor
+    of the reference patch, so on an edge the match slides along the edge while
+    its component across the edge stays exact. The fit minimises the residuals
+    in the metric ``G / lambda_max(G)`` (px across the strongest gradient, less
+    along weaker ones), and the outlier and consistency tests measure them in
+    it; the hand shake moves the epipolar direction a_i from frame to frame, so
+    an edge still fixes w. The sample sits at the grid pixel plus the offset in
+    that metric, ``G d / lambda_max``. Without it, samples on edges fail the
+    RMS test of their along-edge noise and leave the regions between edges
+    without data. An edge that lies along the epipolar directions tells
+    little about w, so a sample is dropped where the fit's denominator in the
+    metric is below ``min_edge_information`` times its isotropic one (for an
+    ideal edge: the mean over the frames of cos^2 of the angle between its
+    normal and the flow). And, weighted or not, a sample is dropped where the
+    standard error of its w (RMS residual over the square root of the
+    denominator) exceeds ``max_relative_error`` times w: an edge sample of a
+    short burst or a small baseline. On generated 28-frame 640x480 bursts
+    outside the benchmarks (seeds 50-55) the propagated bad pixels fall from
+    7.9 to 6.6 % on average, on every burst, with about 1.5 times as many
+    samples; on 12-frame 320x240 bursts of the same scenes from 24.5 to
+    22.3 % (the weighting without the standard-error test: 27.3 %). On the
+    real kitchen frames of docs/depth.md the RMSE falls from 0.500 to 0.474 m
+    but the bad pixels rise from 32.7 to 34.5 % (docs/kitchen.md).
+
     Observations far from the fit are dropped and the fit repeated.
 
     **Beyond**, the samples beside depth edges are dropped on the nearer side
@@ -231,8 +264,10 @@ def triangulate_samples(
         The samples that KLT could follow into enough frames, whose fit is
         as consistent as the bundle adjustment's tracks (RMS residual, and
         the reference offset |d|, at most ``max_rms_factor`` times their
-        reprojection RMS) and that are not beside a depth edge on its nearer
-        side; possibly none (flat or unmoving scene).
+        reprojection RMS; in the structure metric when weighted), whose w is
+        precise enough (``max_relative_error``, ``min_edge_information``) and
+        that are not beside a depth edge on its nearer side; possibly none
+        (flat or unmoving scene).
     """
     K = burst.K
     ref = burst.reference
@@ -269,11 +304,13 @@ def triangulate_samples(
     tz = np.array([o[3] for o in observations])[:, None, None]  # (F-1, 1, 1)
     flow = np.where(found[..., None], flow, 0.0)
 
+    isotropic = np.broadcast_to(np.eye(2), (len(grid), 2, 2))
+    metric = _structure_metric(greys[ref], grid, config.window_px) if config.structure_weighting else isotropic
     used = found.copy()
     for _ in range(config.fit_rounds + 1):
-        w, offset, denominator = _fit_samples(basis - tz * flow, flow, used, config.reference_offset)
+        w, offset, denominator = _fit_samples(basis - tz * flow, flow, used, config.reference_offset, metric)
         predicted = w[None, :, None] * basis / (1.0 + tz * w[None, :, None]) + offset
-        residual = np.linalg.norm(predicted - flow, axis=-1)  # (F-1, P)
+        residual = _metric_norm(predicted - flow, metric)  # (F-1, P)
         typical_px = float(np.median(residual[found])) if found.any() else 0.0
         used = found & (residual < max(config.outlier_factor * typical_px, config.min_outlier_px))
 
@@ -281,8 +318,14 @@ def triangulate_samples(
     rms_px = np.sqrt(np.sum(used * residual**2, axis=0) / np.maximum(n_used, 1))
     limit_px = config.max_rms_factor * reconstruction.reprojection_rms_px
     keep = (n_used >= config.min_frame_fraction * len(others)) & (denominator > 0) & (w > 0)
-    keep &= (rms_px <= limit_px) & (np.linalg.norm(offset, axis=-1) <= limit_px)
-    xy, w, rms_px = (grid + offset)[keep].astype(np.float64), w[keep], rms_px[keep]
+    if config.structure_weighting and config.min_edge_information > 0:
+        _, _, isotropic_denominator = _fit_samples(basis - tz * flow, flow, used, config.reference_offset, isotropic)
+        keep &= denominator >= config.min_edge_information * isotropic_denominator
+    keep &= (rms_px <= limit_px) & (_metric_norm(offset, metric) <= limit_px)
+    if config.max_relative_error > 0:  # the standard error of w, from its fit's residuals
+        keep &= rms_px <= config.max_relative_error * np.abs(w) * np.sqrt(np.maximum(denominator, 0.0))
+    shift = np.einsum("pij,pj->pi", metric, offset)  # the offset across the patch's edges
+    xy, w, rms_px = (grid + shift)[keep].astype(np.float64), w[keep], rms_px[keep]
     if config.edge_radius_px > 0:
         away = ~beside_depth_edges(xy, w, config.edge_radius_px, config.edge_step)
         xy, w, rms_px = xy[away], w[away], rms_px[away]
@@ -313,8 +356,37 @@ def beside_depth_edges(xy: np.ndarray, inverse_depth: np.ndarray, radius_px: flo
     return beside
 
 
-def _fit_samples(g: np.ndarray, flow: np.ndarray, used: np.ndarray, with_offset: bool
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _structure_metric(grey: np.ndarray, grid: np.ndarray, window_px: int) -> np.ndarray:
+    """(P, 2, 2) structure tensor of the ``window_px``-sided patch at each grid pixel, over its largest eigenvalue.
+
+    Args:
+        grey: (H, W) uint8 tracking copy of the reference.
+        grid: (P, 2) integer pixel positions (float32).
+        window_px: patch side, px (KLT's window).
+
+    A flat patch (no gradient) gets the identity.
+    """
+    image = grey.astype(np.float32)
+    gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3)
+    rows, cols = grid[:, 1].astype(int), grid[:, 0].astype(int)
+    xx, xy, yy = (cv2.blur(product, (window_px, window_px))[rows, cols].astype(np.float64)
+                  for product in (gx * gx, gx * gy, gy * gy))
+    tensor = np.stack([np.stack([xx, xy], axis=-1), np.stack([xy, yy], axis=-1)], axis=-2)
+    largest = np.linalg.eigvalsh(tensor)[:, 1]
+    flat = largest <= 1e-12
+    tensor[flat] = np.eye(2)
+    largest[flat] = 1.0
+    return tensor / largest[:, None, None]
+
+
+def _metric_norm(vectors: np.ndarray, metric: np.ndarray) -> np.ndarray:
+    """``sqrt(v^T M v)`` of (..., P, 2) vectors in the (P, 2, 2) metrics M of their samples, shape (..., P)."""
+    return np.sqrt(np.maximum(np.einsum("...pi,pij,...pj->...p", vectors, metric, vectors), 0.0))
+
+
+def _fit_samples(g: np.ndarray, flow: np.ndarray, used: np.ndarray, with_offset: bool,
+                 metric: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Least-squares ``flow_i = w g_i (+ d)`` per sample over the frames used (triangulate_samples).
 
     Args:
@@ -322,18 +394,22 @@ def _fit_samples(g: np.ndarray, flow: np.ndarray, used: np.ndarray, with_offset:
         flow: (F-1, P, 2) measured flow, px.
         used: (F-1, P) bool observations to fit.
         with_offset: fit the reference offset d too.
+        metric: (P, 2, 2) symmetric positive semi-definite M of each sample: the residuals r minimise
+            ``sum_i r_i^T M r_i`` (None: the identity, plain least squares).
 
     Returns:
         w (P,), d (P, 2) px (0 without the offset), and the normal equation's
         denominator (P,): 0 where w is undetermined.
     """
-    if with_offset:
+    if metric is None:
+        metric = np.broadcast_to(np.eye(2), (g.shape[1], 2, 2))
+    if with_offset:  # whatever M, the best d makes the residuals' mean 0: centring drops it
         weight = used[..., None].astype(np.float64)
         count = np.maximum(used.sum(axis=0), 1)[:, None]  # (P, 1)
         g_mean, flow_mean = np.sum(weight * g, axis=0) / count, np.sum(weight * flow, axis=0) / count
         g, flow = g - g_mean, flow - flow_mean  # centred: the offset drops out
-    numerator = np.sum(used * np.sum(g * flow, axis=-1), axis=0)
-    denominator = np.sum(used * np.sum(g * g, axis=-1), axis=0)
+    numerator = np.sum(used * np.einsum("fpi,pij,fpj->fp", g, metric, flow), axis=0)
+    denominator = np.sum(used * np.einsum("fpi,pij,fpj->fp", g, metric, g), axis=0)
     w = numerator / np.maximum(denominator, 1e-12)
     offset = flow_mean - w[:, None] * g_mean if with_offset else np.zeros((len(w), 2))
     return w, offset, denominator
