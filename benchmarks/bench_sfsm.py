@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench_depth import kitchen_registration
 from timing import machine_description, median_time
 
 from burstdepth.evaluation import motion_errors, pose_errors
@@ -87,12 +88,13 @@ def measure_kitchen(repeats: int) -> dict | None:
     if not KITCHEN.is_dir():
         return None
     files = sorted(KITCHEN.glob("frame-*.color.jpg"))
-    burst = load_burst(files, intrinsics_matrix(585.0, 585.0, 320.0, 240.0))
+    focal = kitchen_registration().colour_focal_px  # the colour camera's (benchmarks/kinect.py)
+    burst = load_burst(files, intrinsics_matrix(focal, focal, 320.0, 240.0))
     tracks, track_s = median_time(lambda: track(burst), repeats)
     world_from_cam = [np.loadtxt(str(f).replace(".color.jpg", ".pose.txt")) for f in files]
     cam_from_ref = np.stack([np.linalg.inv(pose) @ world_from_cam[0] for pose in world_from_cam])
     R_true, t_true = cam_from_ref[:, :3, :3], cam_from_ref[:, :3, 3]
-    result = {"frames": len(files), "tracks": tracks.n_points, "track_s": track_s,
+    result = {"frames": len(files), "focal_px": focal, "tracks": tracks.n_points, "track_s": track_s,
               "true_rotation_deg": [float(a) for a in np.degrees(rotation_angle(R_true[1:]))]}
     for name, multistart in (("multistart", True), ("zero_start", False)):
         config = BundleAdjustConfig(multistart=multistart)
@@ -180,7 +182,8 @@ def write_report(rows: list[dict], kitchen: dict | None, command: str) -> str:
         f"bundle adjustment median {np.median([r['exact']['bundle_adjust_s'] for r in rows]):.3f} s)",
         "",
     ]
-    lines += ["## Real frames: 7-Scenes kitchen (14 frames, Kinect v1, 640x480, fx = fy = 585)", ""]
+    focal = f"{kitchen['focal_px']:.0f} px" if kitchen else "-"
+    lines += [f"## Real frames: 7-Scenes kitchen (14 frames, Kinect v1, 640x480, fx = fy = {focal})", ""]
     if kitchen is None:
         lines += [f"Skipped: {KITCHEN} not found.", ""]
     else:
@@ -190,7 +193,8 @@ def write_report(rows: list[dict], kitchen: dict | None, command: str) -> str:
             f"{multi['rms_px']:.3f} px, {kitchen['track_s']:.2f} + {multi['bundle_adjust_s']:.2f} s. The paper's "
             f"single zero-motion start: {zero['points']} points, RMS {zero['rms_px']:.3f} px. Errors against the "
             "dataset's poses (KinectFusion, of the depth camera; the colour camera sits a few centimetres away, "
-            "and 585 px is the nominal focal length):",
+            "and its focal length was fitted with the registration of the depth to the colour images, "
+            "benchmarks/kinect.py; before 2026-12-17 this benchmark used 7-Scenes' 585 px, the depth camera's):",
             "",
             "| frame | true rotation ° | rotation error ° multi-start / zero start | "
             "translation direction error ° multi-start / zero start |",

@@ -180,8 +180,10 @@ class SampleConfig:
     # samples nearer than another within edge_radius_px by more than edge_step (relative inverse depth) are
     # dropped (0: keep all). On generated bursts outside the benchmarks (seeds 50-55) the propagated bad pixels
     # fall from 9.8 % on average to 8.3 % at 18 px, 7.6 % at 24 px, 6.7 % at 36 px (step 0.15; 0.1 and 0.2 were
-    # no better); the real kitchen frames lose 0.2-0.9 points over that range, and near objects thinner than
-    # the radius lose their samples, so the radius stays moderate
+    # no better); the real kitchen frames (misregistered truth) lost 0.2-0.9 points over that range. With the
+    # structure weighting: 6.6 % at 24 px, 6.4 % at 30 px, 6.1 % at 36 px, the registered kitchen 27.3 / 27.0 /
+    # 27.3 %. Near objects narrower than about twice the radius lose all their samples (and then take the
+    # farther depth), so the radius stays moderate
     edge_radius_px: float = 24.0
     edge_step: float = 0.15
     threads: int = 2
@@ -248,8 +250,10 @@ def triangulate_samples(
     7.9 to 6.6 % on average, on every burst, with about 1.5 times as many
     samples; on 12-frame 320x240 bursts of the same scenes from 24.5 to
     22.3 % (the weighting without the standard-error test: 27.3 %). On the
-    real kitchen frames of docs/depth.md the RMSE falls from 0.500 to 0.474 m
-    but the bad pixels rise from 32.7 to 34.5 % (docs/kitchen.md).
+    real kitchen frames of docs/depth.md (the Kinect depth registered to the
+    colour camera, docs/kitchen.md) the bad pixels fall from 28.2 to 27.3 %
+    and the RMSE from 0.487 to 0.424 m; against the depth map as recorded,
+    misregistered, the bad pixels rise from 32.7 to 34.5 %.
 
     Observations far from the fit are dropped and the fit repeated.
 
