@@ -191,7 +191,8 @@ def write_report(results: dict, docs: Path) -> None:
         "## The truth: the Kinect depth registered to the colour camera",
         "",
         "7-Scenes records the colour and depth images raw, neither calibrated nor registered; its default "
-        f"intrinsics ({kinect.DEPTH_FOCAL_PX:.0f} px) are the depth camera's. `benchmarks/kinect.py` fits the colour "
+        f"intrinsics ({kinect.DEPTH_FOCAL_PX:.0f} px, the Kinect v1 depth camera's usual focal length) are taken as "
+        "the depth camera's. `benchmarks/kinect.py` fits the colour "
         "camera's focal length and the baseline between the cameras so that the depth map's edges fall on the "
         "colour image's gradients (first, middle and last frame; no depth estimate involved), and warps the depth "
         f"into the colour camera. Fitted: focal {r['colour_focal_px']:.0f} px, baseline "

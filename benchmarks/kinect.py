@@ -1,11 +1,12 @@
 """The 7-Scenes Kinect depth registered to the colour camera.
 
 7-Scenes records the Kinect v1's colour and depth images raw, neither
-calibrated nor registered; its default intrinsics (fx = fy = 585 px, principal
-point (320, 240)) are the depth camera's. Laid over the colour image as
-recorded, the depth map is magnified: its edges line up with the colour
-image's only after shrinking it by about 0.9 (585 px against the colour
-camera's ~525 px) and shifting it by the cameras' baseline.
+calibrated nor registered, with default intrinsics fx = fy = 585 px and
+principal point (320, 240); 585 px is the usual focal length of the Kinect
+v1's depth camera, and they are taken as its intrinsics here. Laid over the
+colour image as recorded, the depth map is magnified: its edges line up with
+the colour image's only after shrinking it by about 0.9 (the colour camera's
+focal length comes out near 525 px) and shifting it by the cameras' baseline.
 
 Model: a depth pixel p with depth z is the point ``X = z K_d^-1 [p, 1]`` of
 the depth camera; the colour camera sees it at ``X + (b_x, b_y, 0)`` (parallel
