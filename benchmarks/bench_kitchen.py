@@ -54,23 +54,28 @@ def _propagated(burst: Burst, config: PipelineConfig = PipelineConfig()) -> Dept
     return estimate_depth(burst, config, "propagation")
 
 
-def protocols() -> list[dict]:
-    """Propagated bad pixels and RMSE against the registered truth and against the depth map as recorded."""
+def protocols(burst: Burst, truth: np.ndarray, valid: np.ndarray, given: DepthResult) -> list[dict]:
+    """Propagated bad pixels and RMSE against the depth map as recorded and against the registered truth;
+    ``given``: the run on ``burst`` (bracketed σ 0.02, registered), whose ``truth`` and ``valid`` it is."""
+    recorded_burst, recorded_truth, recorded_valid = kitchen_burst(0.02, True, registered=False)
+    runs = [(False, recorded_burst, recorded_truth, recorded_valid, _propagated(recorded_burst)),
+            (True, burst, truth, valid, given)]
     rows = []
-    for registered in (False, True):
-        burst, truth, valid = kitchen_burst(0.02, True, registered=registered)
-        errors = depth_errors(depth_from_inverse_depth(_propagated(burst).inverse_depth), truth, valid)
-        rows.append({"registered": registered, "focal_px": float(burst.K[0, 0]), "valid_share": float(valid.mean()),
-                     "bad_pct": 100.0 * errors.bad_pixel_rate, "rmse_m": errors.rmse})
+    for registered, run_burst, run_truth, run_valid, result in runs:
+        errors = depth_errors(depth_from_inverse_depth(result.inverse_depth), run_truth, run_valid)
+        rows.append({"registered": registered, "focal_px": float(run_burst.K[0, 0]),
+                     "valid_share": float(run_valid.mean()), "bad_pct": 100.0 * errors.bad_pixel_rate,
+                     "rmse_m": errors.rmse})
     return rows
 
 
-def captures() -> list[dict]:
-    """Propagated bad pixels of the frames as recorded and with simulated noise and bracketing."""
+def captures(given: DepthResult) -> list[dict]:
+    """Propagated bad pixels of the frames as recorded and with simulated noise and bracketing; ``given``: the
+    run on the bracketed σ 0.02 frames."""
     rows = []
     for sigma, bracketed in [(0.0, False), (0.02, False), (0.0, True), (0.02, True)]:
         burst, truth, valid = kitchen_burst(sigma, bracketed)
-        result = _propagated(burst)
+        result = given if (sigma, bracketed) == (0.02, True) else _propagated(burst)
         rows.append({"sigma": sigma, "bracketed": bracketed, "bad_pct": _bad_pct(result.inverse_depth, truth, valid),
                      "reprojection_rms_px": result.motion.reconstruction.reprojection_rms_px})
     return rows
@@ -272,11 +277,9 @@ def main() -> None:
         raise SystemExit(f"bench_kitchen: {KITCHEN} not found")
     burst, truth, valid = kitchen_burst(0.02, bracketed=True)
     given = _propagated(burst)
-    registration = kitchen_registration()
-    results = {"registration": {"colour_focal_px": registration.colour_focal_px,
-                                "baseline_m": list(registration.baseline_m), "edge_score": registration.edge_score,
-                                "unregistered_score": registration.unregistered_score},
-               "protocols": protocols(), "captures": captures(), "intrinsics": intrinsics(burst, truth, valid, given),
+    results = {"registration": dataclasses.asdict(kitchen_registration()),
+               "protocols": protocols(burst, truth, valid, given), "captures": captures(given),
+               "intrinsics": intrinsics(burst, truth, valid, given),
                "distortions": distortions(burst, truth, valid),
                "consistency": consistency_and_oracle(given, truth, valid)}
     (args.docs / "kitchen_results.json").write_text(json.dumps(results, indent=2))

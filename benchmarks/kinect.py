@@ -54,14 +54,18 @@ def _colour_pixels(xy: np.ndarray, depth: np.ndarray, focal_px: float, baseline_
     return centre + (focal_px / DEPTH_FOCAL_PX) * (xy - centre) + focal_px * np.asarray(baseline_m) / depth[:, None]
 
 
+def _gradient_magnitude(image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 Sobel gradient magnitude of a float32 image."""
+    return np.hypot(cv2.Sobel(image, cv2.CV_32F, 1, 0), cv2.Sobel(image, cv2.CV_32F, 0, 1))
+
+
 def _depth_edges(depth: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Edge pixels (N, 2) of the depth map and their depths (N,) m: steep inverse depth, holes excluded."""
     inverse = np.where(valid, 1.0 / np.maximum(depth, 1e-3), 0.0).astype(np.float32)
     filled = inverse.copy()
     for _ in range(10):  # holes take their neighbours' values, so that their borders are no edges
         filled = np.where(filled > 0, filled, cv2.dilate(filled, np.ones((3, 3), np.uint8)))
-    smooth = cv2.GaussianBlur(filled, (0, 0), 1.0)
-    gradient = np.hypot(cv2.Sobel(smooth, cv2.CV_32F, 1, 0), cv2.Sobel(smooth, cv2.CV_32F, 0, 1))
+    gradient = _gradient_magnitude(cv2.GaussianBlur(filled, (0, 0), 1.0))
     edges = valid & (gradient > np.percentile(gradient[valid], _EDGE_PERCENTILE))
     rows, cols = np.nonzero(edges)
     return np.stack([cols, rows], axis=1).astype(np.float64), depth[rows, cols].astype(np.float64)
@@ -70,8 +74,7 @@ def _depth_edges(depth: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.n
 def _colour_gradient(colour: np.ndarray) -> np.ndarray:
     """(H, W) float32 gradient magnitude of the grey colour image (uint8 RGB), blurred by 2 px."""
     grey = cv2.GaussianBlur(cv2.cvtColor(colour, cv2.COLOR_RGB2GRAY).astype(np.float32), (0, 0), 1.0)
-    gradient = np.hypot(cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1))
-    return cv2.GaussianBlur(gradient, (0, 0), 2.0)
+    return cv2.GaussianBlur(_gradient_magnitude(grey), (0, 0), 2.0)
 
 
 def _score(edges: list[tuple[np.ndarray, np.ndarray, np.ndarray]], focal_px: float,

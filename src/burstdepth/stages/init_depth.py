@@ -308,11 +308,12 @@ def triangulate_samples(
     tz = np.array([o[3] for o in observations])[:, None, None]  # (F-1, 1, 1)
     flow = np.where(found[..., None], flow, 0.0)
 
+    g = basis - tz * flow  # (F-1, P, 2): flow = w g (+ d)
     isotropic = np.broadcast_to(np.eye(2), (len(grid), 2, 2))
     metric = _structure_metric(greys[ref], grid, config.window_px) if config.structure_weighting else isotropic
     used = found.copy()
     for _ in range(config.fit_rounds + 1):
-        w, offset, denominator = _fit_samples(basis - tz * flow, flow, used, config.reference_offset, metric)
+        w, offset, denominator = _fit_samples(g, flow, used, config.reference_offset, metric)
         predicted = w[None, :, None] * basis / (1.0 + tz * w[None, :, None]) + offset
         residual = _metric_norm(predicted - flow, metric)  # (F-1, P)
         typical_px = float(np.median(residual[found])) if found.any() else 0.0
@@ -323,7 +324,7 @@ def triangulate_samples(
     limit_px = config.max_rms_factor * reconstruction.reprojection_rms_px
     keep = (n_used >= config.min_frame_fraction * len(others)) & (denominator > 0) & (w > 0)
     if config.structure_weighting and config.min_edge_information > 0:
-        _, _, isotropic_denominator = _fit_samples(basis - tz * flow, flow, used, config.reference_offset, isotropic)
+        _, _, isotropic_denominator = _fit_samples(g, flow, used, config.reference_offset, isotropic)
         keep &= denominator >= config.min_edge_information * isotropic_denominator
     keep &= (rms_px <= limit_px) & (_metric_norm(offset, metric) <= limit_px)
     if config.max_relative_error > 0:  # the standard error of w, from its fit's residuals
