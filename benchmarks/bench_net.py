@@ -61,7 +61,7 @@ DEFAULT_COMMAND = ("burstdepth train --out out/residual_flow_train_per_image --p
 VALIDATION_SEED = 7000  # distinct from the training seed and from TrainConfig.validation_seed (2018)
 PAIRS, QUICK_PAIRS = 256, 32  # pairs per validation set (bracketed, constant) at the training crop
 LARGE_CROP = 320  # px, side of the larger pairs (data.py renders square crops only)
-LARGE_PAIRS, QUICK_LARGE_PAIRS = 8, 2  # larger pairs per set
+LARGE_PAIRS, QUICK_LARGE_PAIRS = 32, 2  # larger pairs per set (8 were too few: 50.7 % reduction on 8, 31.8 % on 32)
 CHUNK = 16  # pairs per network call during evaluation
 TIMING_SIZE = (480, 640)  # (H, W) px of the timed pair
 TIMING_FLOW_PX = (1.5, -0.75)  # (dx, dy) px, the constant initial flow of the timed pair
@@ -105,17 +105,17 @@ def _reduction_pct(initial: float, after: float) -> float:
 
 
 def evaluate_set(batch: FlowBatch, nets: dict[str, ResidualFlowNet],
-                 fast: ResidualFlowPredictor) -> tuple[dict, np.ndarray]:
+                 fast: ResidualFlowPredictor | None) -> tuple[dict, np.ndarray | None]:
     """EPEs of the initial flow and of each network (float32) on one set, and the bfloat16 differences.
 
     Args:
         batch: the held-out pairs.
         nets: float32 networks by name; "final" is the one the fast path is compared with.
-        fast: the bfloat16 fast path of the final network.
+        fast: the bfloat16 fast path of the final network, or None to skip that comparison.
 
     Returns:
         A dict of plain values (for the JSON file), and the (B, H, W) float32
-        end-point difference of the fast path's refined flow from float32's, pixels.
+        end-point difference of the fast path's refined flow from float32's, pixels (None without ``fast``).
     """
     x = _inputs(batch)
     result = {"pairs": int(batch.flow.shape[0]), "height": int(batch.flow.shape[1]),
@@ -126,6 +126,8 @@ def evaluate_set(batch: FlowBatch, nets: dict[str, ResidualFlowNet],
         epe = _epe(batch, batch.initial_flow + float32_residual[name])
         result[name] = {**epe, "reduction_pct": {key: _reduction_pct(result["initial"][key], value)
                                                  for key, value in epe.items()}}
+    if fast is None:
+        return result, None
     fast_residual = _residuals(fast, x)
     result["final_bf16"] = _epe(batch, batch.initial_flow + fast_residual)
     return result, np.linalg.norm(fast_residual - float32_residual["final"], axis=-1)
@@ -470,6 +472,13 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
                   f"input normalisation {baseline['input_normalisation']}), {baseline['note']}"]
     target = results["targets"]
     bracketed = epe["bracketed"]
+    carried = results.get("carried_over")
+    timed_on = carried["machine"] if carried else machine  # where the bfloat16 check and the timing ran
+    carried_note = (f"Carried over from the run of {carried['date']} on {timed_on['cpu']}, {timed_on['cores']} cores "
+                    f"(`{carried['path']}`, `--carry-over`: not measured again). " if carried else "")
+    pairs_measured = (f"that run's held-out pairs (the same {carried['validation']['crop']}² pairs as above, "
+                      f"{carried['validation']['large_pairs']} per {carried['validation']['large_crop']}² set)"
+                      if carried else "the held-out pairs above")
     lines += [
         "",
         f"Target: on bracketed pairs, EPE after the network at least {TARGET_REDUCTION_PCT:.0f} % below the "
@@ -484,20 +493,21 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         "",
         "## bfloat16 fast path",
         "",
-        f"`ResidualFlowPredictor(net, bfloat16=True)` (bfloat16 channels-last, ReLUs fused into oneDNN's "
+        carried_note + f"`ResidualFlowPredictor(net, bfloat16=True)` (bfloat16 channels-last, ReLUs fused into oneDNN's "
         "convolutions, every layer in bfloat16 with float32 accumulation, the residual rounded to bfloat16) against "
-        f"the float32 network, final weights, on all {bf16['pixels']} pixels of the held-out pairs above: "
+        f"the float32 network, final weights, on all {bf16['pixels']} pixels of {pairs_measured}: "
         f"the refined flows differ by {_fmt(bf16['mean_px'], 4)} px on average, {_fmt(bf16['p99_px'], 4)} px at the "
         f"{BF16_PERCENTILE:.0f}th percentile and {_fmt(bf16['max_px'], 4)} px at most (end-point distance). EPE on "
         "the bracketed set: " + f"{_fmt(bracketed['final_bf16']['all_px'], 4)} px in bfloat16 against "
         f"{_fmt(bracketed['final']['all_px'], 4)} px in float32; constant set: "
         f"{_fmt(epe['constant']['final_bf16']['all_px'], 4)} against {_fmt(epe['constant']['final']['all_px'], 4)} px.",
-        f"On this machine the default predictor {'uses' if machine['bfloat16_fast'] else 'does not use'} "
+        f"On {'that' if carried else 'this'} machine the default predictor "
+        f"{'uses' if timed_on['bfloat16_fast'] else 'does not use'} "
         "bfloat16 (it does where the CPU has AMX).",
         "",
         "## Inference time",
         "",
-        f"One {timing['width']}x{timing['height']} pair, torch threads = {machine['torch_threads']}, median of "
+        carried_note + f"One {timing['width']}x{timing['height']} pair, torch threads = {timed_on['torch_threads']}, median of "
         f"{timing['repeats']} runs after {WARMUP_RUNS} warm-up runs. *Per pair*: from the pipeline's numpy arrays "
         "(`input_from_numpy`, i.e. the warp of the target, plus the network); *network*: the network call alone. "
         "Timings are only meaningful on an otherwise idle machine.",
@@ -509,10 +519,10 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         f"channels-last) | {_fmt(timing['fast_path']['pair_s'])} | {_fmt(timing['fast_path']['network_s'])} |",
         "",
         f"Target: ≤ {TARGET_TIME_S} s per 640x480 pair on 2 cores. Measured (fast path, per pair, "
-        f"{machine['torch_threads']} thread{'s' if machine['torch_threads'] != 1 else ''}): "
+        f"{timed_on['torch_threads']} thread{'s' if timed_on['torch_threads'] != 1 else ''}): "
         f"{_fmt(timing['fast_path']['pair_s'])} s — "
         f"**{'met' if target['time_met'] else 'not met'}**"
-        + ("" if machine["torch_threads"] == 2 else " (not measured with 2 threads: rerun with `--threads 2`)") + ".",
+        + ("" if timed_on["torch_threads"] == 2 else " (not measured with 2 threads: rerun with `--threads 2`)") + ".",
         "",
     ]
     if curves:
@@ -525,6 +535,25 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
 
 
 # --------------------------------------------------------------------------------------------- main
+
+
+def _read_carried(path: Path) -> dict:
+    """An earlier run's training_results.json, checked for what --carry-over takes from it."""
+    try:
+        carried = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise SystemExit(f"bench_net: cannot read {path}: {error}") from error
+    missing = [key for key in ("date", "machine", "validation", "epe", "bf16", "inference") if key not in carried]
+    if missing:
+        raise SystemExit(f"bench_net: {path} lacks {', '.join(missing)}: not a results file of this script")
+    return carried
+
+
+def _same_set(earlier: dict | None, row: dict) -> bool:
+    """Whether an earlier run's row is of the same held-out pairs (same size, count and initial flow)."""
+    return (earlier is not None and "final_bf16" in earlier
+            and all(earlier[key] == row[key] for key in ("pairs", "height", "width"))
+            and all(np.isclose(earlier["initial"][key], row["initial"][key], rtol=1e-6) for key in row["initial"]))
 
 
 def _shown(path: Path) -> str:
@@ -549,6 +578,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=VALIDATION_SEED, help="seed of the held-out sets")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (the target is for 2 cores)")
     parser.add_argument("--repeats", type=int, default=7, help="timed runs per path (median reported, at least 5)")
+    parser.add_argument("--carry-over", type=Path,
+                        help="an earlier training_results.json: take its bfloat16 check, inference timing and "
+                             "training-log figures instead of measuring them (when its machine or logs are gone)")
     parser.add_argument("--quick", action="store_true",
                         help=f"{QUICK_PAIRS} + {QUICK_LARGE_PAIRS} pairs per set instead of {PAIRS} + {LARGE_PAIRS}")
     args = parser.parse_args()
@@ -584,21 +616,27 @@ def main() -> None:
         baseline = {"label": args.baseline_label, "note": args.baseline_note, "path": _shown(args.baseline_weights),
                     "stage": baseline_meta["stage"], "steps": baseline_meta["steps"],
                     "input_normalisation": nets["baseline"].input_normalisation}
-    fast = ResidualFlowPredictor(read_weights(args.weights_dir / FINAL_WEIGHTS)[0], bfloat16=True)
+    carried = _read_carried(args.carry_over) if args.carry_over is not None else None
+    fast = None if carried else ResidualFlowPredictor(read_weights(args.weights_dir / FINAL_WEIGHTS)[0], bfloat16=True)
     epe, differences = {}, []
     for name, (config, size, mode) in sets.items():
         started = time.perf_counter()
         row, difference = evaluate_set(validation_set(config, args.seed, size, mode), nets, fast)
         epe[name] = row
-        differences.append(difference)
+        if difference is not None:
+            differences.append(difference)
+        elif _same_set(carried["epe"].get(name), row):  # the earlier run's bfloat16 EPE of the very same pairs
+            row["final_bf16"] = carried["epe"][name]["final_bf16"]
         print(f"{name}: {size} pairs of {config.crop}² px, initial EPE {row['initial']['all_px']:.3f} px, "
               f"pre-trained {row['pretrained']['all_px']:.3f} px ({row['pretrained']['reduction_pct']['all_px']:.1f} %), "
               f"fine-tuned {row['final']['all_px']:.3f} px ({row['final']['reduction_pct']['all_px']:.1f} %) "
               f"[{time.perf_counter() - started:.0f} s]", flush=True)
-    bf16 = _bf16_summary(differences)
+    if carried is not None and not all("final_bf16" in epe[name] for name in MODES):
+        raise SystemExit(f"bench_net: {args.carry_over} has other held-out sets (seed, pairs or crop) than this run")
+    bf16 = carried["bf16"] if carried else _bf16_summary(differences)
     print(f"bfloat16 - float32: mean {bf16['mean_px']:.4f} px, p99 {bf16['p99_px']:.4f} px, "
           f"max {bf16['max_px']:.4f} px", flush=True)
-    inference = time_inference(args.weights_dir / FINAL_WEIGHTS, args.repeats)
+    inference = carried["inference"] if carried else time_inference(args.weights_dir / FINAL_WEIGHTS, args.repeats)
     print(f"640x480 pair: float32 {inference['float32']['pair_s']:.3f} s, fast path "
           f"{inference['fast_path']['pair_s']:.3f} s (network {inference['fast_path']['network_s']:.3f} s)", flush=True)
 
@@ -627,20 +665,29 @@ def main() -> None:
             "time_met": inference["fast_path"]["pair_s"] <= TARGET_TIME_S,
         },
     }
+    if carried is not None:
+        # where the carried figures were measured: a file that carried them over itself names their origin
+        results["carried_over"] = carried.get("carried_over") or {
+            "path": _shown(args.carry_over), "date": carried["date"], "machine": carried["machine"],
+            "validation": carried["validation"]}
+        for key in ("training_log", "further_log"):
+            if key in carried:
+                results[key] = carried[key]
     args.docs.mkdir(parents=True, exist_ok=True)
-    curves = False
+    curves = carried is not None and "training_log" in carried and (args.docs / "training_curves.png").is_file()
+    plotted = False
     if args.log is not None:
         rows = read_log(args.log)
         results["training_log"] = {"path": str(args.log), **log_summary(rows)}
         plot_curves(rows, args.docs / "training_curves.png")
-        curves = True
+        curves = plotted = True
     if args.further_log is not None:
         results["further_log"] = {"path": str(args.further_log), **log_summary(read_log(args.further_log))}
     bench_command = "python benchmarks/bench_net.py" + ("" if len(sys.argv) == 1 else " " + shlex.join(sys.argv[1:]))
     (args.docs / "training_results.json").write_text(json.dumps(results, indent=2) + "\n")
     (args.docs / "training.md").write_text(write_report(results, args.command, bench_command, curves))
     print(f"wrote {args.docs / 'training.md'}, {args.docs / 'training_results.json'}"
-          + (f", {args.docs / 'training_curves.png'}" if curves else ""))
+          + (f", {args.docs / 'training_curves.png'}" if plotted else ""))
 
 
 if __name__ == "__main__":
