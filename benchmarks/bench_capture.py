@@ -35,10 +35,10 @@ import torch
 from timing import machine_description
 
 from burstdepth.geometry.flow_depth import flow_from_inverse_depth
-from burstdepth.nets import FINETUNE, PRETRAIN, DataConfig, input_from_numpy, load_weights, read_weights, validation_set
+from burstdepth.nets import FINETUNE, PRETRAIN, DataConfig, load_weights, read_weights, validation_set
 from burstdepth.pipeline import PipelineConfig, estimate_depth
 from burstdepth.stages.derotate import derotate
-from burstdepth.stages.refine import frame_baselines, visiting_order
+from burstdepth.stages.refine import _residual_flow, frame_baselines, visiting_order  # the pipeline's network call
 from burstdepth.synth import generate_burst
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -54,13 +54,6 @@ BURSTS = ((0, 0.02, True), (3, 0.05, True), (6, 0.02, False))  # (seed, sigma, b
 ERROR_BINS_PX = (0.0, 0.1, 0.2, 0.4, 0.8, 1.6, np.inf)
 
 
-def residual(predictor, reference: np.ndarray, target: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    """(H, W, 2) float32 residual flow, px, of the network for images (H, W, 3) and initial flow (H, W, 2) px."""
-    with torch.no_grad():
-        out = predictor(input_from_numpy(reference, target, np.ascontiguousarray(flow, np.float32)))
-    return np.ascontiguousarray(out.float().numpy()[0].transpose(1, 2, 0))
-
-
 def _halved(image: np.ndarray) -> np.ndarray:
     return cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA)
 
@@ -74,9 +67,9 @@ def refined(predictor, reference: np.ndarray, target: np.ndarray, flow: np.ndarr
             ref, tgt = _halved(ref), _halved(tgt)
         factor = 2**level
         coarse = cv2.resize(flow, (ref.shape[1], ref.shape[0]), interpolation=cv2.INTER_AREA) / factor
-        step = residual(predictor, ref, tgt, coarse)
+        step = _residual_flow(predictor, ref, tgt, np.ascontiguousarray(coarse, np.float32), rotation_average=False)
         flow = flow + factor * cv2.resize(step, (width, height), interpolation=cv2.INTER_LINEAR)
-    return flow + residual(predictor, reference, target, flow)
+    return flow + _residual_flow(predictor, reference, target, flow, rotation_average=False)
 
 
 def _inner(shape: tuple[int, ...]) -> tuple[slice, slice]:

@@ -36,7 +36,7 @@ from bench_depth import DOCS, KITCHEN, kitchen_burst, kitchen_registration
 from timing import machine_description
 
 from burstdepth.evaluation import depth_errors
-from burstdepth.geometry.camera import intrinsics_matrix
+from burstdepth.geometry.camera import intrinsics_matrix, pixel_rays
 from burstdepth.geometry.distortion import distort_pixels, undistort_frames
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.pipeline import DepthResult, PipelineConfig, estimate_depth
@@ -87,7 +87,7 @@ def intrinsics(burst: Burst, truth: np.ndarray, valid: np.ndarray, given: DepthR
     rows = []
     given_focal = float(burst.K[0, 0])
     for focal in (500.0, given_focal, 550.0, 585.0):
-        K = intrinsics_matrix(focal, focal, 320.0, 240.0)
+        K = intrinsics_matrix(focal, focal, *kinect.PRINCIPAL_POINT)
         result = given if focal == given_focal else _propagated(dataclasses.replace(burst, K=K))
         lens = f"focal {focal:.0f} px" + (" (the registration's, given)" if focal == given_focal else "")
         rows.append({"lens": lens, "bad_pct": _bad_pct(result.inverse_depth, truth, valid)})
@@ -133,9 +133,7 @@ def _smooth_truth(truth: np.ndarray, valid: np.ndarray, xy: np.ndarray) -> tuple
 def _pose_fit_rms_px(motion, inverse_depth: np.ndarray, usable: np.ndarray) -> float:
     """RMS reprojection error (px) of the tracks' points with ``inverse_depth`` (P,), best pose per frame."""
     reconstruction, tracks, K = motion.reconstruction, motion.tracks, motion.K
-    xy = reconstruction.reference_xy
-    rays = np.c_[(xy[:, 0] - K[0, 2]) / K[0, 0], (xy[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(xy))]
-    points = rays / inverse_depth[:, None]
+    points = pixel_rays(K, reconstruction.reference_xy) / inverse_depth[:, None]
     errors = []
     for frame in range(tracks.xy.shape[0]):
         if frame == reconstruction.reference:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+import kinect
 from bench_depth import kitchen_registration
 from timing import machine_description, median_time
 
@@ -89,7 +90,7 @@ def measure_kitchen(repeats: int) -> dict | None:
         return None
     files = sorted(KITCHEN.glob("frame-*.color.jpg"))
     focal = kitchen_registration().colour_focal_px  # the colour camera's (benchmarks/kinect.py)
-    burst = load_burst(files, intrinsics_matrix(focal, focal, 320.0, 240.0))
+    burst = load_burst(files, intrinsics_matrix(focal, focal, *kinect.PRINCIPAL_POINT))
     tracks, track_s = median_time(lambda: track(burst), repeats)
     world_from_cam = [np.loadtxt(str(f).replace(".color.jpg", ".pose.txt")) for f in files]
     cam_from_ref = np.stack([np.linalg.inv(pose) @ world_from_cam[0] for pose in world_from_cam])
