@@ -15,16 +15,24 @@ Two measurements, both against exact flow:
   the refinement's frames (the 8 of largest baseline); the bursts are de-rotated
   with the true poses so that the true depth gives the exact flow. The initial
   flow's per-pixel error is binned, and each bin's mean EPE is given before and
-  after one pass of the shipped network, and after the pyramid.
+  after one pass of the shipped network, and after the pyramid. Then the depth
+  itself: the pipeline's own refinement (its cameras, its initial depth) with
+  the default prior and with none (``prior_baseline_px=0``: the frames alone).
+
+``--candidate FILE`` adds other weights (e.g. a new training run's) to every
+measurement, beside the shipped ones.
 
 Pixels within 16 px of the border are left out (the network's zero padding).
 
     python benchmarks/bench_capture.py    # writes docs/capture.md and docs/capture_results.json
+    python benchmarks/bench_capture.py --candidate out/propagated_train/residual_flow.pt --candidate-label ...
 """
 
 import argparse
 import dataclasses
 import json
+import shlex
+import sys
 from datetime import date
 from pathlib import Path
 
@@ -34,16 +42,20 @@ import torch
 
 from timing import machine_description
 
+from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.flow_depth import flow_from_inverse_depth
 from burstdepth.nets import FINETUNE, PRETRAIN, DataConfig, load_weights, read_weights, validation_set
 from burstdepth.pipeline import PipelineConfig, estimate_depth
 from burstdepth.stages.derotate import derotate
+from burstdepth.outputs import depth_from_inverse_depth
+from burstdepth.stages.refine import RefineConfig, refine
 from burstdepth.stages.refine import _residual_flow, frame_baselines, visiting_order  # the pipeline's network call
 from burstdepth.synth import generate_burst
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
-WEIGHTS = {"fine-tuned (shipped)": ROOT / "src/burstdepth/nets/weights/residual_flow.pt",
+SHIPPED = "fine-tuned (shipped)"
+WEIGHTS = {SHIPPED: ROOT / "src/burstdepth/nets/weights/residual_flow.pt",
            "pre-trained only": ROOT / "src/burstdepth/nets/weights/residual_flow_pretrained.pt"}
 VALIDATION_SEED = 7000  # bench_net.py's held-out seed
 CROP, PAIRS, QUICK_PAIRS = 320, 16, 4  # px side and number of the held-out pairs per set
@@ -52,6 +64,7 @@ PYRAMID_LEVELS = 2  # coarser levels before the full-resolution pass
 MARGIN_PX = 16  # border left out of every EPE
 BURSTS = ((0, 0.02, True), (3, 0.05, True), (6, 0.02, False))  # (seed, sigma, bracketed), as bench_depth.py
 ERROR_BINS_PX = (0.0, 0.1, 0.2, 0.4, 0.8, 1.6, np.inf)
+PRIORS_PX = (RefineConfig().prior_baseline_px, 0.0)  # the refinement's default prior, and none
 
 
 def _halved(image: np.ndarray) -> np.ndarray:
@@ -101,8 +114,21 @@ def injected_offsets(predictors: dict, pairs: int) -> dict:
     return results
 
 
-def pipeline_bins(seed: int, sigma: float, bracketed: bool, predictor) -> dict:
-    """Share of pixels and mean EPE before/after the network per bin of the initial flow's error, one burst."""
+def _bins(before: np.ndarray, after: np.ndarray, pyramid: np.ndarray) -> list[dict]:
+    """Share of pixels and mean EPE before/after per bin of the error before (arrays of per-pixel EPE, px)."""
+    bins = []
+    for low, high in zip(ERROR_BINS_PX[:-1], ERROR_BINS_PX[1:]):
+        chosen = (before >= low) & (before < high)
+        bins.append({"low_px": low, "high_px": None if np.isinf(high) else high,
+                     "share_pct": 100.0 * float(chosen.mean()),
+                     "before_px": float(before[chosen].mean()) if chosen.any() else None,
+                     "after_px": float(after[chosen].mean()) if chosen.any() else None,
+                     "pyramid_px": float(pyramid[chosen].mean()) if chosen.any() else None})
+    return bins
+
+
+def pipeline_bins(seed: int, sigma: float, bracketed: bool, predictors: dict) -> dict:
+    """One burst: per weights, the flow EPE binned by the initial flow's error, and the refined depth's errors."""
     synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
     burst = synthetic.to_burst()
     config = PipelineConfig()
@@ -117,8 +143,8 @@ def pipeline_bins(seed: int, sigma: float, bracketed: bool, predictor) -> dict:
     derotated = derotate(burst.as_float(), cameras, transform)
     K = propagated.motion.K
     frames = visiting_order(frame_baselines(derotated, K, initial_w, transform), derotated.reference, config.refine)
-    before, after, pyramid = [], [], []
     inner = _inner(initial_w.shape)
+    before, after, pyramid = [], {name: [] for name in predictors}, {name: [] for name in predictors}
     for frame in frames:
         t = derotated.translations[frame]
         truth = flow_from_inverse_depth(true_w.astype(np.float32), K, t, transform)
@@ -126,21 +152,28 @@ def pipeline_bins(seed: int, sigma: float, bracketed: bool, predictor) -> dict:
         reference, image = derotated.images[derotated.reference], derotated.images[frame]
         usable = (derotated.valid[frame] & known)[inner]
         before.append(np.linalg.norm(initial - truth, axis=-1)[inner][usable])
-        for errors, levels in ((after, 0), (pyramid, PYRAMID_LEVELS)):
-            flow = refined(predictor, reference, image, initial, levels)
-            errors.append(np.linalg.norm(flow - truth, axis=-1)[inner][usable])
-    before, after, pyramid = np.concatenate(before), np.concatenate(after), np.concatenate(pyramid)
-    bins = []
-    for low, high in zip(ERROR_BINS_PX[:-1], ERROR_BINS_PX[1:]):
-        chosen = (before >= low) & (before < high)
-        bins.append({"low_px": low, "high_px": None if np.isinf(high) else high,
-                     "share_pct": 100.0 * float(chosen.mean()),
-                     "before_px": float(before[chosen].mean()) if chosen.any() else None,
-                     "after_px": float(after[chosen].mean()) if chosen.any() else None,
-                     "pyramid_px": float(pyramid[chosen].mean()) if chosen.any() else None})
+        for name, predictor in predictors.items():
+            for errors, levels in ((after[name], 0), (pyramid[name], PYRAMID_LEVELS)):
+                flow = refined(predictor, reference, image, initial, levels)
+                errors.append(np.linalg.norm(flow - truth, axis=-1)[inner][usable])
+    before = np.concatenate(before)
+
+    def depth_row(inverse_depth: np.ndarray) -> dict:
+        errors = depth_errors(depth_from_inverse_depth(np.where(inverse_depth > 0, inverse_depth, 0.0)),
+                              synthetic.depth)
+        return {"bad_pixel_rate": errors.bad_pixel_rate, "rmse": errors.rmse}
+
+    own = derotate(burst.as_float(), propagated.motion.reconstruction, transform)  # the pipeline's own cameras
+    weights = {}
+    for name, predictor in predictors.items():
+        a, p = np.concatenate(after[name]), np.concatenate(pyramid[name])
+        depth = {f"{prior:g}": depth_row(refine(own, K, propagated.inverse_depth, predictor,
+                                                RefineConfig(prior_baseline_px=prior)).inverse_depth)
+                 for prior in PRIORS_PX}
+        weights[name] = {"after_px": float(a.mean()), "pyramid_px": float(p.mean()), "bins": _bins(before, a, p),
+                         "depth": depth}
     return {"name": f"{'bracketed' if bracketed else 'constant'} σ={sigma} seed {seed}", "frames": list(frames),
-            "before_px": float(before.mean()), "after_px": float(after.mean()), "pyramid_px": float(pyramid.mean()),
-            "bins": bins}
+            "before_px": float(before.mean()), "propagation": depth_row(propagated.inverse_depth), "weights": weights}
 
 
 def _fmt(value) -> str:
@@ -172,11 +205,15 @@ def write_report(results: dict, docs: Path, command: str) -> None:
         lines.append("| " + " | ".join(key.split(" | ")) + " | " + " | ".join(_fmt(v) for v in row) + " |")
     one_px = OFFSETS_PX.index(1.0)
     for set_name in ("bracketed", "constant"):
-        single = results["offsets"][f"{set_name} | fine-tuned (shipped) | one pass"]
-        pyramid = results["offsets"][f"{set_name} | fine-tuned (shipped) | pyramid {PYRAMID_LEVELS + 1} levels"]
+        single = results["offsets"][f"{set_name} | {SHIPPED} | one pass"]
+        pyramid = results["offsets"][f"{set_name} | {SHIPPED} | pyramid {PYRAMID_LEVELS + 1} levels"]
         lines += ["", f"{set_name.capitalize()}, shipped weights: one pass leaves {single[one_px]:.2f} px of a 1 px "
                   f"offset ({single[0]:.3f} px of none); the pyramid {pyramid[one_px]:.2f} px "
                   f"({pyramid[0]:.3f} px of none)."]
+    candidate = results.get("candidate")
+    if candidate is not None:
+        lines += ["", f"*{candidate['label']}*: `{candidate['path']}` ({candidate['stage']}, {candidate['steps']} "
+                  f"steps), {candidate['note']}"]
     lines += [
         "",
         "## Inside the pipeline",
@@ -184,19 +221,42 @@ def write_report(results: dict, docs: Path, command: str) -> None:
         "The propagated depth (`--method propagation`) predicts the flow into each of the refinement's 8 frames; "
         "true poses for the de-rotation and the true depth give the exact flow. Pixels binned by the initial "
         "flow's error; per bin its share of the pixels and the mean EPE (px) before → after one pass of the "
-        f"shipped network / after the {PYRAMID_LEVELS + 1}-level pyramid.",
+        f"network / after the {PYRAMID_LEVELS + 1}-level pyramid.",
         "",
-        "| burst | all pixels | " + " | ".join(_bin_name(b) for b in results["bursts"][0]["bins"]) + " |",
-        "|---|---|" + "---|" * len(results["bursts"][0]["bins"]),
+        "| burst | weights | all pixels | " + " | ".join(_bin_name(b) for b in
+                                                     next(iter(results["bursts"][0]["weights"].values()))["bins"]) + " |",
+        "|---|---|---|" + "---|" * (len(ERROR_BINS_PX) - 1),
     ]
     for burst in results["bursts"]:
-        cells = [f"{b['share_pct']:.1f} %: {_fmt(b['before_px'])} → {_fmt(b['after_px'])} / {_fmt(b['pyramid_px'])}"
-                 for b in burst["bins"]]
-        lines.append(f"| {burst['name']} | {burst['before_px']:.3f} → {burst['after_px']:.3f} / "
-                     f"{burst['pyramid_px']:.3f} | " + " | ".join(cells) + " |")
-    worse = sum(burst["after_px"] > burst["before_px"] for burst in results["bursts"])
-    lines += ["", f"After one pass the mean flow error is larger than the propagated depth's on {worse} of the "
-              f"{len(results['bursts'])} bursts.", ""]
+        for name, row in burst["weights"].items():
+            cells = [f"{b['share_pct']:.1f} %: {_fmt(b['before_px'])} → {_fmt(b['after_px'])} / "
+                     f"{_fmt(b['pyramid_px'])}" for b in row["bins"]]
+            lines.append(f"| {burst['name']} | {name} | {burst['before_px']:.3f} → {row['after_px']:.3f} / "
+                         f"{row['pyramid_px']:.3f} | " + " | ".join(cells) + " |")
+    for name in results["bursts"][0]["weights"]:
+        worse = sum(burst["weights"][name]["after_px"] > burst["before_px"] for burst in results["bursts"])
+        lines += ["", f"{name}: after one pass the mean flow error is larger than the propagated depth's on "
+                  f"{worse} of the {len(results['bursts'])} bursts."]
+    priors = list(results["bursts"][0]["weights"][SHIPPED]["depth"])
+    lines += [
+        "",
+        "## The depth",
+        "",
+        "The pipeline's own refinement of each burst (its cameras and initial depth, `RefineConfig()` but for "
+        "the prior): bad pixels (%, error above 10 % of the maximum depth after the median scale) and the RMSE "
+        "relative to the propagated depth's. *Prior 8 px* is the default, where the initial depth weighs like a "
+        "frame of 8 px baseline; *prior 0* leaves the depth to the frames' network flows alone.",
+        "",
+        "| burst | propagation | " + " | ".join(f"{name}, prior {prior} px" for name in results["bursts"][0]["weights"]
+                                                for prior in priors) + " |",
+        "|---|---|" + "---|" * (len(priors) * len(results["bursts"][0]["weights"])),
+    ]
+    for burst in results["bursts"]:
+        base = burst["propagation"]
+        cells = [f"{100 * row['depth'][prior]['bad_pixel_rate']:.2f} % ({row['depth'][prior]['rmse'] / base['rmse']:.3f})"
+                 for row in burst["weights"].values() for prior in priors]
+        lines.append(f"| {burst['name']} | {100 * base['bad_pixel_rate']:.2f} % | " + " | ".join(cells) + " |")
+    lines.append("")
     (docs / "capture.md").write_text("\n".join(lines))
 
 
@@ -204,20 +264,31 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--docs", type=Path, default=DOCS)
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_PAIRS} pairs and one burst (a smoke run)")
+    parser.add_argument("--candidate", type=Path, help="other weights to measure beside the shipped ones")
+    parser.add_argument("--candidate-label", default="candidate", help="their name in the tables")
+    parser.add_argument("--candidate-note", default="", help="where they come from, as reported")
     args = parser.parse_args()
     torch.set_num_threads(2)
     predictors = {name: load_weights(path) for name, path in WEIGHTS.items()}
+    candidate = None
+    if args.candidate is not None:
+        predictors[args.candidate_label] = load_weights(args.candidate)
+        metadata = read_weights(args.candidate)[1]
+        candidate = {"label": args.candidate_label, "path": str(args.candidate), "note": args.candidate_note,
+                     "stage": metadata["stage"], "steps": metadata["steps"], "config": metadata["config"]}
+    in_pipeline = {name: predictor for name, predictor in predictors.items() if name != "pre-trained only"}
     pairs = QUICK_PAIRS if args.quick else PAIRS
     offsets = injected_offsets(predictors, pairs)
     bursts = []
     for seed, sigma, bracketed in BURSTS[:1] if args.quick else BURSTS:
-        bursts.append(pipeline_bins(seed, sigma, bracketed, predictors["fine-tuned (shipped)"]))
+        bursts.append(pipeline_bins(seed, sigma, bracketed, in_pipeline))
         print(json.dumps(bursts[-1]), flush=True)
     results = {"date": date.today().isoformat(), "machine": machine_description(), "pairs": pairs,
-               "offsets_px": list(OFFSETS_PX), "offsets": offsets, "bursts": bursts}
+               "offsets_px": list(OFFSETS_PX), "offsets": offsets, "bursts": bursts, "candidate": candidate}
     args.docs.mkdir(parents=True, exist_ok=True)
     (args.docs / "capture_results.json").write_text(json.dumps(results, indent=2) + "\n")
-    write_report(results, args.docs, "python benchmarks/bench_capture.py" + (" --quick" if args.quick else ""))
+    write_report(results, args.docs, "python benchmarks/bench_capture.py" + ("" if len(sys.argv) == 1 else
+                                                                            " " + shlex.join(sys.argv[1:])))
 
 
 if __name__ == "__main__":

@@ -299,6 +299,17 @@ def test_small_motion_pairs_have_small_flows_and_small_initial_errors():
     assert small.initial_epe < 0.5 * hand_held.initial_epe
 
 
+def test_propagated_pairs_are_mostly_right_with_halos_at_layer_edges():
+    def errors(data):
+        batch = PairGenerator(dataclasses.replace(data, **SMALL_POOL), np.random.default_rng(3)).batch(
+            np.random.default_rng(0), 8, FINETUNE)
+        return np.linalg.norm(batch.flow - batch.initial_flow, axis=-1)
+
+    small, propagated = errors(DataConfig.small_motion()), errors(DataConfig.propagated())
+    assert np.mean(propagated < 0.1) > 3 * np.mean(small < 0.1)  # the smooth errors are small ...
+    assert np.mean(propagated > 0.4) > 0.05  # ... the errors across layer edges are not
+
+
 def test_weights_round_trip_and_bad_files(tmp_path):
     net = _random_net(2)
     path = tmp_path / "weights.pt"

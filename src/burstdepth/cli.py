@@ -315,7 +315,7 @@ def _train(args: argparse.Namespace) -> int:
         finetune_steps=defaults.finetune_steps if args.finetune_steps is None else args.finetune_steps,
         seed=args.seed,
         threads=args.threads,
-        data=DataConfig.small_motion() if args.motion == "small" else DataConfig(),
+        data={"small": DataConfig.small_motion, "propagated": DataConfig.propagated}.get(args.motion, DataConfig)(),
         lr_finetune=defaults.lr_finetune if args.finetune_lr is None else args.finetune_lr,
         init_weights=None if args.init_weights is None else str(args.init_weights),
         input_normalisation=args.input_normalisation,
@@ -395,9 +395,10 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--finetune-lr", type=float, help="fine-tuning learning rate (default: 1e-5, the paper's)")
     train.add_argument("--init-weights", type=Path,
                        help="start from these weights (with --pretrain-steps 0: fine-tune them further)")
-    train.add_argument("--motion", choices=("hand-held", "small"), default="hand-held",
-                       help="training flows: hand-held (up to about 8 px, the default) or small "
-                            "(the 0.2-3 px flows and 0.01-0.3 px initial errors of propagated bursts)")
+    train.add_argument("--motion", choices=("hand-held", "small", "propagated"), default="hand-held",
+                       help="training flows: hand-held (up to about 8 px, the default), small "
+                            "(the 0.2-3 px flows and 0.01-0.3 px initial errors of propagated bursts) or "
+                            "propagated (small flows, initial flow mostly within 0.1 px, 0.4-1.6 px halos at edges)")
     train.add_argument("--input-normalisation", choices=INPUT_NORMALISATIONS,
                        help="of the images: per_image (each image's own mean and spread per channel, the default) "
                             "or imagenet (the paper's); with --init-weights, theirs")

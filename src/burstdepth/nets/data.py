@@ -24,6 +24,7 @@ centres; flow (dx, dy) in pixels from the reference to the target (the target
 shows reference pixel p at p + flow(p)); images RGB, gamma-encoded, in [0, 1].
 """
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -83,6 +84,20 @@ class DataConfig:
         """
         return cls(background_motion_px=1.5, relative_motion_px=0.5, init_blur_px=(2.0, 8.0), init_scale_sigma=0.05,
                    init_bias_px=0.1, init_noise_px=0.2, wrong_patch_probability=0.3)
+
+    @classmethod
+    def propagated(cls) -> "DataConfig":
+        """Small motion with the initial-flow errors measured inside the pipeline (docs/capture.md).
+
+        There the flow predicted from the propagated depth is within 0.1 px on
+        70-92 % of the pixels and off by 0.4-1.6 px on 2-9 %, in halos beside
+        depth edges. ``small_motion()`` spreads its errors everywhere (20 % of
+        the pixels within 0.1 px) and teaches corrections that add 0.03-0.05 px
+        to the right pixels; here the smooth errors (scale, bias, noise) are
+        small, the halos (blur across edges, wrong patches) stay: 65 % of the
+        pixels within 0.1 px, 10 % above 0.4 px.
+        """
+        return dataclasses.replace(cls.small_motion(), init_scale_sigma=0.03, init_bias_px=0.02, init_noise_px=0.05)
 
 
 @dataclass(frozen=True)
