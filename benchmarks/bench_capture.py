@@ -176,6 +176,12 @@ def pipeline_bins(seed: int, sigma: float, bracketed: bool, predictors: dict) ->
             "before_px": float(before.mean()), "propagation": depth_row(propagated.inverse_depth), "weights": weights}
 
 
+def _shown(path: Path) -> str:
+    """A path as reported: relative to the repository where it lies inside it."""
+    resolved = path.resolve()
+    return str(resolved.relative_to(ROOT)) if resolved.is_relative_to(ROOT) else str(path)
+
+
 def _fmt(value) -> str:
     return "–" if value is None else f"{value:.3f}"
 
@@ -189,7 +195,7 @@ def write_report(results: dict, docs: Path, command: str) -> None:
     lines = [
         "# Capture range of the residual-flow network",
         "",
-        f"{results['date']}, {results['machine']}. Reproduce with `{command}`.",
+        f"{results['date']}, {results['machine']}. Reproduce with `` {command} ``.",
         "",
         "## Injected offsets on held-out pairs",
         "",
@@ -274,7 +280,7 @@ def main() -> None:
     if args.candidate is not None:
         predictors[args.candidate_label] = load_weights(args.candidate)
         metadata = read_weights(args.candidate)[1]
-        candidate = {"label": args.candidate_label, "path": str(args.candidate), "note": args.candidate_note,
+        candidate = {"label": args.candidate_label, "path": _shown(args.candidate), "note": args.candidate_note,
                      "stage": metadata["stage"], "steps": metadata["steps"], "config": metadata["config"]}
     in_pipeline = {name: predictor for name, predictor in predictors.items() if name != "pre-trained only"}
     pairs = QUICK_PAIRS if args.quick else PAIRS
