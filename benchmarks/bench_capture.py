@@ -40,23 +40,28 @@ import cv2
 import numpy as np
 import torch
 
+from bench_depth import error_row
+from bench_net import shown_path
 from timing import machine_description
 
-from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.flow_depth import flow_from_inverse_depth
 from burstdepth.nets import FINETUNE, PRETRAIN, DataConfig, load_weights, read_weights, validation_set
 from burstdepth.pipeline import PipelineConfig, estimate_depth
 from burstdepth.stages.derotate import derotate
-from burstdepth.outputs import depth_from_inverse_depth
-from burstdepth.stages.refine import RefineConfig, refine
-from burstdepth.stages.refine import _residual_flow, frame_baselines, visiting_order  # the pipeline's network call
+from burstdepth.stages.refine import (  # _residual_flow: the pipeline's network call
+    RefineConfig,
+    _residual_flow,
+    frame_baselines,
+    refine,
+    visiting_order,
+)
 from burstdepth.synth import generate_burst
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
-SHIPPED = "fine-tuned (shipped)"
+SHIPPED, PRETRAINED = "fine-tuned (shipped)", "pre-trained only"
 WEIGHTS = {SHIPPED: ROOT / "src/burstdepth/nets/weights/residual_flow.pt",
-           "pre-trained only": ROOT / "src/burstdepth/nets/weights/residual_flow_pretrained.pt"}
+           PRETRAINED: ROOT / "src/burstdepth/nets/weights/residual_flow_pretrained.pt"}
 VALIDATION_SEED = 7000  # bench_net.py's held-out seed
 CROP, PAIRS, QUICK_PAIRS = 320, 16, 4  # px side and number of the held-out pairs per set
 OFFSETS_PX = (0.0, 0.25, 0.5, 1.0, 2.0)
@@ -91,7 +96,7 @@ def _inner(shape: tuple[int, ...]) -> tuple[slice, slice]:
 
 def injected_offsets(predictors: dict, pairs: int) -> dict:
     """EPE (px) after the network against the length of a constant error of the initial flow, per set and weights."""
-    _, meta = read_weights(WEIGHTS["pre-trained only"])
+    _, meta = read_weights(WEIGHTS[PRETRAINED])
     data = dataclasses.replace(DataConfig(**meta["config"]["data"]), crop=CROP)
     results = {}
     for set_name, mode in (("bracketed", FINETUNE), ("constant", PRETRAIN)):
@@ -158,28 +163,17 @@ def pipeline_bins(seed: int, sigma: float, bracketed: bool, predictors: dict) ->
                 errors.append(np.linalg.norm(flow - truth, axis=-1)[inner][usable])
     before = np.concatenate(before)
 
-    def depth_row(inverse_depth: np.ndarray) -> dict:
-        errors = depth_errors(depth_from_inverse_depth(np.where(inverse_depth > 0, inverse_depth, 0.0)),
-                              synthetic.depth)
-        return {"bad_pixel_rate": errors.bad_pixel_rate, "rmse": errors.rmse}
-
     own = derotate(burst.as_float(), propagated.motion.reconstruction, transform)  # the pipeline's own cameras
     weights = {}
     for name, predictor in predictors.items():
         a, p = np.concatenate(after[name]), np.concatenate(pyramid[name])
-        depth = {f"{prior:g}": depth_row(refine(own, K, propagated.inverse_depth, predictor,
-                                                RefineConfig(prior_baseline_px=prior)).inverse_depth)
+        depth = {f"{prior:g}": error_row(refine(own, K, propagated.inverse_depth, predictor,
+                                                RefineConfig(prior_baseline_px=prior)).inverse_depth, synthetic.depth)
                  for prior in PRIORS_PX}
         weights[name] = {"after_px": float(a.mean()), "pyramid_px": float(p.mean()), "bins": _bins(before, a, p),
                          "depth": depth}
     return {"name": f"{'bracketed' if bracketed else 'constant'} σ={sigma} seed {seed}", "frames": list(frames),
-            "before_px": float(before.mean()), "propagation": depth_row(propagated.inverse_depth), "weights": weights}
-
-
-def _shown(path: Path) -> str:
-    """A path as reported: relative to the repository where it lies inside it."""
-    resolved = path.resolve()
-    return str(resolved.relative_to(ROOT)) if resolved.is_relative_to(ROOT) else str(path)
+            "before_px": float(before.mean()), "propagation": error_row(propagated.inverse_depth, synthetic.depth), "weights": weights}
 
 
 def _fmt(value) -> str:
@@ -280,9 +274,9 @@ def main() -> None:
     if args.candidate is not None:
         predictors[args.candidate_label] = load_weights(args.candidate)
         metadata = read_weights(args.candidate)[1]
-        candidate = {"label": args.candidate_label, "path": _shown(args.candidate), "note": args.candidate_note,
+        candidate = {"label": args.candidate_label, "path": shown_path(args.candidate), "note": args.candidate_note,
                      "stage": metadata["stage"], "steps": metadata["steps"], "config": metadata["config"]}
-    in_pipeline = {name: predictor for name, predictor in predictors.items() if name != "pre-trained only"}
+    in_pipeline = {name: predictor for name, predictor in predictors.items() if name != PRETRAINED}
     pairs = QUICK_PAIRS if args.quick else PAIRS
     offsets = injected_offsets(predictors, pairs)
     bursts = []

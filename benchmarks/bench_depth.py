@@ -71,7 +71,8 @@ TARGETS = {"bad_median": 0.025, "bad_worst": 0.04, "bad_kitchen": 0.06, "rmse_ra
 CONFIDENT = 0.5  # the confidence split reported beside the errors
 
 
-def _errors(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> dict:
+def error_row(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> dict:
+    """Bad-pixel rate and RMSE of an inverse depth against a z-depth truth (non-positive w: unknown)."""
     errors = depth_errors(depth_from_inverse_depth(inverse_depth), truth, valid)
     return {"bad_pixel_rate": errors.bad_pixel_rate, "rmse": errors.rmse}
 
@@ -91,8 +92,8 @@ def evaluate(burst: Burst, truth: np.ndarray, predictors: dict, valid: np.ndarra
     """Errors of dmvs and propagation (one pipeline run) and of each ablation; the maps for pictures."""
     result = estimate_depth(burst, PipelineConfig(), "dmvs", predictor=predictors[SHIPPED_WEIGHTS])
     row = {
-        "dmvs": _errors(result.inverse_depth, truth, valid),
-        "propagation": _errors(result.initial.inverse_depth, truth, valid),
+        "dmvs": error_row(result.inverse_depth, truth, valid),
+        "propagation": error_row(result.initial.inverse_depth, truth, valid),
         "timings_s": result.timings_s,
         **_confidence_split(result.inverse_depth, result.confidence, truth, valid),
     }
@@ -104,7 +105,7 @@ def evaluate(burst: Burst, truth: np.ndarray, predictors: dict, valid: np.ndarra
                 continue
             derotated = derotate(burst, result.motion.reconstruction, config.transform)
             refined = refine(derotated, burst.K, result.initial.inverse_depth, predictor, config)
-            row[name] = _errors(np.where(refined.inverse_depth > 0, refined.inverse_depth, 0.0), truth, valid)
+            row[name] = error_row(refined.inverse_depth, truth, valid)
     maps = {"reference": burst.images[burst.reference], "propagation": result.initial.inverse_depth,
             "dmvs": result.inverse_depth, "confidence": result.confidence}
     return row, maps

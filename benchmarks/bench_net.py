@@ -556,7 +556,7 @@ def _same_set(earlier: dict | None, row: dict) -> bool:
             and all(np.isclose(earlier["initial"][key], row["initial"][key], rtol=1e-6) for key in row["initial"]))
 
 
-def _shown(path: Path) -> str:
+def shown_path(path: Path) -> str:
     """A path as the report shows it: relative to the repository when inside it."""
     resolved = path.resolve()
     return str(resolved.relative_to(REPO)) if resolved.is_relative_to(REPO) else str(path)
@@ -613,7 +613,7 @@ def main() -> None:
             nets["baseline"], baseline_meta = read_weights(args.baseline_weights)
         except WeightsError as error:
             raise SystemExit(f"bench_net: {error}") from error
-        baseline = {"label": args.baseline_label, "note": args.baseline_note, "path": _shown(args.baseline_weights),
+        baseline = {"label": args.baseline_label, "note": args.baseline_note, "path": shown_path(args.baseline_weights),
                     "stage": baseline_meta["stage"], "steps": baseline_meta["steps"],
                     "input_normalisation": nets["baseline"].input_normalisation}
     carried = _read_carried(args.carry_over) if args.carry_over is not None else None
@@ -644,9 +644,9 @@ def main() -> None:
         "date": date.today().isoformat(),
         "machine": _machine(args.threads),
         "weights": {
-            "final": {"path": _shown(args.weights_dir / FINAL_WEIGHTS), "stage": final_meta["stage"],
+            "final": {"path": shown_path(args.weights_dir / FINAL_WEIGHTS), "stage": final_meta["stage"],
                       "steps": final_meta["steps"], "input_normalisation": final.input_normalisation},
-            "pretrained": {"path": _shown(args.weights_dir / PRETRAINED_WEIGHTS), "stage": pretrained_meta["stage"],
+            "pretrained": {"path": shown_path(args.weights_dir / PRETRAINED_WEIGHTS), "stage": pretrained_meta["stage"],
                            "steps": pretrained_meta["steps"]},
         },
         "baseline": baseline,
@@ -668,7 +668,7 @@ def main() -> None:
     if carried is not None:
         # where the carried figures were measured: a file that carried them over itself names their origin
         results["carried_over"] = carried.get("carried_over") or {
-            "path": _shown(args.carry_over), "date": carried["date"], "machine": carried["machine"],
+            "path": shown_path(args.carry_over), "date": carried["date"], "machine": carried["machine"],
             "validation": carried["validation"]}
         for key in ("training_log", "further_log"):
             if key in carried:

@@ -309,7 +309,7 @@ def triangulate_samples(
     flow = np.where(found[..., None], flow, 0.0)
 
     g = basis - tz * flow  # (F-1, P, 2): flow = w g (+ d)
-    isotropic = np.broadcast_to(np.eye(2), (len(grid), 2, 2))
+    isotropic = _identity_metrics(len(grid))
     metric = _structure_metric(greys[ref], grid, config.window_px) if config.structure_weighting else isotropic
     used = found.copy()
     for _ in range(config.fit_rounds + 1):
@@ -385,6 +385,11 @@ def _structure_metric(grey: np.ndarray, grid: np.ndarray, window_px: int) -> np.
     return tensor / largest[:, None, None]
 
 
+def _identity_metrics(n_samples: int) -> np.ndarray:
+    """(P, 2, 2) identity metrics (read-only view): plain pixel distances."""
+    return np.broadcast_to(np.eye(2), (n_samples, 2, 2))
+
+
 def _metric_norm(vectors: np.ndarray, metric: np.ndarray) -> np.ndarray:
     """``sqrt(v^T M v)`` of (..., P, 2) vectors in the (P, 2, 2) metrics M of their samples, shape (..., P)."""
     return np.sqrt(np.maximum(np.einsum("...pi,pij,...pj->...p", vectors, metric, vectors), 0.0))
@@ -407,7 +412,7 @@ def _fit_samples(g: np.ndarray, flow: np.ndarray, used: np.ndarray, with_offset:
         denominator (P,): 0 where w is undetermined.
     """
     if metric is None:
-        metric = np.broadcast_to(np.eye(2), (g.shape[1], 2, 2))
+        metric = _identity_metrics(g.shape[1])
     if with_offset:  # whatever M, the best d makes the residuals' mean 0: centring drops it
         weight = used[..., None].astype(np.float64)
         count = np.maximum(used.sum(axis=0), 1)[:, None]  # (P, 1)
