@@ -6,12 +6,16 @@ import pytest
 from burstdepth.errors import ReconstructionError
 from burstdepth.evaluation import depth_errors
 from burstdepth.outputs import depth_from_inverse_depth
+from burstdepth.geometry.flow_depth import derotated_translation, flow_basis
 from burstdepth.pipeline import structure_from_small_motion
+from burstdepth.stages.derotate import derotation_homography
 from burstdepth.stages.init_depth import (
     InitialDepthConfig,
     PropagationConfig,
     SampleConfig,
+    _apply_homography,
     _fit_samples,
+    _klt_start,
     _splat,
     _structure_metric,
     _system,
@@ -77,6 +81,33 @@ def test_grid_samples_triangulate_with_the_true_poses(bracketed_burst):
     assert len(samples.xy) > 300
     assert np.median(relative_error) < 0.08
     assert np.all(samples.rms_px <= 2.0 * 0.05)
+
+
+def test_klt_starts_within_its_reach_of_the_true_match(bracketed_burst, bracketed_motion):
+    """From the estimated cameras and tracks: the start is where the grid pixel is at the tracks' median depth,
+    and on all but a few pixels the true match lies within the reach of the levels chosen, which are fewer than
+    the full pyramid's."""
+    burst, reconstruction = bracketed_motion
+    config = SampleConfig()
+    width, height = burst.size
+    ys, xs = np.mgrid[3:height:6, 3:width:6]
+    grid = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float32)
+    _, true_xy = project_reference_points(bracketed_burst, grid.astype(np.float64))
+    tracks = reconstruction.inverse_depth[reconstruction.inverse_depth > 0]
+    for frame in range(1, burst.n_frames):
+        R, t = reconstruction.cam_from_world_R[frame], reconstruction.cam_from_world_t[frame]
+        translation = derotated_translation(R, t)
+        basis = flow_basis(burst.K, translation, (height, width))[ys.ravel(), xs.ravel()]
+        from_derotated = derotation_homography(burst.K, R)
+        start, levels = _klt_start(grid, basis, translation[2], from_derotated, tracks, config)
+        miss_px = np.linalg.norm(start - true_xy[frame], axis=1)
+        rotation_only_miss_px = np.linalg.norm(_apply_homography(from_derotated, grid) - true_xy[frame], axis=1)
+        assert np.median(miss_px) < 0.25 * np.median(rotation_only_miss_px)  # the translation is accounted for
+        assert levels < config.pyramid_levels
+        assert np.mean(miss_px <= config.window_px / 4 * 2**levels) > 0.95
+    # without tracks in front of the camera: the rotation alone and every level
+    _, levels = _klt_start(grid, basis, translation[2], from_derotated, tracks[:0], config)
+    assert levels == config.pyramid_levels
 
 
 def test_the_offset_fit_recovers_the_inverse_depth_and_the_reference_shift():

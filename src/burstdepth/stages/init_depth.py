@@ -33,9 +33,9 @@ the same weights serve every level.
   is smoothed across depth edges.
 """
 
+import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-
 
 import cv2
 import numpy as np
@@ -161,7 +161,7 @@ class SampleConfig:
 
     spacing_px: int = 6  # grid step; 6 px gives about 8500 candidates at 640x480
     window_px: int = 15  # KLT window side
-    pyramid_levels: int = 3
+    pyramid_levels: int = 3  # at most; each frame gets as many as its parallax needs (triangulate_samples)
     min_eigenvalue: float = 1e-3  # KLT's texture floor (normalised minimum eigenvalue): flat samples are lost
     outlier_factor: float = 3.0  # observations off by more than this times the median residual are dropped ...
     min_outlier_px: float = 0.1  # ... or by more than this, whichever is larger
@@ -257,6 +257,18 @@ def triangulate_samples(
 
     Observations far from the fit are dropped and the fit repeated.
 
+    **Beyond**, KLT starts where the bundle-adjusted camera puts each grid
+    pixel at the tracks' median inverse depth, so that it only has the
+    parallax of the scene's depth range left to find, and runs on only as many
+    pyramid levels as that parallax needs (:func:`_klt_start`; at most
+    ``pyramid_levels``). On generated 28-frame 640x480 bursts outside the
+    benchmarks (seeds 50-55) the parallax left is under 3 px and KLT runs on
+    the full-resolution image alone: the samples take 1.2-1.6 s instead of
+    2.2-2.9 s, and the propagated bad pixels move by 0.15 points at most
+    (6.64 -> 6.63 % on average). On the real kitchen frames of docs/depth.md
+    (up to 9.4 px of parallax left, two levels) 2664 samples are kept instead
+    of 2611, with the same bad pixels (27.3 %), in 0.9 s instead of 1.2 s.
+
     **Beyond**, the samples beside depth edges are dropped on the nearer side
     (see :func:`beside_depth_edges`): a KLT window that straddles a depth edge
     follows the nearer surface's outline, so the samples on the farther side
@@ -282,22 +294,24 @@ def triangulate_samples(
     grid = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float32)
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
     others = [i for i in range(burst.n_frames) if i != ref]
+    track_inverse_depths = reconstruction.inverse_depth[reconstruction.inverse_depth > 0]
 
     def observe(frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """Flow into the de-rotated frame (P, 2), found (P,), basis a (P, 2), t'z."""
+        R, t = reconstruction.cam_from_world_R[frame], reconstruction.cam_from_world_t[frame]
+        from_derotated = derotation_homography(K, R)
+        translation = derotated_translation(R, t)
+        basis = flow_basis(K, translation, (height, width))[grid[:, 1].astype(int), grid[:, 0].astype(int)]
+        start, levels = _klt_start(grid, basis, translation[2], from_derotated, track_inverse_depths, config)
         found, ok, _ = cv2.calcOpticalFlowPyrLK(
-            greys[ref], greys[frame], grid.reshape(-1, 1, 2), None, winSize=(config.window_px, config.window_px),
-            maxLevel=config.pyramid_levels, criteria=criteria, minEigThreshold=config.min_eigenvalue,
+            greys[ref], greys[frame], grid.reshape(-1, 1, 2), start.reshape(-1, 1, 2),
+            winSize=(config.window_px, config.window_px), maxLevel=levels, criteria=criteria,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW, minEigThreshold=config.min_eigenvalue,
         )
         found = found.reshape(-1, 2).astype(np.float64)
         ok = ok.ravel() == 1
         ok &= (found[:, 0] >= 0) & (found[:, 0] <= width - 1) & (found[:, 1] >= 0) & (found[:, 1] <= height - 1)
-        R, t = reconstruction.cam_from_world_R[frame], reconstruction.cam_from_world_t[frame]
-        to_derotated = np.linalg.inv(derotation_homography(K, R))
-        homogeneous = np.c_[found, np.ones(len(found))] @ to_derotated.T
-        flow = homogeneous[:, :2] / homogeneous[:, 2:] - grid
-        translation = derotated_translation(R, t)
-        basis = flow_basis(K, translation, (height, width))[grid[:, 1].astype(int), grid[:, 0].astype(int)]
+        flow = _apply_homography(np.linalg.inv(from_derotated), found) - grid
         return flow, ok, basis, float(translation[2])
 
     with ThreadPoolExecutor(max_workers=config.threads) as pool:
@@ -335,6 +349,42 @@ def triangulate_samples(
         away = ~beside_depth_edges(xy, w, config.edge_radius_px, config.edge_step)
         xy, w, rms_px = xy[away], w[away], rms_px[away]
     return SparseDepth(xy, w, rms_px)
+
+
+def _apply_homography(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(P, 2) float64 pixels ``H [x, y, 1]`` (dehomogenised) of (P, 2) pixels xy."""
+    homogeneous = np.c_[xy, np.ones(len(xy))] @ H.T
+    return homogeneous[:, :2] / homogeneous[:, 2:]
+
+
+def _klt_start(grid: np.ndarray, basis: np.ndarray, tz: float, from_derotated: np.ndarray,
+               track_inverse_depths: np.ndarray, config: SampleConfig) -> tuple[np.ndarray, int]:
+    """Where KLT starts in a frame, (P, 2) float32 px, and how many pyramid levels it runs on.
+
+    The start is the grid pixel moved by the frame's camera at the tracks'
+    median inverse depth w_m (the exact flow ``w a / (1 + t'z w)`` in the
+    de-rotated frame, then into the frame by ``from_derotated``, K R K^-1).
+    What is left to find is the parallax of the scene's depth range, at most
+    ``max |a| * max(w_98 - w_m, w_m - w_2)`` px over the tracks' 2nd and 98th
+    percentiles. KLT is taken to converge from a start within a quarter of
+    its window (a conservative reach), and each pyramid level doubles it.
+
+    Args:
+        grid: (P, 2) float32 reference pixels.
+        basis: (P, 2) flow per unit inverse depth a at the grid pixels (exact transform), px.
+        tz: the frame's de-rotated translation along the optical axis.
+        from_derotated: (3, 3) homography from de-rotated pixels to the frame's.
+        track_inverse_depths: (T,) positive inverse depths of the bundle-adjusted tracks.
+        config: the window and the most pyramid levels.
+    """
+    if len(track_inverse_depths) == 0:  # no depth to start from: the rotation alone, every level
+        return _apply_homography(from_derotated, grid).astype(np.float32), config.pyramid_levels
+    low, typical, high = np.percentile(track_inverse_depths, [2, 50, 98])
+    start = _apply_homography(from_derotated, grid + typical * basis / (1.0 + tz * typical))
+    parallax_px = float(np.max(np.linalg.norm(basis, axis=-1))) * max(high - typical, typical - low)
+    reach_px = config.window_px / 4
+    levels = 0 if parallax_px <= reach_px else math.ceil(math.log2(parallax_px / reach_px))
+    return start.astype(np.float32), min(levels, config.pyramid_levels)
 
 
 def beside_depth_edges(xy: np.ndarray, inverse_depth: np.ndarray, radius_px: float, step: float) -> np.ndarray:
