@@ -8,7 +8,8 @@ import torch
 from burstdepth.errors import ReconstructionError
 from burstdepth.nets import load_default
 from burstdepth.stages.derotate import DerotatedBurst, derotate
-from burstdepth.stages.refine import RefineConfig, refine
+from burstdepth.geometry.flow_depth import flow_basis
+from burstdepth.stages.refine import RefineConfig, frame_baselines, refine
 
 BORDER_PX = RefineConfig().border_px
 
@@ -49,6 +50,19 @@ def near_surfaces(truth: np.ndarray) -> np.ndarray:
 
 def shrink(mask: np.ndarray, px: int) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0
+
+
+def test_frame_baselines_are_the_typical_flow_at_the_typical_depth(scene):
+    """The sampled median of |a_i| times the median |w| matches the whole image's within 1 %; 0 for the reference."""
+    derotated, K, truth = scene
+    baselines = frame_baselines(derotated, K, truth)
+    typical_w = np.median(truth)
+    for i, translation in enumerate(derotated.translations):
+        if i == derotated.reference:
+            assert baselines[i] == 0
+        else:
+            whole = np.median(np.linalg.norm(flow_basis(K, translation, truth.shape), axis=-1)) * typical_w
+            assert baselines[i] == pytest.approx(whole, rel=0.01)
 
 
 @pytest.mark.parametrize("order", ["capture", "baseline"])
