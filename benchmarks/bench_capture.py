@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 from bench_depth import error_row
-from bench_net import shown_path
+from bench_net import FINAL_WEIGHTS, PRETRAINED_WEIGHTS, VALIDATION_SEED, WEIGHTS_DIR, shown_path
 from timing import machine_description
 
 from burstdepth.geometry.flow_depth import flow_from_inverse_depth
@@ -60,9 +60,7 @@ from burstdepth.synth import generate_burst
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
 SHIPPED, PRETRAINED = "fine-tuned (shipped)", "pre-trained only"
-WEIGHTS = {SHIPPED: ROOT / "src/burstdepth/nets/weights/residual_flow.pt",
-           PRETRAINED: ROOT / "src/burstdepth/nets/weights/residual_flow_pretrained.pt"}
-VALIDATION_SEED = 7000  # bench_net.py's held-out seed
+WEIGHTS = {SHIPPED: WEIGHTS_DIR / FINAL_WEIGHTS, PRETRAINED: WEIGHTS_DIR / PRETRAINED_WEIGHTS}
 CROP, PAIRS, QUICK_PAIRS = 320, 16, 4  # px side and number of the held-out pairs per set
 OFFSETS_PX = (0.0, 0.25, 0.5, 1.0, 2.0)
 PYRAMID_LEVELS = 2  # coarser levels before the full-resolution pass
