@@ -1,9 +1,10 @@
 """Dense initial depth on generated bursts: the flow-depth transform, de-rotation and propagation.
 
 For each generated burst (28 frames, 640x480; the bursts of bench_sfsm.py):
-structure from small motion once, then the propagated depth six ways
+structure from small motion once, then the propagated depth seven ways
 
 - ``samples``: tracks + triangulated grid samples, the default constants (what ``--method propagation`` does);
+- ``centred windows``: the same samples without re-following those beside depth steps with shifted windows;
 - ``no offset``: the same samples fitted without their reference offset;
 - ``isotropic fit``: the same samples fitted without the structure-tensor weighting and its tests;
 - ``edge samples kept``: the same samples without dropping those beside depth edges;
@@ -51,6 +52,7 @@ BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for se
 ]
 VARIANTS = {
     "samples": InitialDepthConfig(),
+    "centred windows": InitialDepthConfig(samples=SampleConfig(shifted_windows=False)),
     "no offset": InitialDepthConfig(samples=SampleConfig(reference_offset=False)),
     "isotropic fit": InitialDepthConfig(samples=SampleConfig(structure_weighting=False, max_relative_error=0.0)),
     "edge samples kept": InitialDepthConfig(samples=SampleConfig(edge_radius_px=0.0)),
@@ -162,25 +164,23 @@ def picture(maps: dict, path: Path) -> None:
     cv2.imwrite(str(path), row)
 
 
+_SAMPLE_COLUMNS = {"samples": "samples", "centred windows": "centred windows", "no offset": "no reference offset",
+                   "isotropic fit": "isotropic fit", "edge samples kept": "edge samples kept"}
+_TRACK_COLUMNS = {"tracks": "tracks only", "paper": "paper constants"}
+
+
 def _table(rows: list[dict]) -> list[str]:
-    lines = [
-        "| burst | seed | tracks | samples: points / bad % / RMSE | no reference offset: points / bad % / RMSE "
-        "| isotropic fit: points / bad % / RMSE | edge samples kept: points / bad % / RMSE | tracks only: bad % / RMSE | paper constants: bad % / RMSE "
-        "| sample s | propagate s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    header = ([f"{title}: points / bad % / RMSE" for title in _SAMPLE_COLUMNS.values()]
+              + [f"{title}: bad % / RMSE" for title in _TRACK_COLUMNS.values()])
+    lines = ["| burst | seed | tracks | " + " | ".join(header) + " | sample s | propagate s |",
+             "|---" * (len(header) + 5) + "|"]
     for row in rows:
         kind = f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
-        s, o, i, e = row["samples"], row["no offset"], row["isotropic fit"], row["edge samples kept"]
-        t, p = row["tracks"], row["paper"]
-        lines.append(
-            f"| {kind} | {row['seed']} | {row['n_tracks']} | {s['points']} / {100 * s['bad_pixel_rate']:.1f} / {s['rmse']:.3f} "
-            f"| {o['points']} / {100 * o['bad_pixel_rate']:.1f} / {o['rmse']:.3f} "
-            f"| {i['points']} / {100 * i['bad_pixel_rate']:.1f} / {i['rmse']:.3f} "
-            f"| {e['points']} / {100 * e['bad_pixel_rate']:.1f} / {e['rmse']:.3f} "
-            f"| {100 * t['bad_pixel_rate']:.1f} / {t['rmse']:.3f} | {100 * p['bad_pixel_rate']:.1f} / {p['rmse']:.3f} "
-            f"| {s['sample_s']:.3f} | {s['propagate_s']:.3f} |"
-        )
+        cells = [f"{row[name]['points']} / {100 * row[name]['bad_pixel_rate']:.1f} / {row[name]['rmse']:.3f}"
+                 for name in _SAMPLE_COLUMNS]
+        cells += [f"{100 * row[name]['bad_pixel_rate']:.1f} / {row[name]['rmse']:.3f}" for name in _TRACK_COLUMNS]
+        lines.append(f"| {kind} | {row['seed']} | {row['n_tracks']} | " + " | ".join(cells)
+                     + f" | {row['samples']['sample_s']:.3f} | {row['samples']['propagate_s']:.3f} |")
     return lines
 
 
@@ -203,7 +203,10 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         "of reference pixels followed by KLT into every frame and triangulated with the bundle-adjusted poses "
         f"(beyond the paper); constants c1 = {DEFAULT.data_weight:g}, c2 = {DEFAULT.smoothness_weight:g}, "
         f"σc = {DEFAULT.colour_sigma:g}. Each sample's fit includes its reference offset (the shift that the "
-        "reference's noise gives its KLT match in every frame alike; `SampleConfig.reference_offset`).",
+        "reference's noise gives its KLT match in every frame alike; `SampleConfig.reference_offset`), and the "
+        "samples beside depth steps are followed again with KLT windows shifted by half a window, the best-matching "
+        "window giving the sample its depth (`SampleConfig.shifted_windows`).",
+        "- **centred windows**: the same samples without the shifted windows (the default before 2026-12-17).",
         "- **no reference offset**: the same samples fitted with the inverse depth alone (the default before 2026-12-12).",
         "- **isotropic fit**: the same samples fitted in plain pixels, without weighting the residuals by the patch's structure tensor and without its tests (edges along the epipolar lines, the standard error of w); the default before 2026-12-17 (`SampleConfig.structure_weighting`, `max_relative_error`).",
         f"- **edge samples kept**: the same samples without dropping the nearer ones beside depth edges (a sample is "
@@ -231,11 +234,11 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         f"Slowest propagation {propagate_s:.3f} s (target ≤ {TARGETS['propagate_s']} s); "
         f"grid sampling (KLT of the grid into 27 frames and the fits) {max(r['samples']['sample_s'] for r in rows):.3f} s at most.",
         "",
-        "![seed 0: reference, true inverse depth, samples, no reference offset, isotropic fit, edge samples kept, "
-        "tracks only, paper "
-        "constants](init_depth.png)",
+        "![seed 0: reference, true inverse depth, "
+        + ", ".join([*_SAMPLE_COLUMNS.values(), *_TRACK_COLUMNS.values()]) + "](init_depth.png)",
         "",
-        "Bracketed σ = 0.02, seed 0: reference, true inverse depth, then the six variants (same colour scale).",
+        f"Bracketed σ = 0.02, seed 0: reference, true inverse depth, then the {len(VARIANTS)} variants "
+        "(same colour scale).",
         "",
         "## Where the samples' errors come from",
         "",

@@ -14,6 +14,7 @@ from burstdepth.stages.init_depth import (
     PropagationConfig,
     SampleConfig,
     _apply_homography,
+    _beside_steps,
     _fit_samples,
     _klt_start,
     _splat,
@@ -156,11 +157,13 @@ def test_the_weighted_fit_ignores_the_slide_along_an_edge():
 
 
 def test_structure_weighting_keeps_more_samples_and_more_accurate_ones(bracketed_burst):
-    """With the true poses: the weighted fit keeps edge samples that the plain one throws out, and errs less."""
+    """With the true poses and the centred windows alone (the fit on the same observations): the weighted fit keeps
+    edge samples that the plain one throws out, and errs less."""
     truth = bracketed_burst.true_reconstruction(0.05)
     errors = {}
     for weighting in (False, True):
-        samples = triangulate_samples(bracketed_burst.to_burst(), truth, SampleConfig(structure_weighting=weighting))
+        config = SampleConfig(structure_weighting=weighting, shifted_windows=False)
+        samples = triangulate_samples(bracketed_burst.to_burst(), truth, config)
         points, _ = project_reference_points(bracketed_burst, samples.xy)
         errors[weighting] = np.abs(samples.inverse_depth * points[:, 2] - 1.0)
     assert len(errors[True]) > 1.2 * len(errors[False])
@@ -191,6 +194,27 @@ def test_grid_samples_make_the_propagated_depth_better(bracketed_burst, brackete
         bad_pixel_rate[use_samples] = depth_errors(depth_from_inverse_depth(dense), bracketed_burst.depth).bad_pixel_rate
     assert bad_pixel_rate[True] < bad_pixel_rate[False] - 0.02
     assert bad_pixel_rate[True] < 0.25
+
+
+def test_shifted_windows_make_the_samples_beside_depth_steps_more_accurate(bracketed_burst, bracketed_motion):
+    """With the estimated cameras and no edge drop: windows shifted off a depth edge cut the samples' large
+    errors (those of windows that straddle it) and leave the number of samples as it was."""
+    burst, reconstruction = bracketed_motion
+    errors = {}
+    for shifted in (False, True):
+        samples = triangulate_samples(burst, reconstruction, SampleConfig(shifted_windows=shifted, edge_radius_px=0))
+        points, _ = project_reference_points(bracketed_burst, samples.xy)
+        ratio = samples.inverse_depth * points[:, 2]
+        errors[shifted] = np.abs(ratio / np.median(ratio) - 1.0)  # the estimated cameras' gauge
+    assert len(errors[True]) == len(errors[False])
+    assert np.percentile(errors[True], 90) < 0.75 * np.percentile(errors[False], 90)
+    assert np.mean(errors[True] > 0.1) < np.mean(errors[False] > 0.1)
+
+
+def test_depth_steps_are_found_between_samples_that_differ_and_near_enough():
+    xy = np.array([[0.0, 0.0], [5.0, 0.0], [40.0, 0.0], [45.0, 0.0], [100.0, 0.0]])
+    inverse_depth = np.array([1.0, 1.2, 1.0, 1.05, 0.5])
+    assert _beside_steps(xy, inverse_depth, 12.0, 0.08).tolist() == [True, True, False, False, False]
 
 
 def test_samples_beside_a_depth_edge_are_dropped_on_its_nearer_side():

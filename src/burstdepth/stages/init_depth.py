@@ -186,6 +186,14 @@ class SampleConfig:
     # farther depth), so the radius stays moderate
     edge_radius_px: float = 24.0
     edge_step: float = 0.15
+    # re-follow the samples beside depth steps with KLT windows shifted by half a window (beyond; see
+    # triangulate_samples): a sample is beside a step when another within shift_radius_px differs from it by more
+    # than shift_step (relative inverse depth), and a shifted window replaces the centred one where its KLT error
+    # is lower by more than shift_margin (relative)
+    shifted_windows: bool = True
+    shift_radius_px: float = 12.0
+    shift_step: float = 0.08
+    shift_margin: float = 0.05
     threads: int = 2
 
 
@@ -269,6 +277,24 @@ def triangulate_samples(
     (up to 9.4 px of parallax left, two levels) 2664 samples are kept instead
     of 2611, with the same bad pixels (27.3 %), in 0.9 s instead of 1.2 s.
 
+    **Beyond**, with ``shifted_windows`` (the default): a KLT window that
+    straddles a depth edge follows a blend of both surfaces' motions, which
+    one inverse depth explains about as well as a true one (in a translation
+    the blend is a flow along the same a_i), so the fit's residuals do not
+    reveal it. The samples beside a depth step (another within
+    ``shift_radius_px`` whose inverse depth differs by more than
+    ``shift_step``) are followed again with the window centred half a
+    window to the right, left, below and above. The window that lies on one
+    surface matches better: the kept fit of least KLT error (the mean grey
+    difference of the matched windows over the fifth of the frames of
+    largest |a| at the point, where the surfaces' motions differ most) gives
+    the sample its inverse depth, a shifted one only where its error is lower
+    by more than ``shift_margin``. On generated 28-frame 640x480 bursts
+    outside the benchmarks (seeds 50-55) about 900 of 4300 samples are
+    re-followed, in 0.6 s more, and the propagated bad pixels fall from 6.63
+    to 6.48 % on average; on the nine bursts of docs/init_depth.md from 10.1
+    to 9.8 % (on seven, by 1.0 point at most; up on one, by 0.5).
+
     **Beyond**, the samples beside depth edges are dropped on the nearer side
     (see :func:`beside_depth_edges`): a KLT window that straddles a depth edge
     follows the nearer surface's outline, so the samples on the farther side
@@ -292,39 +318,107 @@ def triangulate_samples(
     offset = config.spacing_px // 2
     ys, xs = np.mgrid[offset:height:config.spacing_px, offset:width:config.spacing_px]
     grid = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float32)
-    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
     others = [i for i in range(burst.n_frames) if i != ref]
-    track_inverse_depths = reconstruction.inverse_depth[reconstruction.inverse_depth > 0]
+    follow = _Follower(burst, reconstruction, greys, others, config)
+    fit = _fit_observations(follow(grid), greys[ref], grid, len(others), reconstruction.reprojection_rms_px, config)
+    if config.shifted_windows:
+        fit = _shift_windows(fit, grid, follow, greys[ref], len(others), reconstruction.reprojection_rms_px, config)
+    xy, w, rms_px = fit.xy[fit.keep], fit.inverse_depth[fit.keep], fit.rms_px[fit.keep]
+    if config.edge_radius_px > 0:
+        away = ~beside_depth_edges(xy, w, config.edge_radius_px, config.edge_step)
+        xy, w, rms_px = xy[away], w[away], rms_px[away]
+    return SparseDepth(xy, w, rms_px)
 
-    def observe(frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """Flow into the de-rotated frame (P, 2), found (P,), basis a (P, 2), t'z."""
-        R, t = reconstruction.cam_from_world_R[frame], reconstruction.cam_from_world_t[frame]
-        from_derotated = derotation_homography(K, R)
-        translation = derotated_translation(R, t)
-        basis = flow_basis(K, translation, (height, width))[grid[:, 1].astype(int), grid[:, 0].astype(int)]
-        start, levels = _klt_start(grid, basis, translation[2], from_derotated, track_inverse_depths, config)
-        found, ok, _ = cv2.calcOpticalFlowPyrLK(
-            greys[ref], greys[frame], grid.reshape(-1, 1, 2), start.reshape(-1, 1, 2),
-            winSize=(config.window_px, config.window_px), maxLevel=levels, criteria=criteria,
-            flags=cv2.OPTFLOW_USE_INITIAL_FLOW, minEigThreshold=config.min_eigenvalue,
+
+_KLT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)
+_ERROR_BASELINE_SHARE = 0.2  # a point's KLT error is averaged over this share of the frames, those of largest |a|
+
+
+@dataclass(frozen=True)
+class _Observations:
+    """Reference points followed by KLT into the other frames (F-1 of them, P points).
+
+    flow: (F-1, P, 2) flow into the de-rotated frames, px (0 where not found); found: (F-1, P) bool;
+    basis: (F-1, P, 2) flow per unit inverse depth a at the points, px; tz: (F-1,) de-rotated t'z;
+    error: (F-1, P) KLT's mean absolute grey difference between the matched windows (tracking copies, 0-255;
+    0 where not found).
+    """
+
+    flow: np.ndarray
+    found: np.ndarray
+    basis: np.ndarray
+    tz: np.ndarray
+    error: np.ndarray
+
+
+class _Follower:
+    """Follows reference points by KLT into every other frame, KLT started from the cameras (:func:`_klt_start`)."""
+
+    def __init__(self, burst: Burst, reconstruction: Reconstruction, greys: list[np.ndarray], others: list[int],
+                 config: SampleConfig):
+        self.greys, self.others, self.config = greys, others, config
+        self.reference = burst.reference
+        self.shape = greys[burst.reference].shape
+        self.track_inverse_depths = reconstruction.inverse_depth[reconstruction.inverse_depth > 0]
+        self.cameras = {}
+        for frame in others:
+            R, t = reconstruction.cam_from_world_R[frame], reconstruction.cam_from_world_t[frame]
+            translation = derotated_translation(R, t)
+            self.cameras[frame] = (derotation_homography(burst.K, R), translation,
+                                   flow_basis(burst.K, translation, self.shape))
+
+    def _observe(self, frame: int, points: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Flow (P, 2), found (P,), basis (P, 2) and KLT error (P,) of (P, 2) float32 points in one frame."""
+        height, width = self.shape
+        from_derotated, translation, full_basis = self.cameras[frame]
+        columns = np.clip(np.round(points[:, 0]).astype(int), 0, width - 1)
+        rows = np.clip(np.round(points[:, 1]).astype(int), 0, height - 1)
+        basis = full_basis[rows, columns]
+        start, levels = _klt_start(points, basis, translation[2], from_derotated, self.track_inverse_depths,
+                                   self.config)
+        found, ok, error = cv2.calcOpticalFlowPyrLK(
+            self.greys[self.reference], self.greys[frame], points.reshape(-1, 1, 2), start.reshape(-1, 1, 2),
+            winSize=(self.config.window_px, self.config.window_px), maxLevel=levels, criteria=_KLT_CRITERIA,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW, minEigThreshold=self.config.min_eigenvalue,
         )
         found = found.reshape(-1, 2).astype(np.float64)
         ok = ok.ravel() == 1
         ok &= (found[:, 0] >= 0) & (found[:, 0] <= width - 1) & (found[:, 1] >= 0) & (found[:, 1] <= height - 1)
-        flow = _apply_homography(np.linalg.inv(from_derotated), found) - grid
-        return flow, ok, basis, float(translation[2])
+        flow = _apply_homography(np.linalg.inv(from_derotated), found) - points
+        return flow, ok, basis, np.where(ok, error.ravel(), 0.0).astype(np.float64)  # garbage where lost
 
-    with ThreadPoolExecutor(max_workers=config.threads) as pool:
-        observations = list(pool.map(observe, others))
-    flow = np.stack([o[0] for o in observations])  # (F-1, P, 2)
-    found = np.stack([o[1] for o in observations])  # (F-1, P)
-    basis = np.stack([o[2] for o in observations])  # (F-1, P, 2)
-    tz = np.array([o[3] for o in observations])[:, None, None]  # (F-1, 1, 1)
-    flow = np.where(found[..., None], flow, 0.0)
+    def __call__(self, points: np.ndarray) -> _Observations:
+        """Follow (P, 2) float32 reference points into every other frame."""
+        with ThreadPoolExecutor(max_workers=self.config.threads) as pool:
+            observations = list(pool.map(lambda frame: self._observe(frame, points), self.others))
+        found = np.stack([o[1] for o in observations])
+        flow = np.where(found[..., None], np.stack([o[0] for o in observations]), 0.0)
+        tz = np.array([float(self.cameras[frame][1][2]) for frame in self.others])
+        return _Observations(flow, found, np.stack([o[2] for o in observations]), tz,
+                             np.stack([o[3] for o in observations]))
 
+
+@dataclass(frozen=True)
+class _SampleFit:
+    """Each point's fit (P of them): xy (P, 2) reference position; inverse_depth, rms_px (P,); keep (P,) bool,
+    passes every test; klt_error (P,) mean KLT error over the ``_ERROR_BASELINE_SHARE`` of the frames of largest
+    |a| at the point, where it was found (inf where it was not)."""
+
+    xy: np.ndarray
+    inverse_depth: np.ndarray
+    rms_px: np.ndarray
+    keep: np.ndarray
+    klt_error: np.ndarray
+
+
+def _fit_observations(observations: _Observations, grey: np.ndarray, points: np.ndarray, n_others: int,
+                      reprojection_rms_px: float, config: SampleConfig) -> _SampleFit:
+    """Fit every point's inverse depth (and offset) to its observations and test it (see triangulate_samples)."""
+    flow, found, basis = observations.flow, observations.found, observations.basis
+    tz = observations.tz[:, None, None]
     g = basis - tz * flow  # (F-1, P, 2): flow = w g (+ d)
-    isotropic = _identity_metrics(len(grid))
-    metric = _structure_metric(greys[ref], grid, config.window_px) if config.structure_weighting else isotropic
+    isotropic = _identity_metrics(len(points))
+    metric = _structure_metric(grey, points, config.window_px) if config.structure_weighting else isotropic
     used = found.copy()
     for _ in range(config.fit_rounds + 1):
         w, offset, denominator = _fit_samples(g, flow, used, config.reference_offset, metric)
@@ -335,8 +429,8 @@ def triangulate_samples(
 
     n_used = used.sum(axis=0)
     rms_px = np.sqrt(np.sum(used * residual**2, axis=0) / np.maximum(n_used, 1))
-    limit_px = config.max_rms_factor * reconstruction.reprojection_rms_px
-    keep = (n_used >= config.min_frame_fraction * len(others)) & (denominator > 0) & (w > 0)
+    limit_px = config.max_rms_factor * reprojection_rms_px
+    keep = (n_used >= config.min_frame_fraction * n_others) & (denominator > 0) & (w > 0)
     if config.structure_weighting and config.min_edge_information > 0:
         _, _, isotropic_denominator = _fit_samples(g, flow, used, config.reference_offset, isotropic)
         keep &= denominator >= config.min_edge_information * isotropic_denominator
@@ -344,11 +438,52 @@ def triangulate_samples(
     if config.max_relative_error > 0:  # the standard error of w, from its fit's residuals
         keep &= rms_px <= config.max_relative_error * np.abs(w) * np.sqrt(np.maximum(denominator, 0.0))
     shift = np.einsum("pij,pj->pi", metric, offset)  # the offset across the patch's edges
-    xy, w, rms_px = (grid + shift)[keep].astype(np.float64), w[keep], rms_px[keep]
-    if config.edge_radius_px > 0:
-        away = ~beside_depth_edges(xy, w, config.edge_radius_px, config.edge_step)
-        xy, w, rms_px = xy[away], w[away], rms_px[away]
-    return SparseDepth(xy, w, rms_px)
+    baseline = np.linalg.norm(basis, axis=-1)  # (F-1, P)
+    largest = found & (baseline >= np.percentile(baseline, 100 * (1 - _ERROR_BASELINE_SHARE), axis=0))
+    n_largest = largest.sum(axis=0)
+    klt_error = np.where(n_largest > 0, np.sum(np.where(largest, observations.error, 0.0), axis=0)
+                         / np.maximum(n_largest, 1), np.inf)
+    return _SampleFit((points + shift).astype(np.float64), w, rms_px, keep, klt_error)
+
+
+def _shift_windows(fit: _SampleFit, grid: np.ndarray, follow: _Follower, grey: np.ndarray, n_others: int,
+                   reprojection_rms_px: float, config: SampleConfig) -> _SampleFit:
+    """Re-fit the kept samples beside depth steps with KLT windows shifted by half a window (triangulate_samples).
+
+    A shifted fit replaces a sample's where it passes the tests and its KLT error is below ``1 - shift_margin``
+    times the best so far; the sample stays at its grid pixel plus the fitted offset.
+    """
+    kept = np.flatnonzero(fit.keep)
+    if len(kept) < 2:
+        return fit
+    steps = _beside_steps(fit.xy[kept], fit.inverse_depth[kept], config.shift_radius_px, config.shift_step)
+    candidates = kept[steps]
+    xy, w, rms_px, error = (a.copy() for a in (fit.xy, fit.inverse_depth, fit.rms_px, fit.klt_error))
+    half = config.window_px // 2
+    height, width = grey.shape
+    for shift in ((half, 0), (-half, 0), (0, half), (0, -half)):
+        points = grid[candidates] + np.float32(shift)
+        inside = (points[:, 0] >= 0) & (points[:, 0] <= width - 1) & (points[:, 1] >= 0) & (points[:, 1] <= height - 1)
+        points, moved = points[inside], candidates[inside]
+        shifted = _fit_observations(follow(points), grey, points, n_others, reprojection_rms_px, config)
+        better = shifted.keep & (shifted.klt_error < (1.0 - config.shift_margin) * error[moved])
+        chosen = moved[better]
+        xy[chosen] = shifted.xy[better] - np.asarray(shift, np.float64)
+        w[chosen], rms_px[chosen] = shifted.inverse_depth[better], shifted.rms_px[better]
+        error[chosen] = shifted.klt_error[better] / (1.0 - config.shift_margin)
+    return _SampleFit(xy, w, rms_px, fit.keep, error)
+
+
+def _beside_steps(xy: np.ndarray, inverse_depth: np.ndarray, radius_px: float, step: float) -> np.ndarray:
+    """(P,) bool: samples with one within ``radius_px`` whose inverse depth differs by more than ``step`` (relative)."""
+    pairs = cKDTree(xy).query_pairs(radius_px, output_type="ndarray")
+    first, second = pairs[:, 0], pairs[:, 1]
+    ratio = inverse_depth[first] / inverse_depth[second]
+    differ = (ratio > 1.0 + step) | (ratio < 1.0 / (1.0 + step))
+    beside = np.zeros(len(xy), bool)
+    beside[first[differ]] = True
+    beside[second[differ]] = True
+    return beside
 
 
 def _apply_homography(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
