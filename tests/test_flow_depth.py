@@ -5,7 +5,13 @@ import numpy as np
 import pytest
 
 from burstdepth.geometry.camera import pixel_rays, project
-from burstdepth.geometry.flow_depth import derotated_translation, flow_from_inverse_depth, inverse_depth_from_flow
+from burstdepth.geometry.flow_depth import (
+    derotated_translation,
+    flow_basis,
+    flow_basis_at,
+    flow_from_inverse_depth,
+    inverse_depth_from_flow,
+)
 from burstdepth.stages.derotate import derotate
 from burstdepth.synth import project_reference_points
 
@@ -45,6 +51,16 @@ def test_flow_to_inverse_depth_round_trip(transform):
     w = np.random.default_rng(0).uniform(0.25, 1.0, (120, 160))
     flow = flow_from_inverse_depth(w, K, translation, transform)
     np.testing.assert_allclose(inverse_depth_from_flow(flow, K, translation, transform), w, rtol=1e-5)
+
+
+@pytest.mark.parametrize("transform", ["exact", "paper"])
+def test_the_basis_at_pixels_is_the_basis_map_there(transform):
+    K = np.array([[520.0, 0, 31.5], [0, 510.0, 23.5], [0, 0, 1]])
+    translation = np.array([0.02, -0.01, 0.03])
+    rng = np.random.default_rng(1)
+    columns, rows = rng.integers(0, 64, 50), rng.integers(0, 48, 50)
+    whole = flow_basis(K, translation, (48, 64), transform)
+    np.testing.assert_array_equal(flow_basis_at(K, translation, columns, rows, transform), whole[rows, columns])
 
 
 def test_orthogonal_flow_carries_no_depth():

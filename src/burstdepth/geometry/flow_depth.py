@@ -31,12 +31,24 @@ def derotated_translation(R: np.ndarray, t: np.ndarray, transform: Transform = "
 def flow_basis(K: np.ndarray, translation: np.ndarray, shape: tuple[int, int], transform: Transform = "exact") -> np.ndarray:
     """The per-pixel flow direction a(x, y) (exact) or the constant T (paper), (H, W, 2) float64."""
     height, width = shape
+    return flow_basis_at(K, translation, np.arange(width)[None, :], np.arange(height)[:, None], transform)
+
+
+def flow_basis_at(K: np.ndarray, translation: np.ndarray, x: np.ndarray, y: np.ndarray,
+                  transform: Transform = "exact") -> np.ndarray:
+    """The flow direction a (exact) or T (paper) at pixels (x, y), broadcastable arrays, px: (..., 2) float64.
+
+    >>> K = np.array([[500.0, 0, 1.5], [0, 500.0, 1.0], [0, 0, 1]])
+    >>> flow_basis_at(K, np.array([0.01, 0.0, 0.1]), np.array([0.0, 3.0]), np.array([1.0, 1.0])).tolist()
+    [[5.15, 0.0], [4.85, 0.0]]
+    """
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     tx, ty, tz = translation
-    basis = np.empty((height, width, 2))
+    shape = np.broadcast_shapes(np.shape(x), np.shape(y))
+    basis = np.empty((*shape, 2))
     if transform == "exact":
-        basis[..., 0] = fx * tx + (cx - np.arange(width))[None, :] * tz
-        basis[..., 1] = (fy * ty + (cy - np.arange(height)) * tz)[:, None]
+        basis[..., 0] = fx * tx + (cx - np.asarray(x, np.float64)) * tz
+        basis[..., 1] = fy * ty + (cy - np.asarray(y, np.float64)) * tz
     elif transform == "paper":
         basis[..., 0] = fx * tx + cx * tz
         basis[..., 1] = fy * ty + cy * tz

@@ -34,6 +34,7 @@ the same weights serve every level.
 """
 
 import math
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -44,7 +45,7 @@ import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
 from ..errors import ReconstructionError
-from ..geometry.flow_depth import derotated_translation, flow_basis
+from ..geometry.flow_depth import derotated_translation, flow_basis_at
 from ..types import Burst, Reconstruction
 from .derotate import derotation_homography
 from .track import tracking_copy
@@ -311,7 +312,6 @@ def triangulate_samples(
         that are not beside a depth edge on its nearer side; possibly none
         (flat or unmoving scene).
     """
-    K = burst.K
     ref = burst.reference
     greys = [tracking_copy(burst.frame(i), equalization) for i in range(burst.n_frames)]
     height, width = greys[ref].shape
@@ -320,9 +320,14 @@ def triangulate_samples(
     grid = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float32)
     others = [i for i in range(burst.n_frames) if i != ref]
     follow = _Follower(burst, reconstruction, greys, others, config)
-    fit = _fit_observations(follow(grid), greys[ref], grid, len(others), reconstruction.reprojection_rms_px, config)
+
+    def fit_points(points: np.ndarray) -> _SampleFit:
+        return _fit_observations(follow(points), greys[ref], points, len(others),
+                                 reconstruction.reprojection_rms_px, config)
+
+    fit = fit_points(grid)
     if config.shifted_windows:
-        fit = _shift_windows(fit, grid, follow, greys[ref], len(others), reconstruction.reprojection_rms_px, config)
+        fit = _shift_windows(fit, grid, fit_points, (height, width), config)
     xy, w, rms_px = fit.xy[fit.keep], fit.inverse_depth[fit.keep], fit.rms_px[fit.keep]
     if config.edge_radius_px > 0:
         away = ~beside_depth_edges(xy, w, config.edge_radius_px, config.edge_step)
@@ -357,23 +362,21 @@ class _Follower:
     def __init__(self, burst: Burst, reconstruction: Reconstruction, greys: list[np.ndarray], others: list[int],
                  config: SampleConfig):
         self.greys, self.others, self.config = greys, others, config
-        self.reference = burst.reference
+        self.K, self.reference = burst.K, burst.reference
         self.shape = greys[burst.reference].shape
         self.track_inverse_depths = reconstruction.inverse_depth[reconstruction.inverse_depth > 0]
-        self.cameras = {}
+        self.cameras = {}  # frame -> (homography from its de-rotated pixels, de-rotated translation t')
         for frame in others:
             R, t = reconstruction.cam_from_world_R[frame], reconstruction.cam_from_world_t[frame]
-            translation = derotated_translation(R, t)
-            self.cameras[frame] = (derotation_homography(burst.K, R), translation,
-                                   flow_basis(burst.K, translation, self.shape))
+            self.cameras[frame] = (derotation_homography(burst.K, R), derotated_translation(R, t))
 
     def _observe(self, frame: int, points: np.ndarray) -> tuple[np.ndarray, ...]:
         """Flow (P, 2), found (P,), basis (P, 2) and KLT error (P,) of (P, 2) float32 points in one frame."""
         height, width = self.shape
-        from_derotated, translation, full_basis = self.cameras[frame]
+        from_derotated, translation = self.cameras[frame]
         columns = np.clip(np.round(points[:, 0]).astype(int), 0, width - 1)
         rows = np.clip(np.round(points[:, 1]).astype(int), 0, height - 1)
-        basis = full_basis[rows, columns]
+        basis = flow_basis_at(self.K, translation, columns, rows)  # at the pixel the point lies in
         start, levels = _klt_start(points, basis, translation[2], from_derotated, self.track_inverse_depths,
                                    self.config)
         found, ok, error = cv2.calcOpticalFlowPyrLK(
@@ -446,12 +449,20 @@ def _fit_observations(observations: _Observations, grey: np.ndarray, points: np.
     return _SampleFit((points + shift).astype(np.float64), w, rms_px, keep, klt_error)
 
 
-def _shift_windows(fit: _SampleFit, grid: np.ndarray, follow: _Follower, grey: np.ndarray, n_others: int,
-                   reprojection_rms_px: float, config: SampleConfig) -> _SampleFit:
+def _shift_windows(fit: _SampleFit, grid: np.ndarray, fit_points: Callable[[np.ndarray], _SampleFit],
+                   shape: tuple[int, int], config: SampleConfig) -> _SampleFit:
     """Re-fit the kept samples beside depth steps with KLT windows shifted by half a window (triangulate_samples).
 
     A shifted fit replaces a sample's where it passes the tests and its KLT error is below ``1 - shift_margin``
-    times the best so far; the sample stays at its grid pixel plus the fitted offset.
+    times the centred window's and below that of every shifted window before it; the sample stays at its grid
+    pixel plus the fitted offset.
+
+    Args:
+        fit: the centred windows' fits of the grid pixels.
+        grid: (P, 2) float32 grid pixels.
+        fit_points: follows (N, 2) float32 reference points into the frames and fits them.
+        shape: (H, W) of the reference, px.
+        config: the window and the shifts' settings.
     """
     kept = np.flatnonzero(fit.keep)
     if len(kept) < 2:
@@ -459,18 +470,20 @@ def _shift_windows(fit: _SampleFit, grid: np.ndarray, follow: _Follower, grey: n
     steps = _beside_steps(fit.xy[kept], fit.inverse_depth[kept], config.shift_radius_px, config.shift_step)
     candidates = kept[steps]
     xy, w, rms_px, error = (a.copy() for a in (fit.xy, fit.inverse_depth, fit.rms_px, fit.klt_error))
+    best_shifted_error = np.full(len(error), np.inf)
     half = config.window_px // 2
-    height, width = grey.shape
+    height, width = shape
     for shift in ((half, 0), (-half, 0), (0, half), (0, -half)):
         points = grid[candidates] + np.float32(shift)
         inside = (points[:, 0] >= 0) & (points[:, 0] <= width - 1) & (points[:, 1] >= 0) & (points[:, 1] <= height - 1)
         points, moved = points[inside], candidates[inside]
-        shifted = _fit_observations(follow(points), grey, points, n_others, reprojection_rms_px, config)
-        better = shifted.keep & (shifted.klt_error < (1.0 - config.shift_margin) * error[moved])
+        shifted = fit_points(points)
+        better = (shifted.keep & (shifted.klt_error < (1.0 - config.shift_margin) * fit.klt_error[moved])
+                  & (shifted.klt_error < best_shifted_error[moved]))
         chosen = moved[better]
         xy[chosen] = shifted.xy[better] - np.asarray(shift, np.float64)
         w[chosen], rms_px[chosen] = shifted.inverse_depth[better], shifted.rms_px[better]
-        error[chosen] = shifted.klt_error[better] / (1.0 - config.shift_margin)
+        error[chosen] = best_shifted_error[chosen] = shifted.klt_error[better]
     return _SampleFit(xy, w, rms_px, fit.keep, error)
 
 
