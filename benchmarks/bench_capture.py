@@ -12,7 +12,7 @@ Two measurements, both against exact flow:
   network adds to a perfect flow.
 - **Inside the pipeline** on generated bursts (28 frames, 640x480): the
   propagated depth of ``--method propagation`` predicts the flow into each of
-  the refinement's frames (the 8 of largest baseline); the bursts are de-rotated
+  the refinement's frames (those of largest baseline, RefineConfig.max_frames); the bursts are de-rotated
   with the true poses so that the true depth gives the exact flow. The initial
   flow's per-pixel error is binned, and each bin's mean EPE is given before and
   after one pass of the shipped network, and after the pyramid. Then the depth
@@ -216,7 +216,8 @@ def write_report(results: dict, docs: Path, command: str) -> None:
         "",
         "## Inside the pipeline",
         "",
-        "The propagated depth (`--method propagation`) predicts the flow into each of the refinement's 8 frames; "
+        "The propagated depth (`--method propagation`) predicts the flow into each of the refinement's "
+        f"{RefineConfig().max_frames} frames; "
         "true poses for the de-rotation and the true depth give the exact flow. Pixels binned by the initial "
         "flow's error; per bin its share of the pixels and the mean EPE (px) before → after one pass of the "
         f"network / after the {PYRAMID_LEVELS + 1}-level pyramid.",

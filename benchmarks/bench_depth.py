@@ -12,7 +12,7 @@ The ablations reuse each burst's cameras and propagated depth and change one
 thing of the refinement: the paper's capture order, the paper's constant-vector
 transform, the weights without any fine-tuning, the weights of the first
 training run (exposure fine-tuning only, when out/ still holds them), the
-180-degree rotation averaging, and every frame instead of the 8 of largest
+180-degree rotation averaging, and every frame instead of the few of largest
 baseline (RefineConfig.max_frames). The wall time is that of the
 ``burstdepth run`` command on 28 VGA frames, as a user sees it.
 

@@ -25,7 +25,7 @@ A frame gives nothing at a pixel whose refined flow lands outside the frame or
 on its invalid (de-rotation) border, nor where a_i vanishes (the epipole).
 
 **Beyond**: only the ``max_frames`` frames of largest baseline are refined with
-(8 by default; the paper uses every frame). The network's flow error is about
+(4 by default; the paper uses every frame). The network's flow error is about
 the same whatever the baseline, so the frames of small baseline say least
 about the depth; in the "baseline" fusion they weigh least too. Fewer frames
 cost less network time in proportion.
@@ -81,9 +81,10 @@ class RefineConfig:
     min_baseline_px: float = 0.2  # frames with a smaller baseline are skipped, px
     # refine with this many frames at most, those of the largest baselines (None: all). On generated 28-frame
     # bursts outside the benchmarks (seeds 50-55) the refinement moves the propagated depth's bad pixels by
-    # 0.2 points at most; the 8 frames of largest baseline keep all but 0.1 point of that at a third of the
-    # network time (docs/depth.md, column "all frames")
-    max_frames: int | None = 8
+    # 0.2 points at most: their largest baselines are 0.5-1.4 px, and the prior weighs like a frame of
+    # prior_baseline_px. 8 frames took them from 6.64 to 6.60 % on average, 3, 4 or 5 frames to 6.62 %, at a
+    # seventh of the network time of every frame for 4 (docs/depth.md, column "all frames")
+    max_frames: int | None = 4
     prior_baseline_px: float = 8.0  # "baseline" order: the initial depth weighs like a frame of this baseline, px (docs/depth.md)
     rotation_average: bool = False  # average the network with its 180-degree rotated twin (2x the time)
     border_px: int = 16  # frames give nothing this close to the image border, where the network sees its padding
