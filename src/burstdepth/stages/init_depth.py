@@ -489,14 +489,19 @@ def _shift_windows(fit: _SampleFit, grid: np.ndarray, fit_points: Callable[[np.n
 
 def _beside_steps(xy: np.ndarray, inverse_depth: np.ndarray, radius_px: float, step: float) -> np.ndarray:
     """(P,) bool: samples with one within ``radius_px`` whose inverse depth differs by more than ``step`` (relative)."""
-    pairs = cKDTree(xy).query_pairs(radius_px, output_type="ndarray")
-    first, second = pairs[:, 0], pairs[:, 1]
+    first, second = _close_pairs(xy, radius_px)
     ratio = inverse_depth[first] / inverse_depth[second]
     differ = (ratio > 1.0 + step) | (ratio < 1.0 / (1.0 + step))
     beside = np.zeros(len(xy), bool)
     beside[first[differ]] = True
     beside[second[differ]] = True
     return beside
+
+
+def _close_pairs(xy: np.ndarray, radius_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (first, second), (N,) each, of every pair of the (P, 2) points at most ``radius_px`` apart."""
+    pairs = cKDTree(xy).query_pairs(radius_px, output_type="ndarray")
+    return pairs[:, 0], pairs[:, 1]
 
 
 def _apply_homography(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -551,8 +556,7 @@ def beside_depth_edges(xy: np.ndarray, inverse_depth: np.ndarray, radius_px: flo
     >>> beside_depth_edges(np.array([[0.0, 0], [5, 0], [50, 0]]), np.array([1.0, 0.5, 1.0]), 10.0, 0.15).tolist()
     [True, False, False]
     """
-    pairs = cKDTree(xy).query_pairs(radius_px, output_type="ndarray")
-    first, second = pairs[:, 0], pairs[:, 1]
+    first, second = _close_pairs(xy, radius_px)
     beside = np.zeros(len(xy), bool)
     beside[first[inverse_depth[first] * (1.0 - step) > inverse_depth[second]]] = True
     beside[second[inverse_depth[second] * (1.0 - step) > inverse_depth[first]]] = True

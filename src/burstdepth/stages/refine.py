@@ -56,7 +56,13 @@ import cv2
 import numpy as np
 
 from ..errors import ReconstructionError
-from ..geometry.flow_depth import Transform, flow_basis, flow_from_inverse_depth, inverse_depth_from_flow
+from ..geometry.flow_depth import (
+    Transform,
+    flow_basis,
+    flow_basis_at,
+    flow_from_inverse_depth,
+    inverse_depth_from_flow,
+)
 from .derotate import DerotatedBurst
 
 if TYPE_CHECKING:
@@ -161,15 +167,15 @@ def frame_baselines(
     """(F,) float64 baseline of every frame, px: median |a_i| over the image times median |w| (0 for the reference).
 
     The median of |a_i| is taken over every ``_BASELINE_STRIDE``-th pixel of every such row: a_i is affine
-    in the pixel position, and on generated bursts that median is within 0.5 % of the whole image's, in a
-    quarter of the time.
+    in the pixel position, and on generated bursts that median is within 0.5 % of the whole image's.
     """
-    shape = initial_inverse_depth.shape
+    height, width = initial_inverse_depth.shape
+    columns, rows = np.arange(0, width, _BASELINE_STRIDE)[None, :], np.arange(0, height, _BASELINE_STRIDE)[:, None]
     typical_w = float(np.median(np.abs(initial_inverse_depth)))
     baselines = np.zeros(len(derotated.translations))
     for i, translation in enumerate(derotated.translations):
         if i != derotated.reference:
-            basis = flow_basis(K, translation, shape, transform)[::_BASELINE_STRIDE, ::_BASELINE_STRIDE]
+            basis = flow_basis_at(K, translation, columns, rows, transform)  # on the strided grid alone
             baselines[i] = np.median(np.hypot(basis[..., 0], basis[..., 1])) * typical_w
     return baselines
 
