@@ -17,7 +17,12 @@ point, docs/depth.md):
   pose that best projects the tracks' 3-D points (cv2.solvePnP) from our
   inverse depths, and from the Kinect depth at the same pixels;
 - an oracle: our depth corrected by the low-order map (affine in inverse
-  depth, and a tilt across the image) that best fits the Kinect depth.
+  depth, and a tilt across the image) that best fits the Kinect depth;
+- the sparse points: how far their inverse depths are from the Kinect depth,
+  and the propagation of the Kinect depth's own values from the same pixels
+  (an oracle for the points, the propagation unchanged);
+- the poses: the dataset's own (KinectFusion's, moved to the colour camera)
+  in place of the bundle adjustment's.
 
     python benchmarks/bench_kitchen.py     # writes docs/kitchen.md and docs/kitchen_results.json
 """
@@ -39,11 +44,15 @@ from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.camera import intrinsics_matrix, pixel_rays
 from burstdepth.geometry.distortion import distort_pixels, undistort_frames
 from burstdepth.outputs import depth_from_inverse_depth
+from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.pipeline import DepthResult, PipelineConfig, estimate_depth
+from burstdepth.stages.init_depth import SparseDepth, propagate, sparse_points
 from burstdepth.types import Burst
 
 SMOOTH_WINDOW_PX = 9  # tracks whose Kinect depth varies by more than SMOOTH_STEP in this window are left out
 SMOOTH_STEP = 0.05  # relative
+ORACLE_GRID_PX = 6  # spacing of the Kinect-depth grid propagated as the densest oracle
+DEPTH_BINS = 5  # the sparse points' errors are reported per quantile bin of the Kinect depth
 
 
 def _bad_pct(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> float:
@@ -179,8 +188,102 @@ def consistency_and_oracle(result: DepthResult, truth: np.ndarray, valid: np.nda
     return out
 
 
+def point_accuracy(points: SparseDepth, truth: np.ndarray, valid: np.ndarray) -> dict:
+    """How far sparse inverse depths are from the Kinect depth, at the points where it is valid and smooth.
+
+    The ratio is ours over the Kinect's, divided by its median (the gauge); reported overall and per
+    quantile bin of the Kinect depth (median ratio and its interquartile range).
+    """
+    kinect_depth, usable = _smooth_truth(truth, valid, points.xy)
+    usable &= points.inverse_depth > 0
+    ratio = points.inverse_depth[usable] * kinect_depth[usable]
+    ratio /= np.median(ratio)
+    depth = kinect_depth[usable]
+    edges = np.quantile(depth, np.linspace(0.0, 1.0, DEPTH_BINS + 1))
+    bins = []
+    for near, far in zip(edges[:-1], edges[1:]):
+        inside = (depth >= near) & (depth <= far)
+        quartiles = np.percentile(ratio[inside], [25, 75])
+        bins.append({"near_m": float(near), "far_m": float(far), "median_ratio": float(np.median(ratio[inside])),
+                     "iqr": float(quartiles[1] - quartiles[0])})
+    return {"points": int(len(points.xy)), "compared": int(usable.sum()),
+            "median_error_pct": 100.0 * float(np.median(np.abs(ratio - 1.0))),
+            "over_10pct_share": float(np.mean(np.abs(ratio - 1.0) > 0.1)), "by_depth": bins}
+
+
+def point_oracles(burst: Burst, given: DepthResult, truth: np.ndarray, valid: np.ndarray) -> dict:
+    """Bad pixels when the propagation gets the Kinect depth's values: at our points, and on a dense grid."""
+    reference = burst.as_float().images[burst.reference]
+    config = PipelineConfig().initial_depth.propagation
+    height, width = truth.shape
+    xy = given.initial.points.xy
+    cols, rows = np.clip(np.round(xy).astype(int), 0, [width - 1, height - 1]).T
+    known = valid[rows, cols] & (truth[rows, cols] > 0)
+    at_points = propagate(reference, xy[known], 1.0 / truth[rows[known], cols[known]].astype(np.float64), config)
+    grid_rows, grid_cols = np.mgrid[ORACLE_GRID_PX // 2:height:ORACLE_GRID_PX, ORACLE_GRID_PX // 2:width:ORACLE_GRID_PX]
+    known = valid[grid_rows, grid_cols] & (truth[grid_rows, grid_cols] > 0)
+    grid_xy = np.stack([grid_cols[known], grid_rows[known]], axis=1).astype(np.float64)
+    on_grid = propagate(reference, grid_xy, 1.0 / truth[grid_rows, grid_cols][known].astype(np.float64), config)
+    return {"ours_bad_pct": _bad_pct(given.inverse_depth, truth, valid),
+            "kinect_at_our_points_bad_pct": _bad_pct(at_points, truth, valid),
+            "kinect_grid_bad_pct": _bad_pct(on_grid, truth, valid), "grid_points": int(len(grid_xy))}
+
+
+def _triangulated(motion, rotations: np.ndarray, translations: np.ndarray) -> tuple[np.ndarray, float]:
+    """Inverse depths (P,) of the bundle-adjusted tracks with the given poses (linear least squares over their
+    inlier observations) and the RMS reprojection error (px) they leave in the other frames."""
+    reconstruction, tracks, K = motion.reconstruction, motion.tracks, motion.K
+    rays = pixel_rays(K, reconstruction.reference_xy)  # (P, 3), z = 1
+    normal, weight = np.zeros(len(rays)), np.zeros(len(rays))
+    others = [f for f in range(len(rotations)) if f != reconstruction.reference]
+    observed = tracks.xy[:, reconstruction.track_indices]  # (F, P, 2), NaN where a track was lost
+    inliers = reconstruction.inliers & np.isfinite(observed).all(axis=-1)
+    for frame in others:
+        seen = pixel_rays(K, np.where(inliers[frame, :, None], observed[frame], 0.0))
+        rotated = rays @ rotations[frame].T
+        for axis in (0, 1):  # x = (R d + w t)_axis / (R d + w t)_z, linear in w after multiplying out
+            slope = translations[frame][axis] - seen[:, axis] * translations[frame][2]
+            offset = seen[:, axis] * rotated[:, 2] - rotated[:, axis]
+            normal += inliers[frame] * slope * slope
+            weight += inliers[frame] * slope * offset
+    inverse_depth = weight / np.maximum(normal, 1e-30)
+    errors = []
+    for frame in others:
+        moved = rays @ rotations[frame].T + inverse_depth[:, None] * translations[frame]
+        projected = moved @ K[:2].T / moved[:, 2:]
+        errors.append(np.linalg.norm(projected - observed[frame], axis=1)[inliers[frame]])
+    return inverse_depth, float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
+
+
+def dataset_poses(burst: Burst, given: DepthResult, truth: np.ndarray, valid: np.ndarray) -> dict:
+    """The propagated depth with 7-Scenes' poses (moved to the colour camera) in place of the bundle
+    adjustment's: the tracks triangulated with them, then the grid samples and the propagation as usual."""
+    files = sorted(KITCHEN.glob("frame-*.color.jpg"))
+    rotations, translations = kinect.colour_cam_from_reference(
+        [str(f).replace(".color.jpg", ".pose.txt") for f in files], burst.reference, kitchen_registration())
+    ours = given.motion.reconstruction
+    inverse_depth, rms_px = _triangulated(given.motion, rotations, translations)
+    scale = float(np.median(1.0 / inverse_depth[inverse_depth > 0]))  # the gauge: median sparse depth 1
+    reconstruction = dataclasses.replace(ours, cam_from_world_R=rotations, cam_from_world_t=translations / scale,
+                                         inverse_depth=inverse_depth * scale, reprojection_rms_px=rms_px)
+    config = PipelineConfig()
+    floats = burst.as_float()
+    points, _ = sparse_points(floats, reconstruction, config.initial_depth, config.track.equalization)
+    dense = propagate(floats.images[burst.reference], points.xy, points.inverse_depth,
+                      config.initial_depth.propagation)
+    others = [f for f in range(burst.n_frames) if f != burst.reference]
+    disagreement = rotation_angle(np.einsum("fji,fjk->fik", rotations[others], ours.cam_from_world_R[others]))
+    return {"rotation_disagreement_deg": np.degrees(disagreement).tolist(),
+            "ours": {"reprojection_rms_px": ours.reprojection_rms_px, "points": point_accuracy(given.initial.points,
+                     truth, valid), "bad_pct": _bad_pct(given.inverse_depth, truth, valid)},
+            "dataset": {"reprojection_rms_px": rms_px, "points": point_accuracy(points, truth, valid),
+                        "bad_pct": _bad_pct(dense, truth, valid)}}
+
+
 def write_report(results: dict, docs: Path) -> None:
     c, r = results["consistency"], results["registration"]
+    o, p = results["point_oracles"], results["poses"]
+    o_points = p["ours"]["points"]["points"]
     recorded, registered = results["protocols"]
     lines = [
         "# The kitchen frames: where the depth error comes from",
@@ -263,6 +366,53 @@ def write_report(results: dict, docs: Path) -> None:
         f"points: even corrected with the truth's help, {min(c['oracle_bad_pct'].values()):.1f} % of the pixels "
         "stay bad.",
         "",
+        "## The sparse points, not the propagation",
+        "",
+        f"The propagation given the Kinect depth's own values at our {o_points} sparse points (where the Kinect depth "
+        f"is valid; same pixels, same propagation): {o['kinect_at_our_points_bad_pct']:.1f} % bad, against "
+        f"{o['ours_bad_pct']:.1f} % with our values; given it on a {ORACLE_GRID_PX} px grid ({o['grid_points']} "
+        f"points): {o['kinect_grid_bad_pct']:.1f} %. The propagation carries correct points to nearly every "
+        "pixel: the kitchen's error is in the points' inverse depths.",
+        "",
+        "## The dataset's poses in place of ours",
+        "",
+        "7-Scenes' poses (KinectFusion's, of the depth camera, moved to the colour camera by the registration's "
+        "baseline) replace the bundle adjustment's: the tracks are triangulated with them, then the grid samples "
+        "and the propagation run as usual. They differ from ours by "
+        f"{min(p['rotation_disagreement_deg']):.2f}-{max(p['rotation_disagreement_deg']):.2f}° in rotation. The "
+        "points are compared with the Kinect depth where it is valid and smooth; *ratio*: our inverse depth over "
+        "the Kinect's, divided by its median.",
+        "",
+        "| poses | tracks' reprojection RMS px | points | compared | median error % | share > 10 % off | bad % |",
+        "|---|---|---|---|---|---|---|",
+        *[f"| {label} | {run['reprojection_rms_px']:.3f} | {run['points']['points']} | {run['points']['compared']} | "
+          f"{run['points']['median_error_pct']:.1f} | {100 * run['points']['over_10pct_share']:.0f} % | "
+          f"{run['bad_pct']:.1f} |" for label, run in (("ours (bundle adjustment)", p["ours"]),
+                                                       ("7-Scenes", p["dataset"]))],
+        "",
+        "The points' ratio by Kinect depth (median, interquartile range in brackets):",
+        "",
+        "| poses | " + " | ".join(f"{b['near_m']:.2f}-{b['far_m']:.2f} m" for b in p["ours"]["points"]["by_depth"])
+        + " |",
+        "|---|" + "---|" * DEPTH_BINS,
+        *[f"| {label} | " + " | ".join(f"{b['median_ratio']:.3f} ({b['iqr']:.3f})" for b in run["points"]["by_depth"])
+          + " |" for label, run in (("ours", p["ours"]), ("7-Scenes", p["dataset"]))],
+        "",
+        f"With the dataset's poses the depth has {p['dataset']['bad_pct']:.1f} % bad pixels against "
+        f"{p['ours']['bad_pct']:.1f} % with ours. They leave the tracks {p['dataset']['reprojection_rms_px']:.2f} px "
+        f"from their triangulated points, against {p['ours']['reprojection_rms_px']:.2f} px for the bundle "
+        "adjustment (the grid samples' tests scale with this RMS, so more samples pass), and their points are "
+        "further from the Kinect depth. The two sets of poses bend the points' depth in opposite directions: "
+        "with ours the far points come out too near against the near ones, with the dataset's too far. The "
+        "dataset's poses do not fit the colour frames; the poses that best fit the Kinect depth at the tracks "
+        f"leave {c['pose_fit_rms_px']['kinect']:.2f} px (above) against our {c['pose_fit_rms_px']['ours']:.2f} px. "
+        "The tracks thus favour our bent depth over the Kinect's, but by "
+        f"{c['pose_fit_rms_px']['kinect'] - c['pose_fit_rms_px']['ours']:.2f} px RMS: small motion barely tells a "
+        "small rotation from a depth that varies across the image, and our bend (a median ratio of "
+        f"{p['ours']['points']['by_depth'][0]['median_ratio']:.2f} in the nearest bin, "
+        f"{p['ours']['points']['by_depth'][-1]['median_ratio']:.2f} in the farthest) is more than the kitchen's "
+        "far pixels can afford.",
+        "",
     ]
     (docs / "kitchen.md").write_text("\n".join(lines))
 
@@ -279,7 +429,9 @@ def main() -> None:
                "protocols": protocols(burst, truth, valid, given), "captures": captures(given),
                "intrinsics": intrinsics(burst, truth, valid, given),
                "distortions": distortions(burst, truth, valid),
-               "consistency": consistency_and_oracle(given, truth, valid)}
+               "consistency": consistency_and_oracle(given, truth, valid),
+               "point_oracles": point_oracles(burst, given, truth, valid),
+               "poses": dataset_poses(burst, given, truth, valid)}
     (args.docs / "kitchen_results.json").write_text(json.dumps(results, indent=2))
     write_report(results, args.docs)
     print(json.dumps(results, indent=2))

@@ -126,3 +126,22 @@ def depth_in_colour(depth: np.ndarray, valid: np.ndarray, registration: Registra
     np.minimum.at(nearest, (target[:, 1], target[:, 0]), z)
     reached = np.isfinite(nearest)
     return np.where(reached, nearest, 0.0).astype(np.float32), reached
+
+
+def colour_cam_from_reference(pose_files: list, reference: int,
+                              registration: Registration) -> tuple[np.ndarray, np.ndarray]:
+    """The 7-Scenes poses (camera-to-world 4x4 text files, of the depth camera) as the colour camera's motion.
+
+    Returns:
+        (F, 3, 3) rotations and (F, 3) translations (m) taking the reference colour camera's points into each
+        frame's: with X_c = X_d + b (the registration's baseline b), R_c = R_d and t_c = t_d + (I - R_d) b.
+    """
+    world_from_depth = [np.loadtxt(str(path)) for path in pose_files]
+    baseline = np.array([*registration.baseline_m, 0.0])
+    rotations, translations = [], []
+    for pose in world_from_depth:
+        cam_from_ref = np.linalg.inv(pose) @ world_from_depth[reference]
+        rotation, translation = cam_from_ref[:3, :3], cam_from_ref[:3, 3]
+        rotations.append(rotation)
+        translations.append(translation + (np.eye(3) - rotation) @ baseline)
+    return np.stack(rotations), np.stack(translations)
