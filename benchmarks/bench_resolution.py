@@ -75,7 +75,11 @@ def main() -> None:
     parser.add_argument("--docs", type=Path, default=DOCS)
     parser.add_argument("--cache", type=Path, default=ROOT / "out" / "bench_resolution",
                         help="generated bursts are kept here (the 12-megapixel one takes about 20 min to render)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="runs per row; the run of median wall time is reported (default 3)")
     args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error("--repeats must be at least 1")
     rows = []
     for width, height in SIZES:
         folder = cached_burst(width, height, args.cache)
@@ -85,8 +89,11 @@ def main() -> None:
                 if label == "input resolution" and not 1024 < max(width, height) <= MAX_INPUT_RESOLUTION_DEPTH:
                     continue  # the same run as the default, or beyond what the depth stages can do at full size
                 out = Path(out_folder) / label.replace(" ", "_")
-                row = {"size": f"{width}x{height}", "depth at": label,
-                       **run_cli(folder / "frames", folder / "intrinsics.json", out, working_size)}
+                runs = [run_cli(folder / "frames", folder / "intrinsics.json", out, working_size)
+                        for _ in range(args.repeats)]
+                median_run = sorted(runs, key=lambda run: run["wall_s"])[len(runs) // 2]
+                row = {"size": f"{width}x{height}", "depth at": label, **median_run,
+                       "walls_s": [run["wall_s"] for run in runs]}
                 row["bad_pixel_rate"] = depth_errors(np.load(out / "depth.npy"), truth).bad_pixel_rate
                 rows.append(row)
                 print(json.dumps(row), flush=True)
@@ -106,10 +113,13 @@ def write_report(rows: list[dict], docs: Path) -> None:
         "depth at a long side of 1024 px and guided upsampling to the input size; *input resolution*: "
         f"`--working-size 0` (not run above {MAX_INPUT_RESOLUTION_DEPTH} px). Wall time of the command (Python "
         "start-up, reading the frames and writing every output included), its peak resident memory, and the "
-        "bad-pixel rate of depth.npy against the truth at the input resolution.",
+        f"bad-pixel rate of depth.npy against the truth at the input resolution. Each row is run "
+        f"{len(rows[0]['walls_s'])} times; the run of median wall time is shown (its memory, stage times and depth), "
+        "and every run's wall time in the last column.",
         "",
-        "| frames | depth at | wall s | peak memory GiB | depth stages s | photographs s | bad pixels % |",
-        "|---|---|---|---|---|---|---|",
+        "| frames | depth at | wall s | peak memory GiB | depth stages s | photographs s | bad pixels % | "
+        "runs' wall s |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     photographic = ("align", "merge", "refocus")
     for row in rows:
@@ -117,7 +127,8 @@ def write_report(rows: list[dict], docs: Path) -> None:
         photographs = sum(stages.get(k, 0.0) for k in photographic)
         depth = sum(v for k, v in stages.items() if k not in photographic)
         lines.append(f"| {row['size']} | {row['depth at']} | {row['wall_s']:.1f} | {row['peak_gb']:.2f} | "
-                     f"{depth:.1f} | {photographs:.1f} | {100 * row['bad_pixel_rate']:.1f} |")
+                     f"{depth:.1f} | {photographs:.1f} | {100 * row['bad_pixel_rate']:.1f} | "
+                     + ", ".join(f"{wall:.1f}" for wall in row["walls_s"]) + " |")
     stage_names = list(dict.fromkeys(name for row in rows for name in row["stages_s"]))
     lines += ["", "Seconds per stage (timings.json; the rest of the wall time is start-up, reading and writing):", "",
               "| frames | depth at | " + " | ".join(stage_names) + " |",
