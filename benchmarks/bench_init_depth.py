@@ -15,7 +15,10 @@ A diagnosis of the samples' errors against the truth (an oracle, not a method):
 the share of samples off by more than 10 % in inverse depth, how many of those
 lie near a true depth edge (within half a KLT window and a pixel), and the
 propagated depth with those wrong samples replaced by their true inverse
-depths: the ones near edges, the others, all of them.
+depths: the ones near edges, the others, all of them. Then what the frames say
+at the propagated depth's bad pixels: the frames that the refinement uses,
+warped onto the reference by the flow of our depth and by that of the true
+depth, and how often the truth matches the reference clearly better.
 
 Depth errors follow the paper: bad pixels are those with |s z - z_true| above
 10 % of the maximum true depth, s the median ratio (burstdepth.evaluation).
@@ -36,13 +39,14 @@ import numpy as np
 
 from timing import machine_description, median_time
 
-from burstdepth.evaluation import depth_errors
+from burstdepth.evaluation import bad_pixel_mask, depth_errors
 from burstdepth.geometry.camera import pixel_rays, project
 from burstdepth.geometry.flow_depth import derotated_translation, flow_from_inverse_depth
 from burstdepth.outputs import depth_from_inverse_depth, inverse_depth_preview
 from burstdepth.pipeline import structure_from_small_motion
 from burstdepth.stages.derotate import derotate
 from burstdepth.stages.init_depth import InitialDepthConfig, PropagationConfig, SampleConfig, propagate, sparse_points
+from burstdepth.stages.refine import RefineConfig, _photometric_residual, frame_baselines
 from burstdepth.synth import generate_burst, project_reference_points
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -63,6 +67,8 @@ DEFAULT = PropagationConfig()
 TARGETS = {"bad_pixel_median": 0.10, "propagate_s": 0.5, "derotate_s": 0.2}
 WRONG_SAMPLE = 0.1  # a sample is wrong when its inverse depth is off by more than this share (after the median scale)
 DEPTH_EDGE = 0.05  # neighbouring pixels whose true inverse depths differ by more than this share straddle an edge
+CLEARLY_BETTER = 0.9  # the true depth matches clearly better where its residual is below this share of ours
+STEP_DISTANCE_PX = 8.0  # bad pixels this close to a true depth edge count as beside a step
 
 
 
@@ -127,13 +133,56 @@ def sample_diagnosis(synthetic, burst, points, n_tracks: int, config: InitialDep
             "bad_pixel_rate_all_fixed": bad_pixels_with_truth_at(wrong)}
 
 
+def photometric_evidence(burst, derotated, K: np.ndarray, dense: np.ndarray, true_depth: np.ndarray) -> dict:
+    """How often the frames favour the true depth over the propagated one at its bad pixels (an oracle).
+
+    The refinement's frames (RefineConfig.max_frames of largest baseline) are warped onto the reference by the
+    flow of each depth; per frame the box-averaged colour residual after the exposure gain (the photometric
+    term of the refinement's confidence) over its median, then the median over the frames. Pixels within the refinement's
+    border are left out.
+    """
+    refine_config = RefineConfig()
+    truth = 1.0 / true_depth
+    truth *= np.median(dense / truth)  # into the reconstruction's gauge
+    baselines = frame_baselines(derotated, K, dense)
+    frames = np.argsort(baselines)[::-1][:refine_config.max_frames]
+    height, width = dense.shape
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
+    reference = derotated.images[derotated.reference]
+
+    def residual(inverse_depth: np.ndarray) -> np.ndarray:
+        per_frame = []
+        for frame in frames:
+            flow = flow_from_inverse_depth(inverse_depth.astype(np.float32), K, derotated.translations[frame])
+            warped = cv2.remap(derotated.images[frame], xs + flow[..., 0], ys + flow[..., 1], cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE)
+            measurable = derotated.valid[frame]
+            value = _photometric_residual(reference, warped, measurable, refine_config.photometric_window_px)
+            per_frame.append(value / max(float(np.median(value[measurable])), 1e-6))
+        return np.median(per_frame, axis=0)
+
+    ours, true = residual(dense), residual(truth)
+    border = refine_config.border_px
+    inner = np.zeros((height, width), bool)
+    inner[border:height - border, border:width - border] = True
+    bad = inner & bad_pixel_mask(depth_from_inverse_depth(dense), true_depth)
+    beside_step = near_depth_edges(true_depth, np.stack([xs[bad], ys[bad]], axis=1), STEP_DISTANCE_PX)
+    favoured = true[bad] < CLEARLY_BETTER * ours[bad]
+    return {"bad_pixels": int(bad.sum()), "beside_step_share": float(beside_step.mean()),
+            "favoured_share": float(favoured.mean()),
+            "favoured_beside_step_share": float(favoured[beside_step].mean()) if beside_step.any() else 0.0,
+            "favoured_elsewhere_share": float(favoured[~beside_step].mean()) if (~beside_step).any() else 0.0,
+            "residual_ours": float(ours[bad].mean()), "residual_true": float(true[bad].mean()),
+            "residual_good": float(ours[inner & ~bad].mean())}
+
+
 def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> tuple[dict, dict]:
     synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
     burst = synthetic.to_burst()
     reconstruction = structure_from_small_motion(burst).reconstruction
     row = {"seed": seed, "sigma": sigma, "bracketed": bracketed, "n_tracks": reconstruction.n_points}
     row.update(transform_errors_px(synthetic))
-    _, row["derotate_s"] = median_time(lambda: derotate(burst, reconstruction), repeats)
+    derotated, row["derotate_s"] = median_time(lambda: derotate(burst, reconstruction), repeats)
     maps = {}
     for name, config in VARIANTS.items():
         (points, n_tracks), sample_s = median_time(lambda: sparse_points(burst, reconstruction, config), repeats)
@@ -146,6 +195,7 @@ def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> tuple[dic
         maps[name] = dense / errors.scale  # inverse depth in the truth's scale, for the picture
         if name == "samples":
             row["diagnosis"] = sample_diagnosis(synthetic, burst, points, n_tracks, config)
+            row["evidence"] = photometric_evidence(burst, derotated, burst.K, dense, synthetic.depth)
     return row, {"reference": burst.images[burst.reference], "truth": 1.0 / synthetic.depth, **maps}
 
 
@@ -269,6 +319,31 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         "a depth edge follows the nearer surface's occluding outline, so samples on the farther side take the "
         "nearer surface's depth, and "
         "propagation spreads them over the farther surface.",
+        "",
+        "## What the frames say at the bad pixels",
+        "",
+        f"The refinement's {RefineConfig().max_frames} frames of largest baseline, warped onto the reference by the "
+        "flow of the propagated depth (*ours*) and by the flow of the true depth (*true*, in the same gauge); per "
+        f"frame its photometric term (the colour residual after the exposure gain, averaged over a "
+        f"{RefineConfig().photometric_window_px} px box, over the frame's median), the median over the frames. "
+        f"At the propagated depth's bad pixels (away from the {RefineConfig().border_px} px border): the share "
+        f"where the true depth's residual is below {CLEARLY_BETTER:g} times ours (*favour the truth*), beside a "
+        f"step (within {STEP_DISTANCE_PX:g} px of a true depth edge) and elsewhere, and the mean residuals.",
+        "",
+        "| burst | seed | bad pixels | beside a step % | favour the truth % | beside a step | elsewhere | "
+        "residual at bad pixels: ours / true | at good pixels: ours |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *[f"| {'bracketed' if r['bracketed'] else 'constant'} σ={r['sigma']} | {r['seed']} | "
+          f"{r['evidence']['bad_pixels']} | {100 * r['evidence']['beside_step_share']:.0f} | "
+          f"{100 * r['evidence']['favoured_share']:.0f} | {100 * r['evidence']['favoured_beside_step_share']:.0f} | "
+          f"{100 * r['evidence']['favoured_elsewhere_share']:.0f} | {r['evidence']['residual_ours']:.2f} / "
+          f"{r['evidence']['residual_true']:.2f} | {r['evidence']['residual_good']:.2f} |" for r in rows],
+        "",
+        f"Over the bursts, the frames favour the truth at {100 * min(r['evidence']['favoured_share'] for r in rows):.0f}"
+        f"-{100 * max(r['evidence']['favoured_share'] for r in rows):.0f} % of the bad pixels: at the rest, the "
+        "true depth matches the reference no better than ours (in the colour residual that the refinement's "
+        "confidence measures, over the frames its network reads): at that scale the frames hold nothing that would "
+        "pull those pixels back to the truth.",
         "",
         "## De-rotation and the flow-depth transform",
         "",

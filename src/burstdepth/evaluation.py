@@ -91,6 +91,24 @@ class DepthErrors:
     evaluated: float
 
 
+def _evaluated(true_depth: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """(H, W) bool, the pixels the depth metrics evaluate: positive truth, and ``valid`` where given."""
+    evaluated = np.isfinite(true_depth) & (true_depth > 0)
+    return evaluated if valid is None else evaluated & valid
+
+
+def _scaled_errors(depth: np.ndarray, true_depth: np.ndarray,
+                   evaluated: np.ndarray) -> tuple[np.ndarray, float, float] | None:
+    """(s z - z_true (H, W), inf where the estimate is unknown; s; the bad-pixel threshold), or None where no
+    evaluated pixel has an estimate (see depth_errors)."""
+    known = evaluated & np.isfinite(depth) & (depth > 0)
+    if not known.any():
+        return None
+    scale = float(np.median(true_depth[known] / depth[known]))
+    error = np.where(known, scale * depth - true_depth, np.inf)
+    return error, scale, 0.1 * float(true_depth[evaluated].max())
+
+
 def depth_errors(depth: np.ndarray, true_depth: np.ndarray, valid: np.ndarray | None = None) -> DepthErrors:
     """Bad-pixel rate and RMSE of a depth map (H, W) against the truth (H, W), after median scale alignment.
 
@@ -102,15 +120,12 @@ def depth_errors(depth: np.ndarray, true_depth: np.ndarray, valid: np.ndarray | 
     >>> round(errors.scale, 6), errors.bad_pixel_rate, errors.rmse
     (3.0, 0.0, 0.0)
     """
-    evaluated = np.isfinite(true_depth) & (true_depth > 0)
-    if valid is not None:
-        evaluated &= valid
-    known = evaluated & np.isfinite(depth) & (depth > 0)
-    if not known.any():
+    evaluated = _evaluated(true_depth, valid)
+    scaled = _scaled_errors(depth, true_depth, evaluated)
+    if scaled is None:
         return DepthErrors(1.0, float("inf"), float("nan"), float(evaluated.mean()))
-    scale = float(np.median(true_depth[known] / depth[known]))
-    error = np.where(known, scale * depth - true_depth, np.inf)[evaluated]
-    threshold = 0.1 * float(true_depth[evaluated].max())
+    error, scale, threshold = scaled
+    error = error[evaluated]
     finite = np.isfinite(error)
     return DepthErrors(
         bad_pixel_rate=float(np.mean(~finite | (np.abs(error) > threshold))),
@@ -118,6 +133,21 @@ def depth_errors(depth: np.ndarray, true_depth: np.ndarray, valid: np.ndarray | 
         scale=scale,
         evaluated=float(evaluated.mean()),
     )
+
+
+def bad_pixel_mask(depth: np.ndarray, true_depth: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) bool, the pixels that :func:`depth_errors` counts as bad (never those it does not evaluate).
+
+    >>> truth = np.full((2, 2), 2.0); depth = truth.copy(); depth[0, 0] = 0.0
+    >>> bad_pixel_mask(depth, truth).tolist()
+    [[True, False], [False, False]]
+    """
+    evaluated = _evaluated(true_depth, valid)
+    scaled = _scaled_errors(depth, true_depth, evaluated)
+    if scaled is None:
+        return evaluated
+    error, _, threshold = scaled
+    return evaluated & ~(np.abs(error) <= threshold)
 
 
 def psnr_db(image: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, clip_level: float = 0.02) -> float:
