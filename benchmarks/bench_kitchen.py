@@ -188,21 +188,24 @@ def consistency_and_oracle(result: DepthResult, truth: np.ndarray, valid: np.nda
     return out
 
 
-def point_accuracy(points: SparseDepth, truth: np.ndarray, valid: np.ndarray) -> dict:
+def point_accuracy(points: SparseDepth, truth: np.ndarray, valid: np.ndarray,
+                   bin_edges_m: np.ndarray | None = None) -> dict:
     """How far sparse inverse depths are from the Kinect depth, at the points where it is valid and smooth.
 
-    The ratio is ours over the Kinect's, divided by its median (the gauge); reported overall and per
-    quantile bin of the Kinect depth (median ratio and its interquartile range).
+    The ratio is ours over the Kinect's, divided by its median (the gauge); reported overall and per bin of
+    the Kinect depth (median ratio and its interquartile range). Bins: ``bin_edges_m`` (DEPTH_BINS + 1,) m,
+    or the quantiles of these points' Kinect depths; a point outside them joins the nearest bin.
     """
     kinect_depth, usable = _smooth_truth(truth, valid, points.xy)
     usable &= points.inverse_depth > 0
     ratio = points.inverse_depth[usable] * kinect_depth[usable]
     ratio /= np.median(ratio)
     depth = kinect_depth[usable]
-    edges = np.quantile(depth, np.linspace(0.0, 1.0, DEPTH_BINS + 1))
+    edges = np.quantile(depth, np.linspace(0.0, 1.0, DEPTH_BINS + 1)) if bin_edges_m is None else bin_edges_m
+    which = np.clip(np.searchsorted(edges, depth, side="right") - 1, 0, DEPTH_BINS - 1)
     bins = []
-    for near, far in zip(edges[:-1], edges[1:]):
-        inside = (depth >= near) & (depth <= far)
+    for index, (near, far) in enumerate(zip(edges[:-1], edges[1:])):
+        inside = which == index
         quartiles = np.percentile(ratio[inside], [25, 75])
         bins.append({"near_m": float(near), "far_m": float(far), "median_ratio": float(np.median(ratio[inside])),
                      "iqr": float(quartiles[1] - quartiles[0])})
@@ -273,10 +276,12 @@ def dataset_poses(burst: Burst, given: DepthResult, truth: np.ndarray, valid: np
                       config.initial_depth.propagation)
     others = [f for f in range(burst.n_frames) if f != burst.reference]
     disagreement = rotation_angle(np.einsum("fji,fjk->fik", rotations[others], ours.cam_from_world_R[others]))
+    our_points = point_accuracy(given.initial.points, truth, valid)
+    edges = np.array([b["near_m"] for b in our_points["by_depth"]] + [our_points["by_depth"][-1]["far_m"]])
     return {"rotation_disagreement_deg": np.degrees(disagreement).tolist(),
-            "ours": {"reprojection_rms_px": ours.reprojection_rms_px, "points": point_accuracy(given.initial.points,
-                     truth, valid), "bad_pct": _bad_pct(given.inverse_depth, truth, valid)},
-            "dataset": {"reprojection_rms_px": rms_px, "points": point_accuracy(points, truth, valid),
+            "ours": {"reprojection_rms_px": ours.reprojection_rms_px, "points": our_points,
+                     "bad_pct": _bad_pct(given.inverse_depth, truth, valid)},
+            "dataset": {"reprojection_rms_px": rms_px, "points": point_accuracy(points, truth, valid, edges),
                         "bad_pct": _bad_pct(dense, truth, valid)}}
 
 
@@ -390,7 +395,8 @@ def write_report(results: dict, docs: Path) -> None:
           f"{run['bad_pct']:.1f} |" for label, run in (("ours (bundle adjustment)", p["ours"]),
                                                        ("7-Scenes", p["dataset"]))],
         "",
-        "The points' ratio by Kinect depth (median, interquartile range in brackets):",
+        "The points' ratio by Kinect depth (median, interquartile range in brackets; the bins hold a fifth of our "
+        "points each, the dataset poses' points are binned alike):",
         "",
         "| poses | " + " | ".join(f"{b['near_m']:.2f}-{b['far_m']:.2f} m" for b in p["ours"]["points"]["by_depth"])
         + " |",
