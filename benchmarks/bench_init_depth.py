@@ -46,7 +46,7 @@ from burstdepth.outputs import depth_from_inverse_depth, inverse_depth_preview
 from burstdepth.pipeline import structure_from_small_motion
 from burstdepth.stages.derotate import derotate
 from burstdepth.stages.init_depth import InitialDepthConfig, PropagationConfig, SampleConfig, propagate, sparse_points
-from burstdepth.stages.refine import RefineConfig, _photometric_residual, frame_baselines
+from burstdepth.stages.refine import RefineConfig, _photometric_residual, frame_baselines, visiting_order
 from burstdepth.synth import generate_burst, project_reference_points
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -136,7 +136,7 @@ def sample_diagnosis(synthetic, burst, points, n_tracks: int, config: InitialDep
 def photometric_evidence(burst, derotated, K: np.ndarray, dense: np.ndarray, true_depth: np.ndarray) -> dict:
     """How often the frames favour the true depth over the propagated one at its bad pixels (an oracle).
 
-    The refinement's frames (RefineConfig.max_frames of largest baseline) are warped onto the reference by the
+    The refinement's frames (stages.refine.visiting_order: the RefineConfig.max_frames of largest baseline) are warped onto the reference by the
     flow of each depth; per frame the box-averaged colour residual after the exposure gain (the photometric
     term of the refinement's confidence) over its median, then the median over the frames. Pixels within the refinement's
     border are left out.
@@ -144,8 +144,7 @@ def photometric_evidence(burst, derotated, K: np.ndarray, dense: np.ndarray, tru
     refine_config = RefineConfig()
     truth = 1.0 / true_depth
     truth *= np.median(dense / truth)  # into the reconstruction's gauge
-    baselines = frame_baselines(derotated, K, dense)
-    frames = np.argsort(baselines)[::-1][:refine_config.max_frames]
+    frames = visiting_order(frame_baselines(derotated, K, dense), derotated.reference, refine_config)
     height, width = dense.shape
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
     reference = derotated.images[derotated.reference]

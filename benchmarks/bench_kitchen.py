@@ -41,7 +41,7 @@ from bench_depth import DOCS, KITCHEN, kitchen_burst, kitchen_registration
 from timing import machine_description
 
 from burstdepth.evaluation import depth_errors
-from burstdepth.geometry.camera import intrinsics_matrix, pixel_rays
+from burstdepth.geometry.camera import intrinsics_matrix, pixel_rays, project
 from burstdepth.geometry.distortion import distort_pixels, undistort_frames
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.geometry.rotation import rotation_angle
@@ -253,8 +253,7 @@ def _triangulated(motion, rotations: np.ndarray, translations: np.ndarray) -> tu
     errors = []
     for frame in others:
         moved = rays @ rotations[frame].T + inverse_depth[:, None] * translations[frame]
-        projected = moved @ K[:2].T / moved[:, 2:]
-        errors.append(np.linalg.norm(projected - observed[frame], axis=1)[inliers[frame]])
+        errors.append(np.linalg.norm(project(K, moved) - observed[frame], axis=1)[inliers[frame]])
     return inverse_depth, float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
 
 

@@ -92,9 +92,7 @@ def measure_kitchen(repeats: int) -> dict | None:
     focal = kitchen_registration().colour_focal_px  # the colour camera's (benchmarks/kinect.py)
     burst = load_burst(files, intrinsics_matrix(focal, focal, *kinect.PRINCIPAL_POINT))
     tracks, track_s = median_time(lambda: track(burst), repeats)
-    world_from_cam = [np.loadtxt(str(f).replace(".color.jpg", ".pose.txt")) for f in files]
-    cam_from_ref = np.stack([np.linalg.inv(pose) @ world_from_cam[0] for pose in world_from_cam])
-    R_true, t_true = cam_from_ref[:, :3, :3], cam_from_ref[:, :3, 3]
+    R_true, t_true = kinect.depth_cam_from_reference([str(f).replace(".color.jpg", ".pose.txt") for f in files], 0)
     result = {"frames": len(files), "focal_px": focal, "tracks": tracks.n_points, "track_s": track_s,
               "true_rotation_deg": [float(a) for a in np.degrees(rotation_angle(R_true[1:]))]}
     for name, multistart in (("multistart", True), ("zero_start", False)):

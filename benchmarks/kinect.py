@@ -128,20 +128,25 @@ def depth_in_colour(depth: np.ndarray, valid: np.ndarray, registration: Registra
     return np.where(reached, nearest, 0.0).astype(np.float32), reached
 
 
-def colour_cam_from_reference(pose_files: list, reference: int,
-                              registration: Registration) -> tuple[np.ndarray, np.ndarray]:
-    """The 7-Scenes poses (camera-to-world 4x4 text files, of the depth camera) as the colour camera's motion.
+
+def depth_cam_from_reference(pose_files: list, reference: int) -> tuple[np.ndarray, np.ndarray]:
+    """The 7-Scenes poses (camera-to-world 4x4 text files, of the depth camera) relative to the reference frame.
 
     Returns:
-        (F, 3, 3) rotations and (F, 3) translations (m) taking the reference colour camera's points into each
-        frame's: with X_c = X_d + b (the registration's baseline b), R_c = R_d and t_c = t_d + (I - R_d) b.
+        (F, 3, 3) rotations and (F, 3) translations (m) taking the reference depth camera's points into each
+        frame's.
     """
-    world_from_depth = [np.loadtxt(str(path)) for path in pose_files]
+    world_from_cam = [np.loadtxt(str(path)) for path in pose_files]
+    cam_from_ref = np.stack([np.linalg.inv(pose) @ world_from_cam[reference] for pose in world_from_cam])
+    return cam_from_ref[:, :3, :3], cam_from_ref[:, :3, 3]
+
+
+def colour_cam_from_reference(pose_files: list, reference: int,
+                              registration: Registration) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`depth_cam_from_reference` moved to the colour camera.
+
+    With X_c = X_d + b (the registration's baseline b): R_c = R_d and t_c = t_d + (I - R_d) b.
+    """
+    rotations, translations = depth_cam_from_reference(pose_files, reference)
     baseline = np.array([*registration.baseline_m, 0.0])
-    rotations, translations = [], []
-    for pose in world_from_depth:
-        cam_from_ref = np.linalg.inv(pose) @ world_from_depth[reference]
-        rotation, translation = cam_from_ref[:3, :3], cam_from_ref[:3, 3]
-        rotations.append(rotation)
-        translations.append(translation + (np.eye(3) - rotation) @ baseline)
-    return np.stack(rotations), np.stack(translations)
+    return rotations, translations + baseline - rotations @ baseline

@@ -98,15 +98,17 @@ def _evaluated(true_depth: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
 
 
 def _scaled_errors(depth: np.ndarray, true_depth: np.ndarray,
-                   evaluated: np.ndarray) -> tuple[np.ndarray, float, float] | None:
-    """(s z - z_true (H, W), inf where the estimate is unknown; s; the bad-pixel threshold), or None where no
-    evaluated pixel has an estimate (see depth_errors)."""
+                   evaluated: np.ndarray) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """(s z - z_true (H, W), inf where the estimate is unknown; s; the bad pixels (H, W) bool: evaluated, and
+    unknown or off by more than 10 % of the maximum true depth), or None where no evaluated pixel has an
+    estimate (see depth_errors)."""
     known = evaluated & np.isfinite(depth) & (depth > 0)
     if not known.any():
         return None
     scale = float(np.median(true_depth[known] / depth[known]))
     error = np.where(known, scale * depth - true_depth, np.inf)
-    return error, scale, 0.1 * float(true_depth[evaluated].max())
+    threshold = 0.1 * float(true_depth[evaluated].max())
+    return error, scale, evaluated & ~(np.abs(error) <= threshold)
 
 
 def depth_errors(depth: np.ndarray, true_depth: np.ndarray, valid: np.ndarray | None = None) -> DepthErrors:
@@ -124,11 +126,11 @@ def depth_errors(depth: np.ndarray, true_depth: np.ndarray, valid: np.ndarray | 
     scaled = _scaled_errors(depth, true_depth, evaluated)
     if scaled is None:
         return DepthErrors(1.0, float("inf"), float("nan"), float(evaluated.mean()))
-    error, scale, threshold = scaled
+    error, scale, bad = scaled
     error = error[evaluated]
     finite = np.isfinite(error)
     return DepthErrors(
-        bad_pixel_rate=float(np.mean(~finite | (np.abs(error) > threshold))),
+        bad_pixel_rate=float(np.mean(bad[evaluated])),
         rmse=float(np.sqrt(np.mean(error[finite] ** 2))),
         scale=scale,
         evaluated=float(evaluated.mean()),
@@ -144,10 +146,7 @@ def bad_pixel_mask(depth: np.ndarray, true_depth: np.ndarray, valid: np.ndarray 
     """
     evaluated = _evaluated(true_depth, valid)
     scaled = _scaled_errors(depth, true_depth, evaluated)
-    if scaled is None:
-        return evaluated
-    error, _, threshold = scaled
-    return evaluated & ~(np.abs(error) <= threshold)
+    return evaluated if scaled is None else scaled[2]
 
 
 def psnr_db(image: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, clip_level: float = 0.02) -> float:
