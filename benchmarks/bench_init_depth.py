@@ -1,9 +1,10 @@
 """Dense initial depth on generated bursts: the flow-depth transform, de-rotation and propagation.
 
 For each generated burst (28 frames, 640x480; the bursts of bench_sfsm.py):
-structure from small motion once, then the propagated depth seven ways
+structure from small motion once, then the propagated depth eight ways
 
 - ``samples``: tracks + triangulated grid samples, the default constants (what ``--method propagation`` does);
+- ``all points kept``: the same points without dropping those that the propagation of the others contradicts;
 - ``centred windows``: the same samples without re-following those beside depth steps with shifted windows;
 - ``no offset``: the same samples fitted without their reference offset;
 - ``isotropic fit``: the same samples fitted without the structure-tensor weighting and its tests;
@@ -56,6 +57,7 @@ BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for se
 ]
 VARIANTS = {
     "samples": InitialDepthConfig(),
+    "all points kept": InitialDepthConfig(max_disagreement=0.0),
     "centred windows": InitialDepthConfig(samples=SampleConfig(shifted_windows=False)),
     "no offset": InitialDepthConfig(samples=SampleConfig(reference_offset=False)),
     "isotropic fit": InitialDepthConfig(samples=SampleConfig(structure_weighting=False, max_relative_error=0.0)),
@@ -213,8 +215,9 @@ def picture(maps: dict, path: Path) -> None:
     cv2.imwrite(str(path), row)
 
 
-_SAMPLE_COLUMNS = {"samples": "samples", "centred windows": "centred windows", "no offset": "no reference offset",
-                   "isotropic fit": "isotropic fit", "edge samples kept": "edge samples kept"}
+_SAMPLE_COLUMNS = {"samples": "samples", "all points kept": "all points kept", "centred windows": "centred windows",
+                   "no offset": "no reference offset", "isotropic fit": "isotropic fit",
+                   "edge samples kept": "edge samples kept"}
 _TRACK_COLUMNS = {"tracks": "tracks only", "paper": "paper constants"}
 
 
@@ -254,7 +257,12 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         f"σc = {DEFAULT.colour_sigma:g}. Each sample's fit includes its reference offset (the shift that the "
         "reference's noise gives its KLT match in every frame alike; `SampleConfig.reference_offset`), and the "
         "samples beside depth steps are followed again with KLT windows shifted by half a window, the best-matching "
-        "window giving the sample its depth (`SampleConfig.shifted_windows`).",
+        "window giving the sample its depth (`SampleConfig.shifted_windows`). Then every point (track or sample) "
+        "whose inverse depth differs by more than "
+        f"{100 * VARIANTS['samples'].max_disagreement:.0f} % from what the propagation of the others gives at its "
+        "pixel is dropped (four folds; `InitialDepthConfig.max_disagreement`, "
+        "`burstdepth.stages.init_depth.agree_with_neighbours`).",
+        "- **all points kept**: the same points without that cross-check (the default before 2026-12-18).",
         "- **centred windows**: the same samples without the shifted windows (the default before 2026-12-17).",
         "- **no reference offset**: the same samples fitted with the inverse depth alone (the default before 2026-12-12).",
         "- **isotropic fit**: the same samples fitted in plain pixels, without weighting the residuals by the patch's structure tensor and without its tests (edges along the epipolar lines, the standard error of w); the default before 2026-12-17 (`SampleConfig.structure_weighting`, `max_relative_error`).",
@@ -262,7 +270,8 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         f"dropped when one within {VARIANTS['samples'].samples.edge_radius_px:g} px is farther by more than "
         f"{100 * VARIANTS['samples'].samples.edge_step:.0f} % in inverse depth; the default since 2026-12-16; "
         "`SampleConfig.edge_radius_px`).",
-        "- **tracks only**: the bundle-adjusted tracks alone, same constants.",
+        "- **tracks only**: the bundle-adjusted tracks alone, same constants (no cross-check: the tracks are too "
+        "sparse to predict one another).",
         "- **paper constants**: the tracks alone with the paper's c1 = 1, c2 = 10, σc = 0.2 (the Im et al. 2015 setting).",
         "",
         f"Targets: bad pixels ≤ {100 * TARGETS['bad_pixel_median']:.0f} % median over the bracketed σ = 0.02 bursts; "

@@ -13,6 +13,7 @@ from burstdepth.stages.init_depth import (
     InitialDepthConfig,
     PropagationConfig,
     SampleConfig,
+    SparseDepth,
     _apply_homography,
     _beside_steps,
     _fit_samples,
@@ -20,6 +21,7 @@ from burstdepth.stages.init_depth import (
     _splat,
     _structure_metric,
     _system,
+    agree_with_neighbours,
     beside_depth_edges,
     propagate,
     sparse_points,
@@ -187,7 +189,7 @@ def test_grid_samples_make_the_propagated_depth_better(bracketed_burst, brackete
     burst, reconstruction = bracketed_motion
     bad_pixel_rate = {}
     for use_samples in (False, True):
-        config = InitialDepthConfig(use_samples=use_samples)
+        config = InitialDepthConfig(use_samples=use_samples, max_disagreement=0.0)  # every track kept
         points, n_tracks = sparse_points(burst, reconstruction, config)
         assert n_tracks == np.sum(reconstruction.inverse_depth > 0)
         dense = propagate(burst.images[0], points.xy, points.inverse_depth, config.propagation)
@@ -246,3 +248,37 @@ def test_a_flat_frame_gives_no_samples(bracketed_motion):
     burst, reconstruction = bracketed_motion
     flat = dataclasses.replace(burst, images=np.full_like(burst.images, 0.5))
     assert len(triangulate_samples(flat, reconstruction).xy) == 0
+
+
+def test_points_that_took_the_depth_across_a_colour_edge_disagree_with_their_neighbours():
+    """Two textured surfaces meeting at x = 100 (near left, far right); far-side points beside the edge that
+    took the near depth are found, and no point away from the edge is lost."""
+    rng = np.random.default_rng(3)
+    image = np.empty((150, 200, 3), np.float32)
+    image[:, :100] = rng.uniform(0.6, 0.7, (150, 100, 3))
+    image[:, 100:] = rng.uniform(0.1, 0.2, (150, 100, 3))
+    ys, xs = np.mgrid[3:150:6, 3:200:6]
+    xy = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(float)
+    inverse_depth = np.where(xy[:, 0] < 100, 1.0, 0.5)
+    wrong = (xy[:, 0] > 100) & (xy[:, 0] < 108) & (xy[:, 1] % 24 == 9)  # every fourth one in the column beside it
+    inverse_depth[wrong] = 1.0
+    points = SparseDepth(xy, inverse_depth, np.zeros(len(xy)))
+    agree = agree_with_neighbours(image, points, 6, 0.1)
+    assert not agree[wrong].any()
+    assert agree[np.abs(xy[:, 0] - 100) > 12].all()
+    uniform = SparseDepth(xy, np.full(len(xy), 0.7), np.zeros(len(xy)))
+    assert agree_with_neighbours(image, uniform, 6, 0.1).all()
+
+
+def test_dropping_the_points_that_disagree_makes_the_propagated_depth_better(bracketed_burst, bracketed_motion):
+    burst, reconstruction = bracketed_motion
+    bad_pixel_rate, n_points = {}, {}
+    for max_disagreement in (0.0, InitialDepthConfig().max_disagreement):
+        config = InitialDepthConfig(max_disagreement=max_disagreement)
+        points, n_tracks = sparse_points(burst, reconstruction, config)
+        assert 0 < n_tracks <= np.sum(reconstruction.inverse_depth > 0)
+        dense = propagate(burst.images[0], points.xy, points.inverse_depth, config.propagation)
+        bad_pixel_rate[max_disagreement] = depth_errors(depth_from_inverse_depth(dense), bracketed_burst.depth).bad_pixel_rate
+        n_points[max_disagreement] = len(points.xy)
+    assert n_points[0.1] < n_points[0.0]
+    assert bad_pixel_rate[0.1] < bad_pixel_rate[0.0]

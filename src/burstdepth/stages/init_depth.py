@@ -18,7 +18,7 @@ Jacobi-preconditioned conjugate gradients on each finer level, started from the
 upsampled coarser solution. The Dirichlet energy is scale-invariant in 2-D, so
 the same weights serve every level.
 
-**Beyond** the paper, two changes, each measured on generated bursts
+**Beyond** the paper, three changes, each measured on generated bursts
 (benchmarks/bench_init_depth.py):
 
 - Sparse points are not only the bundle-adjusted tracks, which sit on corners,
@@ -28,6 +28,9 @@ the same weights serve every level.
   point for its inverse depth and the shift that the reference's noise gives
   its match, :func:`triangulate_samples`); samples on flat texture or with an
   inconsistent fit are dropped.
+- Points (tracks and samples) that the propagation of the other points
+  contradicts are dropped (:func:`agree_with_neighbours`): most are windows
+  that straddled a depth edge and took the depth across it.
 - The default constants weigh the data much more than the smoothness and use a
   tighter colour scale (see PropagationConfig): with the paper's, the solution
   is smoothed across depth edges.
@@ -632,6 +635,60 @@ class InitialDepthConfig:
     samples: SampleConfig = SampleConfig()
     propagation: PropagationConfig = PropagationConfig()
     use_samples: bool = True  # False: propagate the bundle-adjusted tracks alone, as the paper
+    # with the grid samples, points whose inverse depth differs by more than this share from what the propagation
+    # of the other points gives at them are dropped (beyond; see agree_with_neighbours; 0: keep all). On generated
+    # bursts outside the benchmarks (seeds 50-55) the propagated bad pixels fall from 5.53 to 4.77 / 4.69 / 4.70 /
+    # 4.87 % on average at 0.08 / 0.1 / 0.12 / 0.14, on every burst at 0.1. The tracks alone are too sparse to
+    # predict one another (on the nine bursts of docs/init_depth.md the test took the tracks-only depth from 21.2
+    # to 24.1 % bad pixels on average), so it does not run without the samples
+    max_disagreement: float = 0.1
+
+
+def agree_with_neighbours(reference: np.ndarray, points: SparseDepth, spacing_px: int, max_disagreement: float,
+                          config: PropagationConfig = PropagationConfig(), downscale: int = 2) -> np.ndarray:
+    """(P,) bool: the points whose inverse depth the propagation of the other points reproduces (cross-validation).
+
+    The points are split into four folds by the parity of the ``spacing_px`` cell they lie in (so a point's
+    nearest neighbours on the sampling grid are in other folds); each fold is left out in turn, the others are
+    propagated (on the reference reduced ``downscale`` times), and a left-out point agrees when its inverse
+    depth w and the propagated one w' at its pixel satisfy ``|w' / w - 1| <= max_disagreement``. A fold that
+    holds every point is not tested.
+
+    **Beyond** the paper. A sample or track whose KLT window straddled a depth edge often takes the depth of the
+    surface across it, which the fit's residuals do not reveal (see triangulate_samples), and with the data
+    weight of the propagation it paints that depth over the surface it lies on. The colour-guided propagation
+    of its neighbours fills its pixel from its own side of the colour edge, and so disagrees with it. On
+    generated bursts outside the benchmarks (seeds 50-55) the wrong points (off by more than 10 % from the
+    truth) are 1.9-3.1 % of the points; dropping all of them would bring the propagated bad pixels from 5.5
+    to 3.4 % on average. The test at 0.1 drops 1.7-3.5 % of the points, of which 34-50 % are wrong ones (it
+    finds 30-57 % of the wrong ones), and brings them to 4.7 %. At half resolution (the default
+    ``downscale``) it finds the same (4.69 % against 4.68 % at full resolution) in about 60 % of the time.
+
+    Args:
+        reference: (H, W, 3) float32 RGB in [0, 1], the reference frame.
+        points: the sparse points, positive inverse depths.
+        spacing_px: side of the cells that assign the folds, px (the grid samples' spacing).
+        max_disagreement: largest relative difference of a point from its cross-validated value.
+        config: the propagation's settings.
+        downscale: integer reduction of the reference for the cross-validating propagations.
+    """
+    height, width = reference.shape[:2]
+    fold = (points.xy[:, 0] // spacing_px).astype(int) % 2 + 2 * ((points.xy[:, 1] // spacing_px).astype(int) % 2)
+    if downscale > 1:
+        height, width = height // downscale, width // downscale
+        reference = cv2.resize(reference, (width, height), interpolation=cv2.INTER_AREA)
+    xy = (points.xy + 0.5) / downscale - 0.5
+    columns = np.clip(np.round(xy[:, 0]).astype(int), 0, width - 1)
+    rows = np.clip(np.round(xy[:, 1]).astype(int), 0, height - 1)
+    agree = np.ones(len(points.xy), bool)
+    for left_out in range(4):
+        held = fold == left_out
+        if held.all() or not held.any():
+            continue  # every point in one fold (a tiny set): nothing to validate it against
+        dense = propagate(reference, xy[~held], points.inverse_depth[~held], config)
+        cross_validated = dense[rows[held], columns[held]]
+        agree[held] = np.abs(cross_validated / points.inverse_depth[held] - 1.0) <= max_disagreement
+    return agree
 
 
 @dataclass(frozen=True)
@@ -653,7 +710,9 @@ def sparse_points(
     burst: Burst, reconstruction: Reconstruction, config: InitialDepthConfig = InitialDepthConfig(),
     equalization: str = "global",
 ) -> tuple[SparseDepth, int]:
-    """The points to propagate: the tracks in front of the camera, then the grid samples unless disabled.
+    """The points to propagate: the tracks in front of the camera, then the grid samples unless disabled;
+    with the samples, less the points that disagree with the others (``max_disagreement``,
+    :func:`agree_with_neighbours`).
 
     Returns:
         The points and how many of them (the first) are bundle-adjusted tracks.
@@ -673,4 +732,10 @@ def sparse_points(
     points = SparseDepth(np.concatenate(xy), np.concatenate(values), np.concatenate(rms))
     if len(points.xy) == 0:
         raise ReconstructionError("no sparse point lies in front of the camera: the camera motion is unreliable")
-    return points, int(in_front.sum())
+    n_tracks = int(in_front.sum())
+    if config.use_samples and config.max_disagreement > 0:
+        keep = agree_with_neighbours(burst.frame(burst.reference), points, config.samples.spacing_px,
+                                     config.max_disagreement, config.propagation)
+        points = SparseDepth(points.xy[keep], points.inverse_depth[keep], points.rms_px[keep])
+        n_tracks = int(keep[:n_tracks].sum())
+    return points, n_tracks
