@@ -33,9 +33,12 @@ DOCS = ROOT / "docs"
 SIZES = ((640, 480), (1280, 960), (1920, 1440), (4000, 3000))
 SEED = 5
 MAX_INPUT_RESOLUTION_DEPTH = 1920  # px: the depth stages at a larger input size take minutes (skipped)
-# runs the CLI in a fresh interpreter and prints its peak resident memory (kB) last
-_RUNNER = ("import resource, sys; from burstdepth.cli import main; code = main(sys.argv[1:]); "
-           "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(code)")
+# runs the CLI in a fresh interpreter and prints its peak resident memory (kB) last: VmHWM, the high-water mark of
+# the interpreter's own address space. Not ru_maxrss: Linux carries that over fork and exec from this process, so
+# after generating a 12 MP burst here it reported 12.1 GiB for a run that peaks at 5.8 GiB
+_RUNNER = ("import sys; from burstdepth.cli import main; code = main(sys.argv[1:]); "
+           "print(next(line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM:'))); "
+           "sys.exit(code)")
 
 
 def run_cli(frames: Path, intrinsics: Path, out: Path, working_size: int | None) -> dict:
