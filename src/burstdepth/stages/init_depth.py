@@ -102,14 +102,22 @@ def _system(image: np.ndarray, data_weight: np.ndarray, data_value: np.ndarray, 
     return A, config.data_weight * (data_weight * data_value).ravel()
 
 
-def _splat(xy: np.ndarray, values: np.ndarray, shape: tuple[int, int], scale: float) -> tuple[np.ndarray, np.ndarray]:
-    """Sparse values at the nearest pixel of a level ``scale`` times smaller: (count, mean), both (H, W).
+def _nearest_pixels(xy: np.ndarray, shape: tuple[int, int], scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, columns), (P,) int each: the nearest pixel of (P, 2) positions on a level ``scale`` times smaller,
+    of ``shape`` (H, W), clipped into it.
 
     Pixel-centre convention: x_level = (x + 0.5) / scale - 0.5.
     """
     height, width = shape
     cols = np.clip(np.round((xy[:, 0] + 0.5) / scale - 0.5).astype(int), 0, width - 1)
     rows = np.clip(np.round((xy[:, 1] + 0.5) / scale - 0.5).astype(int), 0, height - 1)
+    return rows, cols
+
+
+def _splat(xy: np.ndarray, values: np.ndarray, shape: tuple[int, int], scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sparse values at the nearest pixel of a level ``scale`` times smaller: (count, mean), both (H, W)
+    (see :func:`_nearest_pixels`)."""
+    rows, cols = _nearest_pixels(xy, shape, scale)
     count = np.zeros(shape)
     total = np.zeros(shape)
     np.add.at(count, (rows, cols), 1.0)
@@ -677,9 +685,8 @@ def agree_with_neighbours(reference: np.ndarray, points: SparseDepth, spacing_px
     if downscale > 1:
         height, width = height // downscale, width // downscale
         reference = cv2.resize(reference, (width, height), interpolation=cv2.INTER_AREA)
-    xy = (points.xy + 0.5) / downscale - 0.5
-    columns = np.clip(np.round(xy[:, 0]).astype(int), 0, width - 1)
-    rows = np.clip(np.round(xy[:, 1]).astype(int), 0, height - 1)
+    xy = (points.xy + 0.5) / downscale - 0.5  # on the reduced reference
+    rows, columns = _nearest_pixels(points.xy, (height, width), downscale)
     agree = np.ones(len(points.xy), bool)
     for left_out in range(4):
         held = fold == left_out
