@@ -1,16 +1,17 @@
 """Dense initial depth on generated bursts: the flow-depth transform, de-rotation and propagation.
 
 For each generated burst (28 frames, 640x480; the bursts of bench_sfsm.py):
-structure from small motion once, then the propagated depth eight ways
+structure from small motion once, then the propagated depth nine ways
 
-- ``samples``: tracks + triangulated grid samples, the default constants (what ``--method propagation`` does);
+- ``samples``: tracks + triangulated grid samples, the default constants and weighted median (what ``--method propagation`` does);
+- ``no median``: the same points, propagated without the colour-guided weighted median afterwards;
 - ``all points kept``: the same points without dropping those that the propagation of the others contradicts;
 - ``centred windows``: the same samples without re-following those beside depth steps with shifted windows;
 - ``no offset``: the same samples fitted without their reference offset;
 - ``isotropic fit``: the same samples fitted without the structure-tensor weighting and its tests;
 - ``edge samples kept``: the same samples without dropping those beside depth edges;
 - ``tracks``: the bundle-adjusted tracks alone, the default constants;
-- ``paper``: the tracks alone with the paper's constants c1 = 1, c2 = 10, sigma_c = 0.2.
+- ``paper``: the tracks alone with the paper's constants c1 = 1, c2 = 10, sigma_c = 0.2, no median.
 
 A diagnosis of the samples' errors against the truth (an oracle, not a method):
 the share of samples off by more than 10 % in inverse depth, how many of those
@@ -46,7 +47,9 @@ from burstdepth.geometry.flow_depth import derotated_translation, flow_from_inve
 from burstdepth.outputs import depth_from_inverse_depth, inverse_depth_preview
 from burstdepth.pipeline import structure_from_small_motion
 from burstdepth.stages.derotate import derotate
-from burstdepth.stages.init_depth import InitialDepthConfig, PropagationConfig, SampleConfig, propagate, sparse_points
+from burstdepth.stages.init_depth import (InitialDepthConfig, PropagationConfig, SampleConfig, dense_inverse_depth,
+                                          propagate, sparse_points)
+from burstdepth.stages.median_filter import MedianConfig, weighted_median
 from burstdepth.stages.refine import RefineConfig, _photometric_residual, frame_baselines, visiting_order
 from burstdepth.synth import generate_burst, project_reference_points
 
@@ -57,15 +60,17 @@ BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for se
 ]
 VARIANTS = {
     "samples": InitialDepthConfig(),
+    "no median": InitialDepthConfig(median=MedianConfig(iterations=0)),
     "all points kept": InitialDepthConfig(max_disagreement=0.0),
     "centred windows": InitialDepthConfig(samples=SampleConfig(shifted_windows=False)),
     "no offset": InitialDepthConfig(samples=SampleConfig(reference_offset=False)),
     "isotropic fit": InitialDepthConfig(samples=SampleConfig(structure_weighting=False, max_relative_error=0.0)),
     "edge samples kept": InitialDepthConfig(samples=SampleConfig(edge_radius_px=0.0)),
     "tracks": InitialDepthConfig(use_samples=False),
-    "paper": InitialDepthConfig(use_samples=False, propagation=PropagationConfig.paper()),
+    "paper": InitialDepthConfig(use_samples=False, propagation=PropagationConfig.paper(), median=MedianConfig(iterations=0)),
 }
 DEFAULT = PropagationConfig()
+MEDIAN = MedianConfig()
 TARGETS = {"bad_pixel_median": 0.10, "propagate_s": 0.5, "derotate_s": 0.2}
 WRONG_SAMPLE = 0.1  # a sample is wrong when its inverse depth is off by more than this share (after the median scale)
 DEPTH_EDGE = 0.05  # neighbouring pixels whose true inverse depths differ by more than this share straddle an edge
@@ -124,7 +129,7 @@ def sample_diagnosis(synthetic, burst, points, n_tracks: int, config: InitialDep
     def bad_pixels_with_truth_at(replaced: np.ndarray) -> float:
         inverse_depth = points.inverse_depth.copy()
         inverse_depth[samples] = np.where(replaced, truth, estimate)
-        dense = propagate(burst.images[burst.reference], points.xy, inverse_depth, config.propagation)
+        dense = dense_inverse_depth(burst.images[burst.reference], points.xy, inverse_depth, config)
         return depth_errors(depth_from_inverse_depth(dense), synthetic.depth).bad_pixel_rate
 
     return {"samples": int(len(xy)), "wrong_share": float(wrong.mean()),
@@ -187,12 +192,14 @@ def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> tuple[dic
     maps = {}
     for name, config in VARIANTS.items():
         (points, n_tracks), sample_s = median_time(lambda: sparse_points(burst, reconstruction, config), repeats)
-        dense, propagate_s = median_time(
+        propagated, propagate_s = median_time(
             lambda: propagate(burst.images[burst.reference], points.xy, points.inverse_depth, config.propagation), repeats
         )
+        dense, median_s = median_time(
+            lambda: weighted_median(propagated, burst.images[burst.reference], config.median), repeats)
         errors = depth_errors(depth_from_inverse_depth(dense), synthetic.depth)
         row[name] = {"points": len(points.xy), "bad_pixel_rate": errors.bad_pixel_rate, "rmse": errors.rmse,
-                     "sample_s": sample_s, "propagate_s": propagate_s}
+                     "sample_s": sample_s, "propagate_s": propagate_s, "median_s": median_s}
         maps[name] = dense / errors.scale  # inverse depth in the truth's scale, for the picture
         if name == "samples":
             row["diagnosis"] = sample_diagnosis(synthetic, burst, points, n_tracks, config)
@@ -215,7 +222,8 @@ def picture(maps: dict, path: Path) -> None:
     cv2.imwrite(str(path), row)
 
 
-_SAMPLE_COLUMNS = {"samples": "samples", "all points kept": "all points kept", "centred windows": "centred windows",
+_SAMPLE_COLUMNS = {"samples": "samples", "no median": "no median", "all points kept": "all points kept",
+                   "centred windows": "centred windows",
                    "no offset": "no reference offset", "isotropic fit": "isotropic fit",
                    "edge samples kept": "edge samples kept"}
 _TRACK_COLUMNS = {"tracks": "tracks only", "paper": "paper constants"}
@@ -224,15 +232,15 @@ _TRACK_COLUMNS = {"tracks": "tracks only", "paper": "paper constants"}
 def _table(rows: list[dict]) -> list[str]:
     header = ([f"{title}: points / bad % / RMSE" for title in _SAMPLE_COLUMNS.values()]
               + [f"{title}: bad % / RMSE" for title in _TRACK_COLUMNS.values()])
-    lines = ["| burst | seed | tracks | " + " | ".join(header) + " | sample s | propagate s |",
-             "|---" * (len(header) + 5) + "|"]
+    lines = ["| burst | seed | tracks | " + " | ".join(header) + " | sample s | propagate s | median s |",
+             "|---" * (len(header) + 6) + "|"]
     for row in rows:
         kind = f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
         cells = [f"{row[name]['points']} / {100 * row[name]['bad_pixel_rate']:.1f} / {row[name]['rmse']:.3f}"
                  for name in _SAMPLE_COLUMNS]
         cells += [f"{100 * row[name]['bad_pixel_rate']:.1f} / {row[name]['rmse']:.3f}" for name in _TRACK_COLUMNS]
         lines.append(f"| {kind} | {row['seed']} | {row['n_tracks']} | " + " | ".join(cells)
-                     + f" | {row['samples']['sample_s']:.3f} | {row['samples']['propagate_s']:.3f} |")
+                     + f" | {row['samples']['sample_s']:.3f} | {row['samples']['propagate_s']:.3f} | {row['samples']['median_s']:.3f} |")
     return lines
 
 
@@ -261,7 +269,12 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         "whose inverse depth differs by more than "
         f"{100 * VARIANTS['samples'].max_disagreement:.0f} % from what the propagation of the others gives at its "
         "pixel is dropped (four folds; `InitialDepthConfig.max_disagreement`, "
-        "`burstdepth.stages.init_depth.agree_with_neighbours`).",
+        "`burstdepth.stages.init_depth.agree_with_neighbours`). Last, the propagated depth's colour-guided weighted "
+        f"median ({MEDIAN.iterations} passes, window radius {MEDIAN.radius_share:g} of the long side, "
+        f"{round(MEDIAN.radius_share * 640)} px here; `burstdepth.stages.median_filter`) moves "
+        "its steps onto the reference's colour edges.",
+        "- **no median**: the same points, propagated without the weighted median (the default before the median "
+        "was added).",
         "- **all points kept**: the same points without that cross-check (the default before 2026-12-18).",
         "- **centred windows**: the same samples without the shifted windows (the default before 2026-12-17).",
         "- **no reference offset**: the same samples fitted with the inverse depth alone (the default before 2026-12-12).",
@@ -272,7 +285,7 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         "`SampleConfig.edge_radius_px`).",
         "- **tracks only**: the bundle-adjusted tracks alone, same constants (no cross-check: the tracks are too "
         "sparse to predict one another).",
-        "- **paper constants**: the tracks alone with the paper's c1 = 1, c2 = 10, σc = 0.2 (the Im et al. 2015 setting).",
+        "- **paper constants**: the tracks alone with the paper's c1 = 1, c2 = 10, σc = 0.2 (the Im et al. 2015 setting), no median.",
         "",
         f"Targets: bad pixels ≤ {100 * TARGETS['bad_pixel_median']:.0f} % median over the bracketed σ = 0.02 bursts; "
         f"propagation ≤ {TARGETS['propagate_s']} s at 640x480; de-rotation of 27 frames ≤ {TARGETS['derotate_s']} s.",
@@ -290,7 +303,8 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         + ", ".join(f"{name} {100 * np.mean([r[name]['bad_pixel_rate'] for r in rows]):.1f} %" for name in VARIANTS) + ".",
         "",
         f"Slowest propagation {propagate_s:.3f} s (target ≤ {TARGETS['propagate_s']} s); "
-        f"grid sampling (KLT of the grid into 27 frames and the fits) {max(r['samples']['sample_s'] for r in rows):.3f} s at most.",
+        f"grid sampling (KLT of the grid into 27 frames and the fits) {max(r['samples']['sample_s'] for r in rows):.3f} s at most; "
+        f"weighted median {max(r['samples']['median_s'] for r in rows):.3f} s at most.",
         "",
         "![seed 0: reference, true inverse depth, "
         + ", ".join([*_SAMPLE_COLUMNS.values(), *_TRACK_COLUMNS.values()]) + "](init_depth.png)",

@@ -46,7 +46,7 @@ from burstdepth.geometry.distortion import distort_pixels, undistort_frames
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.pipeline import DepthResult, PipelineConfig, estimate_depth
-from burstdepth.stages.init_depth import SparseDepth, propagate, sparse_points
+from burstdepth.stages.init_depth import SparseDepth, dense_inverse_depth, sparse_points
 from burstdepth.types import Burst
 
 SMOOTH_WINDOW_PX = 9  # tracks whose Kinect depth varies by more than SMOOTH_STEP in this window are left out
@@ -217,16 +217,16 @@ def point_accuracy(points: SparseDepth, truth: np.ndarray, valid: np.ndarray,
 def point_oracles(burst: Burst, given: DepthResult, truth: np.ndarray, valid: np.ndarray) -> dict:
     """Bad pixels when the propagation gets the Kinect depth's values: at our points, and on a dense grid."""
     reference = burst.as_float().images[burst.reference]
-    config = PipelineConfig().initial_depth.propagation
+    config = PipelineConfig().initial_depth
     height, width = truth.shape
     xy = given.initial.points.xy
     cols, rows = np.clip(np.round(xy).astype(int), 0, [width - 1, height - 1]).T
     known = valid[rows, cols] & (truth[rows, cols] > 0)
-    at_points = propagate(reference, xy[known], 1.0 / truth[rows[known], cols[known]].astype(np.float64), config)
+    at_points = dense_inverse_depth(reference, xy[known], 1.0 / truth[rows[known], cols[known]].astype(np.float64), config)
     grid_rows, grid_cols = np.mgrid[ORACLE_GRID_PX // 2:height:ORACLE_GRID_PX, ORACLE_GRID_PX // 2:width:ORACLE_GRID_PX]
     known = valid[grid_rows, grid_cols] & (truth[grid_rows, grid_cols] > 0)
     grid_xy = np.stack([grid_cols[known], grid_rows[known]], axis=1).astype(np.float64)
-    on_grid = propagate(reference, grid_xy, 1.0 / truth[grid_rows, grid_cols][known].astype(np.float64), config)
+    on_grid = dense_inverse_depth(reference, grid_xy, 1.0 / truth[grid_rows, grid_cols][known].astype(np.float64), config)
     return {"ours_bad_pct": _bad_pct(given.inverse_depth, truth, valid),
             "kinect_at_our_points_bad_pct": _bad_pct(at_points, truth, valid),
             "kinect_grid_bad_pct": _bad_pct(on_grid, truth, valid), "grid_points": int(len(grid_xy))}
@@ -271,8 +271,7 @@ def dataset_poses(burst: Burst, given: DepthResult, truth: np.ndarray, valid: np
     config = PipelineConfig()
     floats = burst.as_float()
     points, _ = sparse_points(floats, reconstruction, config.initial_depth, config.track.equalization)
-    dense = propagate(floats.images[burst.reference], points.xy, points.inverse_depth,
-                      config.initial_depth.propagation)
+    dense = dense_inverse_depth(floats.images[burst.reference], points.xy, points.inverse_depth, config.initial_depth)
     others = [f for f in range(burst.n_frames) if f != burst.reference]
     disagreement = rotation_angle(np.einsum("fji,fjk->fik", rotations[others], ours.cam_from_world_R[others]))
     our_points = point_accuracy(given.initial.points, truth, valid)
@@ -373,7 +372,7 @@ def write_report(results: dict, docs: Path) -> None:
         "## The sparse points, not the propagation",
         "",
         f"The propagation given the Kinect depth's own values at our {o_points} sparse points (where the Kinect depth "
-        f"is valid; same pixels, same propagation): {o['kinect_at_our_points_bad_pct']:.1f} % bad, against "
+        f"is valid; same pixels, same propagation and median): {o['kinect_at_our_points_bad_pct']:.1f} % bad, against "
         f"{o['ours_bad_pct']:.1f} % with our values; given it on a {ORACLE_GRID_PX} px grid ({o['grid_points']} "
         f"points): {o['kinect_grid_bad_pct']:.1f} %. The propagation carries correct points to nearly every "
         "pixel: the kitchen's error is in the points' inverse depths.",

@@ -55,7 +55,7 @@ def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst
     assert np.median(np.degrees(np.arccos(np.clip(cosine, -1, 1)))) < 5.0
     assert cameras["sparse"]["points"] > 100 and cameras["sparse"]["reprojection_rms_px"] < 0.3
     timings = json.loads((out / "timings.json").read_text())
-    assert set(timings["seconds"]) == {"track", "bundle_adjust", "sample_depths", "propagate"}
+    assert set(timings["seconds"]) == {"track", "bundle_adjust", "sample_depths", "propagate", "median_filter"}
     assert timings["method"] == "propagation"
 
     depth = np.load(out / "depth.npy")

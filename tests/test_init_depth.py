@@ -27,6 +27,7 @@ from burstdepth.stages.init_depth import (
     sparse_points,
     triangulate_samples,
 )
+from burstdepth.stages.median_filter import weighted_median
 from burstdepth.synth import project_reference_points
 
 
@@ -282,3 +283,16 @@ def test_dropping_the_points_that_disagree_makes_the_propagated_depth_better(bra
         n_points[max_disagreement] = len(points.xy)
     assert n_points[0.1] < n_points[0.0]
     assert bad_pixel_rate[0.1] < bad_pixel_rate[0.0]
+
+
+def test_the_median_makes_the_propagated_depth_of_a_burst_better(bracketed_burst, bracketed_motion):
+    burst, reconstruction = bracketed_motion
+    config = InitialDepthConfig()
+    points, _ = sparse_points(burst, reconstruction, config)
+    dense = propagate(burst.images[0], points.xy, points.inverse_depth, config.propagation)
+    filtered = weighted_median(dense, burst.images[0], config.median)
+
+    def bad_pixel_rate(inverse_depth):
+        return depth_errors(depth_from_inverse_depth(inverse_depth), bracketed_burst.depth).bad_pixel_rate
+
+    assert bad_pixel_rate(filtered) < bad_pixel_rate(dense)

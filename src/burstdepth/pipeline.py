@@ -18,6 +18,7 @@ from .stages.calibrate import FocalCalibration, FocalCalibrationConfig, calibrat
 from .stages.derotate import derotate
 from .stages.effects import focus_at, refocus
 from .stages.init_depth import InitialDepth, InitialDepthConfig, propagate, sparse_points
+from .stages.median_filter import weighted_median
 from .stages.merge import MergeConfig, MergedBurst, merge
 from .stages.plane_sweep import PlaneSweepConfig, refine_sweep, sweep, sweep_labels
 from .stages.refine import Predictor, RefineConfig, refine
@@ -221,6 +222,8 @@ def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Metho
         points, n_tracks = sparse_points(burst, motion.reconstruction, config.initial_depth, config.track.equalization)
     with _timed(timings_s, "propagate"):
         dense = propagate(burst.images[burst.reference], points.xy, points.inverse_depth, config.initial_depth.propagation)
+    with _timed(timings_s, "median_filter"):
+        dense = weighted_median(dense, burst.images[burst.reference], config.initial_depth.median)
     initial = InitialDepth(dense, points, n_tracks)
     if method == "propagation":
         return DepthResult(motion, initial, dense, None, method, timings_s)

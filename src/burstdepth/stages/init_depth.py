@@ -18,7 +18,7 @@ Jacobi-preconditioned conjugate gradients on each finer level, started from the
 upsampled coarser solution. The Dirichlet energy is scale-invariant in 2-D, so
 the same weights serve every level.
 
-**Beyond** the paper, three changes, each measured on generated bursts
+**Beyond** the paper, four changes, each measured on generated bursts
 (benchmarks/bench_init_depth.py):
 
 - Sparse points are not only the bundle-adjusted tracks, which sit on corners,
@@ -34,6 +34,8 @@ the same weights serve every level.
 - The default constants weigh the data much more than the smoothness and use a
   tighter colour scale (see PropagationConfig): with the paper's, the solution
   is smoothed across depth edges.
+- The propagated depth's colour-guided weighted median (stages.median_filter,
+  :func:`dense_inverse_depth`) moves its steps onto the colour edges.
 """
 
 import math
@@ -51,6 +53,7 @@ from ..errors import ReconstructionError
 from ..geometry.flow_depth import derotated_translation, flow_basis_at
 from ..types import Burst, Reconstruction
 from .derotate import derotation_homography
+from .median_filter import MedianConfig, weighted_median
 from .track import tracking_copy
 
 
@@ -650,6 +653,8 @@ class InitialDepthConfig:
     # predict one another (on the nine bursts of docs/init_depth.md the test took the tracks-only depth from 21.2
     # to 24.1 % bad pixels on average), so it does not run without the samples
     max_disagreement: float = 0.1
+    # the propagated depth's colour-guided weighted median (beyond; stages.median_filter; radius 0: off)
+    median: MedianConfig = MedianConfig()
 
 
 def agree_with_neighbours(reference: np.ndarray, points: SparseDepth, spacing_px: int, max_disagreement: float,
@@ -696,6 +701,14 @@ def agree_with_neighbours(reference: np.ndarray, points: SparseDepth, spacing_px
         cross_validated = dense[rows[held], columns[held]]
         agree[held] = np.abs(cross_validated / points.inverse_depth[held] - 1.0) <= max_disagreement
     return agree
+
+
+def dense_inverse_depth(reference: np.ndarray, xy: np.ndarray, inverse_depth: np.ndarray,
+                        config: InitialDepthConfig = InitialDepthConfig()) -> np.ndarray:
+    """(H, W) float32: the propagation of (P, 2) points' (P,) inverse depths over the (H, W, 3) float32
+    reference, then its weighted median (``config.median``); what the pipeline does, in one call."""
+    dense = propagate(reference, xy, inverse_depth, config.propagation)
+    return weighted_median(dense, reference, config.median)
 
 
 @dataclass(frozen=True)
