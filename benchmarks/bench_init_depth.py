@@ -3,7 +3,8 @@
 For each generated burst (28 frames, 640x480; the bursts of bench_sfsm.py):
 structure from small motion once, then the propagated depth nine ways
 
-- ``samples``: tracks + triangulated grid samples, the default constants and weighted median (what ``--method propagation`` does);
+- ``samples``: tracks + triangulated grid samples, the default constants and weighted median
+  (what ``--method propagation`` does);
 - ``no median``: the same points, propagated without the colour-guided weighted median afterwards;
 - ``all points kept``: the same points without dropping those that the propagation of the others contradicts;
 - ``centred windows``: the same samples without re-following those beside depth steps with shifted windows;
@@ -67,7 +68,8 @@ VARIANTS = {
     "isotropic fit": InitialDepthConfig(samples=SampleConfig(structure_weighting=False, max_relative_error=0.0)),
     "edge samples kept": InitialDepthConfig(samples=SampleConfig(edge_radius_px=0.0)),
     "tracks": InitialDepthConfig(use_samples=False),
-    "paper": InitialDepthConfig(use_samples=False, propagation=PropagationConfig.paper(), median=MedianConfig(iterations=0)),
+    "paper": InitialDepthConfig(use_samples=False, propagation=PropagationConfig.paper(),
+                                median=MedianConfig(iterations=0)),
 }
 DEFAULT = PropagationConfig()
 MEDIAN = MedianConfig()
@@ -223,9 +225,8 @@ def picture(maps: dict, path: Path) -> None:
 
 
 _SAMPLE_COLUMNS = {"samples": "samples", "no median": "no median", "all points kept": "all points kept",
-                   "centred windows": "centred windows",
-                   "no offset": "no reference offset", "isotropic fit": "isotropic fit",
-                   "edge samples kept": "edge samples kept"}
+                   "centred windows": "centred windows", "no offset": "no reference offset",
+                   "isotropic fit": "isotropic fit", "edge samples kept": "edge samples kept"}
 _TRACK_COLUMNS = {"tracks": "tracks only", "paper": "paper constants"}
 
 
@@ -240,7 +241,8 @@ def _table(rows: list[dict]) -> list[str]:
                  for name in _SAMPLE_COLUMNS]
         cells += [f"{100 * row[name]['bad_pixel_rate']:.1f} / {row[name]['rmse']:.3f}" for name in _TRACK_COLUMNS]
         lines.append(f"| {kind} | {row['seed']} | {row['n_tracks']} | " + " | ".join(cells)
-                     + f" | {row['samples']['sample_s']:.3f} | {row['samples']['propagate_s']:.3f} | {row['samples']['median_s']:.3f} |")
+                     + f" | {row['samples']['sample_s']:.3f} | {row['samples']['propagate_s']:.3f}"
+                     + f" | {row['samples']['median_s']:.3f} |")
     return lines
 
 

@@ -653,7 +653,7 @@ class InitialDepthConfig:
     # predict one another (on the nine bursts of docs/init_depth.md the test took the tracks-only depth from 21.2
     # to 24.1 % bad pixels on average), so it does not run without the samples
     max_disagreement: float = 0.1
-    # the propagated depth's colour-guided weighted median (beyond; stages.median_filter; radius 0: off)
+    # the propagated depth's colour-guided weighted median (beyond; stages.median_filter; iterations=0: off)
     median: MedianConfig = MedianConfig()
 
 

@@ -9,8 +9,7 @@ al., 2013) of that level's indicator image, and the median is where that share c
 **Beyond** the paper. Propagation places a depth step where its colour-guided smoothness lets it, and
 without sparse points beside the step (their KLT windows straddle it and most are dropped) that is often
 several pixels off: on generated bursts outside the benchmarks 60-82 % of its bad pixels lie within 8 px of a
-true depth step. The median moves the step onto the
-colour edge that the surface's own colour ends at.
+true depth step. The median moves the step onto the colour edge that the surface's own colour ends at.
 """
 
 from dataclasses import dataclass
@@ -23,8 +22,8 @@ import numpy as np
 class MedianConfig:
     """Settings of weighted_median. Measured on generated bursts outside the benchmarks (seeds 50-55 and 60-63,
     640x480; out of the propagation after the cross-check): the propagated bad pixels went from 6.42 to 6.09 %
-    on average with one pass at 14 px, 5.97 % with two (better on 8 of the 10 bursts), 6.05 % with two at
-    10 px; the subsampled guided filter changed them by 0.01 points. At 320x240 a 14 px radius made 3 of 5
+    on average with one pass at 14 px, 5.97 % with two (better than no median on 9 of the 10 bursts), 6.05 %
+    with two at 10 px; the subsampled guided filter changed them by 0.01 points. At 320x240 a 14 px radius made 3 of 5
     bursts worse and 7 px made all 5 better, hence a radius in proportion to the image. On the benchmarks'
     bursts: docs/init_depth.md (column "no median") and docs/depth.md."""
 
@@ -95,7 +94,8 @@ class ColourGuidedFilter:
                 + self._enlarge(self._box(offset)))
 
 
-def weighted_median(inverse_depth: np.ndarray, reference: np.ndarray, config: MedianConfig = MedianConfig()) -> np.ndarray:
+def weighted_median(inverse_depth: np.ndarray, reference: np.ndarray,
+                    config: MedianConfig = MedianConfig()) -> np.ndarray:
     """The colour-guided weighted median of a positive inverse-depth map, ``config.iterations`` times over.
 
     A pixel whose median falls in the level interval of its own value keeps its value; elsewhere it takes
