@@ -244,7 +244,9 @@ def write_report(rows: list[dict], kitchen: dict | None, cli: dict, flower: bool
            f"training command of docs/training.md, in {FIRST_RUN.relative_to(ROOT)}).", ""] if missing else []),
         f"Generated bursts: dmvs bad pixels median {_pct(float(np.median(bad)))} %, worst {_pct(max(bad))} % "
         f"(targets {100 * TARGETS['bad_median']:.1f} % / {100 * TARGETS['bad_worst']:.0f} %); "
-        f"RMSE ratio to propagation {min(ratios):.2f}–{max(ratios):.2f} (target ≤ {TARGETS['rmse_ratio']}).",
+        f"RMSE ratio to propagation {min(ratios):.2f}–{max(ratios):.2f} (target ≤ {TARGETS['rmse_ratio']}). "
+        "`benchmarks/bench_refine_oracle.py` (docs/refine_oracle.md) measures what network the refinement would "
+        "need for these targets, and where the frames' colours do not favour the true depth.",
     ]
     if kitchen:
         lines.append(f"Kitchen: dmvs {_pct(kitchen['dmvs']['bad_pixel_rate'])} % bad pixels "

@@ -91,6 +91,8 @@ class RefineConfig:
     # prior_baseline_px. 8 frames took them from 6.64 to 6.60 % on average, 3, 4 or 5 frames to 6.62 %, at a
     # seventh of the network time of every frame for 4 (docs/depth.md, column "all frames")
     max_frames: int | None = 4
+    # a lighter prior pays only with a far better network than the shipped one: with 1 px its depth is worse on
+    # every generated burst, with emulated networks of unbiased 0.05-0.2 px errors better (docs/refine_oracle.md)
     prior_baseline_px: float = 8.0  # "baseline" order: the initial depth weighs like a frame of this baseline, px (docs/depth.md)
     rotation_average: bool = False  # average the network with its 180-degree rotated twin (2x the time)
     border_px: int = 16  # frames give nothing this close to the image border, where the network sees its padding
