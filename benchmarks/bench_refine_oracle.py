@@ -37,9 +37,10 @@ import cv2
 import numpy as np
 import torch
 
+from bench_depth import BURSTS, TARGETS, error_row
 from timing import machine_description
 
-from burstdepth.evaluation import depth_errors
+from burstdepth.evaluation import bad_pixel_mask
 from burstdepth.geometry.flow_depth import flow_basis, flow_from_inverse_depth
 from burstdepth.nets import input_from_numpy, load_default
 from burstdepth.outputs import depth_from_inverse_depth
@@ -50,8 +51,6 @@ from burstdepth.synth import generate_burst
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
-BURSTS = [(0, 0.02, True), (1, 0.02, True), (3, 0.05, True), (4, 0.05, True),
-          (6, 0.02, False), (7, 0.02, False), (9, 0.05, False), (10, 0.05, False)]  # as bench_depth.py
 NOISE_BLUR_PX = 3.0  # standard deviation of the Gaussian that makes the emulated error smooth, px
 ERRORS_PX = (0.05, 0.1, 0.2)
 KEPT_SHARES = (0.5, 0.75)
@@ -62,7 +61,6 @@ SETTINGS = {  # name: the refinement's settings besides the network
     "all frames, prior 8 px": RefineConfig(max_frames=None),
     "all frames, prior 1 px": RefineConfig(max_frames=None, prior_baseline_px=1.0),
 }
-TARGETS = {"bad_median": 0.025, "bad_worst": 0.04}
 
 
 class EmulatedNetwork:
@@ -91,24 +89,15 @@ class EmulatedNetwork:
         return torch.from_numpy(np.ascontiguousarray(residual.transpose(2, 0, 1)))[None]
 
 
-def bad_pixels(inverse_depth: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    """(bad-pixel rate, RMSE) of an inverse depth (H, W) against the z-depth truth (H, W), as docs/depth.md."""
-    errors = depth_errors(depth_from_inverse_depth(inverse_depth), truth)
-    return errors.bad_pixel_rate, errors.rmse
-
-
-def network_errors(network, derotated, K, initial, true_flows, frames, bad, border_px) -> dict:
+def network_errors(network, derotated, K, initial, true_flows, frames, bad, inner) -> dict:
     """How the shipped network moves the propagated flow, against the true-depth flow, mean over ``frames``.
 
-    Over the pixels at least border_px from the border, split by ``bad`` (H, W) bool (the propagated depth's
-    bad pixels): the mean end-point error (px) of the propagated flow and of the network's refined flow, and
-    at the bad pixels the share of the needed correction along a_i that the network makes (the least-squares
-    slope of its correction on the needed one; 1 for a perfect network, 0 for one that changes nothing).
-    The propagated flow and the true-depth flow both lie along a_i (same cameras), so its error is all along a_i.
+    Over the pixels of ``inner`` (H, W) bool, split by ``bad`` (H, W) bool (the propagated depth's bad pixels):
+    the mean end-point error (px) of the propagated flow and of the network's refined flow, and at the bad pixels
+    the share of the needed correction along a_i that the network makes (the least-squares slope of its correction
+    on the needed one; 1 for a perfect network, 0 for one that changes nothing). The propagated flow and the
+    true-depth flow both lie along a_i (same cameras), so its error is all along a_i.
     """
-    height, width = initial.shape
-    inner = np.zeros((height, width), bool)
-    inner[border_px:height - border_px, border_px:width - border_px] = True
     masks = {"good": inner & ~bad, "bad": inner & bad}
     sums = {f"{name}_{part}": 0.0 for name in ("initial", "network") for part in masks} | {"slope_bad": 0.0}
     reference = derotated.images[derotated.reference]
@@ -128,57 +117,63 @@ def network_errors(network, derotated, K, initial, true_flows, frames, bad, bord
     return {name: total / len(frames) for name, total in sums.items()}
 
 
-def colour_residuals(derotated, K, inverse_depth: np.ndarray, frames, box_px: int, mask: np.ndarray) -> np.ndarray:
-    """(len(frames), N) float32 squared colour residual at the N pixels of ``mask`` (H, W) bool, per frame: each
-    frame warped onto the reference by the flow of ``inverse_depth``, after its exposure gain (the median ratio of
-    the unclipped samples on a 4 px grid), the residual summed over the channels and box-filtered over box_px."""
+def colour_residuals(derotated, K, inverse_depth: np.ndarray, frames) -> np.ndarray:
+    """(len(frames), H, W) float32 squared colour residual per frame, summed over the channels: each frame warped
+    onto the reference by the flow of ``inverse_depth`` (H, W), after its exposure gain (the median ratio of the
+    unclipped samples on a 4 px grid)."""
     reference = derotated.images[derotated.reference]
     height, width = inverse_depth.shape
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
-    residuals = []
-    for frame in frames:
+    residuals = np.empty((len(frames), height, width), np.float32)
+    for index, frame in enumerate(frames):
         flow = flow_from_inverse_depth(inverse_depth, K, derotated.translations[frame])
         warped = cv2.remap(derotated.images[frame], xs + flow[..., 0], ys + flow[..., 1], cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REPLICATE)
         ref, sample = reference[::4, ::4], warped[::4, ::4]
         unclipped = (ref > 0.02) & (ref < 0.98) & (sample > 0.02) & (sample < 0.98)
         gain = np.median(ref[unclipped] / sample[unclipped]) if unclipped.sum() > 64 else 1.0
-        residual = ((reference - gain * warped) ** 2).sum(axis=-1)
-        residuals.append((cv2.blur(residual, (box_px, box_px)) if box_px > 1 else residual)[mask])
-    return np.stack(residuals)
+        residuals[index] = ((reference - gain * warped) ** 2).sum(axis=-1)
+    return residuals
 
 
-def frames_evidence(derotated, K, initial, true_inverse_depth, bad, frame_sets: dict, border_px: int) -> dict:
-    """Whether the frames' colours fit the true depth better than the propagated one at the propagated depth's
-    bad pixels (at least border_px from the border).
+def _boxed(residuals: np.ndarray, box_px: int, mask: np.ndarray) -> np.ndarray:
+    """(F, N): each frame's residual (F, H, W) box-filtered over box_px, at the N pixels of ``mask`` (H, W)."""
+    return np.stack([(cv2.blur(residual, (box_px, box_px)) if box_px > 1 else residual)[mask]
+                     for residual in residuals])
 
-    For each set of frames, with colour_residuals over a 5 px box summed over the frames: the share of those
-    pixels where the truth's sum is lower, and lower by 5 % ((ours - true) / (ours + true) > 0.025); and the share
-    of all the image's pixels that are such bad pixels where it is not lower (``not_better_share``). For the
-    last set, ``least_not_better_share``: the least such share over the costs of a robustness check (boxes of
-    EVIDENCE_BOXES_PX; the sum over the frames, or per pixel over the better half of them, which leaves out the
-    frames where the pixel is occluded).
+
+def frames_evidence(derotated, K, initial, true_inverse_depth, mask, four: tuple[int, ...]) -> dict:
+    """Whether the frames' colours fit the true depth better than the propagated one at the pixels of ``mask``
+    (H, W) bool: the propagated depth's bad pixels away from the border.
+
+    For the frames ``four`` and for all the frames, with colour_residuals over a 5 px box summed over the frames:
+    the share of those pixels where the truth's sum is lower, and lower by 5 % ((ours - true) / (ours + true) >
+    0.025); and the share of all the image's pixels that are such pixels where it is not lower
+    (``not_better_share``). For all the frames, ``least_not_better_share``: the least such share over the costs of
+    a robustness check (boxes of EVIDENCE_BOXES_PX; the sum over the frames, or per pixel over the better half of
+    them, which leaves out the frames where the pixel is occluded).
     """
-    inner = np.zeros(bad.shape, bool)
-    inner[border_px:-border_px, border_px:-border_px] = True
-    mask = bad & inner
+    others = [i for i in range(len(derotated.images)) if i != derotated.reference]
+    ours = colour_residuals(derotated, K, initial, others)
+    true = colour_residuals(derotated, K, true_inverse_depth, others)
+    rows = {"4 frames": [others.index(frame) for frame in four], "all frames": slice(None)}
     evidence = {}
-    for name, frames in frame_sets.items():
-        ours = colour_residuals(derotated, K, initial, frames, 5, mask).sum(axis=0)
-        true = colour_residuals(derotated, K, true_inverse_depth, frames, 5, mask).sum(axis=0)
-        relative = (ours - true) / np.maximum(ours + true, 1e-12)
+    for name, selected in rows.items():
+        fit_ours = _boxed(ours[selected], 5, mask).sum(axis=0)
+        fit_true = _boxed(true[selected], 5, mask).sum(axis=0)
+        relative = (fit_ours - fit_true) / np.maximum(fit_ours + fit_true, 1e-12)
         evidence[name] = {"better": float(np.mean(relative > 0)), "better_by_5": float(np.mean(relative > 0.025)),
-                          "not_better_share": float(np.sum(relative <= 0) / bad.size)}
-    last, frames = list(frame_sets.items())[-1]
-    half = len(frames) // 2
+                          "not_better_share": float(np.sum(relative <= 0) / mask.size)}
+    half = len(others) // 2
     shares = []
     for box in EVIDENCE_BOXES_PX:
-        ours = colour_residuals(derotated, K, initial, frames, box, mask)
-        true = colour_residuals(derotated, K, true_inverse_depth, frames, box, mask)
-        better_half_ours, better_half_true = (np.sort(fit, axis=0)[:half].sum(axis=0) for fit in (ours, true))
-        for fit_ours, fit_true in ((ours.sum(axis=0), true.sum(axis=0)), (better_half_ours, better_half_true)):
-            shares.append(float(np.sum(fit_true >= fit_ours) / bad.size))
-    evidence[last]["least_not_better_share"] = min(shares)
+        boxed_ours, boxed_true = _boxed(ours, box, mask), _boxed(true, box, mask)
+        better_half_ours, better_half_true = (np.sort(fit, axis=0)[:half].sum(axis=0)
+                                              for fit in (boxed_ours, boxed_true))
+        for fit_ours, fit_true in ((boxed_ours.sum(axis=0), boxed_true.sum(axis=0)),
+                                   (better_half_ours, better_half_true)):
+            shares.append(float(np.sum(fit_true >= fit_ours) / mask.size))
+    evidence["all frames"]["least_not_better_share"] = min(shares)
     return evidence
 
 
@@ -195,30 +190,29 @@ def evaluate_burst(seed: int, sigma: float, bracketed: bool, network) -> dict:
     true_flows = {i: flow_from_inverse_depth(true_inverse_depth, K, derotated.translations[i])
                   for i in range(burst.n_frames) if i != derotated.reference}
     row = {"name": f"{'bracketed' if bracketed else 'constant'} σ={sigma} seed {seed}",
-           "propagation": bad_pixels(initial, truth), "dmvs": bad_pixels(result.inverse_depth, truth)}
+           "propagation": error_row(initial, truth), "dmvs": error_row(result.inverse_depth, truth)}
     baselines = frame_baselines(derotated, K, initial)
     row["largest_baselines_px"] = sorted(baselines)[-4:]
     four = visiting_order(baselines, derotated.reference, RefineConfig())
-    scale = depth_errors(depth_from_inverse_depth(initial), truth).scale
-    bad = np.abs(scale / np.maximum(initial, 1e-12) - truth) > 0.1 * truth.max()  # the paper's bad pixels
-    row["network_epe"] = network_errors(network, derotated, K, initial, true_flows, four, bad,
-                                        RefineConfig().border_px)
-    others = tuple(i for i in range(burst.n_frames) if i != derotated.reference)
-    row["evidence"] = frames_evidence(derotated, K, initial, true_inverse_depth, bad,
-                                      {"4 frames": four, "all frames": others}, RefineConfig().border_px)
+    bad = bad_pixel_mask(depth_from_inverse_depth(initial), truth)
+    border = RefineConfig().border_px  # where the frames give the refinement nothing
+    inner = np.zeros(bad.shape, bool)
+    inner[border:-border, border:-border] = True
+    row["network_epe"] = network_errors(network, derotated, K, initial, true_flows, four, bad, inner)
+    row["evidence"] = frames_evidence(derotated, K, initial, true_inverse_depth, bad & inner, four)
     emulations = {"perfect": {}} | {f"error {e} px": {"error_px": e} for e in ERRORS_PX} | {
         f"keeps {k:.0%}": {"kept_share": k} for k in KEPT_SHARES}
     for setting, config in SETTINGS.items():
         order = visiting_order(baselines, derotated.reference, config)
         if setting != "4 frames, prior 8 px":  # that one is the pipeline's dmvs, above
-            row[f"the shipped network | {setting}"] = bad_pixels(
+            row[f"the shipped network | {setting}"] = error_row(
                 refine(derotated, K, initial, network, config).inverse_depth, truth)
         for name, emulation in emulations.items():
             if name == "perfect" and setting != "4 frames, prior 1 px":
                 continue  # one sanity row: with no error at all the depth is the truth's, up to the cameras
             emulated = EmulatedNetwork(true_flows, order, seed=seed, **emulation)
             refined = refine(derotated, K, initial, emulated, config)
-            row[f"{name} | {setting}"] = bad_pixels(refined.inverse_depth, truth)
+            row[f"{name} | {setting}"] = error_row(refined.inverse_depth, truth)
     print(json.dumps(row), flush=True)
     return row
 
@@ -279,11 +273,11 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         lines.append(f"| {label} | {setting} | " + " | ".join(f"{100 * v:.1f}" for v in values)
                      + f" | {100 * np.median(values):.1f} | {100 * max(values):.1f} |")
 
-    add("none (propagation)", "–", [row["propagation"][0] for row in rows])
-    add("the shipped network (dmvs)", "4 frames, prior 8 px", [row["dmvs"][0] for row in rows])
+    add("none (propagation)", "–", [row["propagation"]["bad_pixel_rate"] for row in rows])
+    add("the shipped network (dmvs)", "4 frames, prior 8 px", [row["dmvs"]["bad_pixel_rate"] for row in rows])
     for column in columns:
         name, setting = column.split(" | ")
-        add(name, setting, [row[column][0] for row in rows])
+        add(name, setting, [row[column]["bad_pixel_rate"] for row in rows])
     lines += [
         "",
         f"Targets (issue 5): median ≤ {100 * TARGETS['bad_median']:.1f} %, "
@@ -309,7 +303,8 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
     ]
     for row in rows:
         four, every = row["evidence"]["4 frames"], row["evidence"]["all frames"]
-        lines.append(f"| {row['name']} | {100 * row['propagation'][0]:.1f} | {100 * four['better']:.0f} / "
+        lines.append(f"| {row['name']} | {100 * row['propagation']['bad_pixel_rate']:.1f} | "
+                     f"{100 * four['better']:.0f} / "
                      f"{100 * four['better_by_5']:.0f} % | {100 * every['better']:.0f} / "
                      f"{100 * every['better_by_5']:.0f} % | {100 * every['not_better_share']:.1f} "
                      f"({100 * every['least_not_better_share']:.1f}) |")
