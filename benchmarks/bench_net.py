@@ -6,8 +6,10 @@ with a seed that neither training nor its own validation uses: bracketed pairs
 constant-exposure pairs (PRETRAIN: one shared jitter), at the training crop
 size, plus a few larger pairs. On each: the end-point error (EPE) of the
 initial flow, after the pre-trained-only weights (the paper's "without
-fine-tuning" ablation, Fig. 2e) and after the final weights, in float32. Then
-the bfloat16 fast path against float32, and the wall time per 640x480 pair.
+fine-tuning" ablation, Fig. 2e) and after the final weights, in float32, each
+as one pass and as a coarse-to-fine pyramid (nets.model.refine_flow_pyramid).
+Then the bfloat16 fast path against float32, and the wall time per 640x480
+pair (one pass and pyramid).
 The figures of the training run come from its log.csv.
 
 Timings are only meaningful on an otherwise idle machine.
@@ -47,7 +49,14 @@ from burstdepth.nets import (
     validation_set,
 )
 from burstdepth.nets.data import GAMMA
-from burstdepth.nets.model import FLOW_SCALE_PX, bfloat16_is_fast
+from burstdepth.nets.model import (
+    FLOW_SCALE_PX,
+    PYRAMID_COARSEST_PX,
+    PYRAMID_MOST_LEVELS,
+    bfloat16_is_fast,
+    pyramid_levels,
+    refine_flow_pyramid,
+)
 from plotting import dashed_line, nice_ticks
 from timing import cpu_name
 
@@ -68,6 +77,7 @@ TIMING_FLOW_PX = (1.5, -0.75)  # (dx, dy) px, the constant initial flow of the t
 WARMUP_RUNS = 2  # untimed calls before the timed ones (oneDNN builds its kernels on the first)
 TARGET_REDUCTION_PCT = 50.0  # bracketed pairs: EPE after the network at least this much below the initial EPE
 TARGET_TIME_S = 0.2  # per 640x480 pair, 2 cores
+PYRAMID_NETS = ("pretrained", "final")  # also evaluated as a pyramid (nets.model.refine_flow_pyramid)
 MODES = {"bracketed": FINETUNE, "constant": PRETRAIN}  # set name -> generation mode
 BF16_PERCENTILE = 99.0
 
@@ -93,6 +103,23 @@ def _residuals(model: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -
     return np.concatenate(parts)
 
 
+def _pyramid_residuals(model: Callable[[torch.Tensor], torch.Tensor], batch: FlowBatch, levels: int) -> np.ndarray:
+    """(B, H, W, 2) float32 refined-minus-initial flow of ``model`` run as a pyramid of ``levels``, px, in chunks."""
+
+    def tensor(array: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(array).permute(0, 3, 1, 2).contiguous()
+
+    parts = []
+    with torch.no_grad():
+        for start in range(0, batch.flow.shape[0], CHUNK):
+            chunk = slice(start, start + CHUNK)
+            initial = tensor(batch.initial_flow[chunk])
+            refined = refine_flow_pyramid(model, tensor(batch.reference[chunk]), tensor(batch.target[chunk]),
+                                          initial, levels)
+            parts.append((refined - initial).permute(0, 2, 3, 1).numpy())
+    return np.concatenate(parts)
+
+
 def _epe(batch: FlowBatch, flow: np.ndarray) -> dict[str, float]:
     """Mean end-point error of ``flow`` (B, H, W, 2) px against the truth: all pixels and visible pixels."""
     error = np.linalg.norm(flow.astype(np.float64) - batch.flow, axis=-1)  # (B, H, W), pixels
@@ -104,13 +131,15 @@ def _reduction_pct(initial: float, after: float) -> float:
     return 100.0 * (initial - after) / initial
 
 
-def evaluate_set(batch: FlowBatch, nets: dict[str, ResidualFlowNet],
+def evaluate_set(batch: FlowBatch, nets: dict[str, ResidualFlowNet], pyramid: tuple[str, ...],
                  fast: ResidualFlowPredictor | None) -> tuple[dict, np.ndarray | None]:
     """EPEs of the initial flow and of each network (float32) on one set, and the bfloat16 differences.
 
     Args:
         batch: the held-out pairs.
         nets: float32 networks by name; "final" is the one the fast path is compared with.
+        pyramid: the names in ``nets`` also run as a pyramid (refine_flow_pyramid, pyramid_levels of the
+            pairs' size); their rows are named "<name>_pyramid".
         fast: the bfloat16 fast path of the final network, or None to skip that comparison.
 
     Returns:
@@ -118,19 +147,20 @@ def evaluate_set(batch: FlowBatch, nets: dict[str, ResidualFlowNet],
         end-point difference of the fast path's refined flow from float32's, pixels (None without ``fast``).
     """
     x = _inputs(batch)
+    levels = pyramid_levels(*batch.flow.shape[1:3])
     result = {"pairs": int(batch.flow.shape[0]), "height": int(batch.flow.shape[1]),
-              "width": int(batch.flow.shape[2]), "initial": _epe(batch, batch.initial_flow)}
-    float32_residual = {}
-    for name, net in nets.items():
-        float32_residual[name] = _residuals(net, x)
-        epe = _epe(batch, batch.initial_flow + float32_residual[name])
+              "width": int(batch.flow.shape[2]), "pyramid_levels": levels, "initial": _epe(batch, batch.initial_flow)}
+    residuals = {name: _residuals(net, x) for name, net in nets.items()}
+    residuals.update({f"{name}_pyramid": _pyramid_residuals(nets[name], batch, levels) for name in pyramid})
+    for name, residual in residuals.items():
+        epe = _epe(batch, batch.initial_flow + residual)
         result[name] = {**epe, "reduction_pct": {key: _reduction_pct(result["initial"][key], value)
                                                  for key, value in epe.items()}}
     if fast is None:
         return result, None
     fast_residual = _residuals(fast, x)
     result["final_bf16"] = _epe(batch, batch.initial_flow + fast_residual)
-    return result, np.linalg.norm(fast_residual - float32_residual["final"], axis=-1)
+    return result, np.linalg.norm(fast_residual - residuals["final"], axis=-1)
 
 
 def _bf16_summary(differences: list[np.ndarray]) -> dict[str, float]:
@@ -182,6 +212,25 @@ def time_inference(path: Path, repeats: int) -> dict:
             "network_s": _median_time(lambda: model(x), repeats),
         }
     return result
+
+
+def time_pyramid(path: Path, repeats: int) -> dict:
+    """Wall time of the fast path on one 640x480 pair: one pass against the pyramid (refine_flow_pyramid).
+
+    Both from (1, C, H, W) tensors, the warps included, so the ratio is what the pyramid adds to one pass.
+    """
+    rng = np.random.default_rng(0)
+    height, width = TIMING_SIZE
+    reference = torch.from_numpy(rng.random((1, 3, height, width), dtype=np.float32))
+    target = torch.roll(reference, (1, 2), dims=(2, 3))
+    initial_flow = torch.tensor(TIMING_FLOW_PX, dtype=torch.float32).view(1, 2, 1, 1).expand(1, 2, height, width)
+    fast = ResidualFlowPredictor(read_weights(path)[0])
+    levels = pyramid_levels(height, width)
+    return {"height": height, "width": width, "repeats": repeats, "levels": levels, "bfloat16": fast.bfloat16,
+            "one_pass_s": _median_time(lambda: initial_flow + fast(stack_input(reference, target, initial_flow)),
+                                       repeats),
+            "pyramid_s": _median_time(lambda: refine_flow_pyramid(fast, reference, target, initial_flow, levels),
+                                      repeats)}
 
 
 # --------------------------------------------------------------------------------------------- training log
@@ -459,10 +508,33 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
     if baseline:
         header += f" {baseline['label']} px | reduction |"
     lines += [header, "|" + "---|" * (4 + 2 * len(columns))]
+
+    def set_cells(name: str, row: dict) -> list[str]:
+        return [name.replace("_", " "), str(row["pairs"]), f"{row['width']}x{row['height']}",
+                f"{_fmt(row['initial']['all_px'])} ({_fmt(row['initial']['visible_px'])})"]
+
     for name, row in epe.items():
-        cells = [name.replace("_", " "), str(row["pairs"]), f"{row['width']}x{row['height']}",
-                 f"{_fmt(row['initial']['all_px'])} ({_fmt(row['initial']['visible_px'])})"]
+        cells = set_cells(name, row)
         for weights in columns:
+            r = row[weights]
+            cells += [f"{_fmt(r['all_px'])} ({_fmt(r['visible_px'])})",
+                      f"{_fmt(r['reduction_pct']['all_px'], 1)} % ({_fmt(r['reduction_pct']['visible_px'], 1)} %)"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "**Beyond** the paper: the same weights run coarse to fine (`nets.model.refine_flow_pyramid`): the network "
+        "corrects the flow at every level of an image pyramid (area-averaged halvings, "
+        f"`pyramid_levels`: while the shorter side stays ≥ {PYRAMID_COARSEST_PX} px, at most {PYRAMID_MOST_LEVELS} "
+        "levels), from the coarsest up, each level's correction upsampled into the next. The level rule was "
+        "chosen on a development seed (9100), not on these sets.",
+        "",
+        "| set | pairs | size px | initial EPE px | levels | pre-trained only, pyramid px | reduction | "
+        "fine-tuned, pyramid px | reduction |",
+        "|" + "---|" * 9,
+    ]
+    for name, row in epe.items():
+        cells = set_cells(name, row)[:4] + [str(row["pyramid_levels"])]
+        for weights in ("pretrained_pyramid", "final_pyramid"):
             r = row[weights]
             cells += [f"{_fmt(r['all_px'])} ({_fmt(r['visible_px'])})",
                       f"{_fmt(r['reduction_pct']['all_px'], 1)} % ({_fmt(r['reduction_pct']['visible_px'], 1)} %)"]
@@ -483,7 +555,16 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         "",
         f"Target: on bracketed pairs, EPE after the network at least {TARGET_REDUCTION_PCT:.0f} % below the "
         f"initial flow's. Measured: {_fmt(bracketed['final']['reduction_pct']['all_px'], 1)} % — "
-        f"**{'met' if target['bracketed_reduction_met'] else 'not met'}**.",
+        f"**{'met' if target['bracketed_reduction_met'] else 'not met'}**. As a pyramid, on every bracketed set: "
+        + "; ".join(f"{name.replace('_', ' ')} {_fmt(row['final_pyramid']['reduction_pct']['all_px'], 1)} %"
+                    f" ({'met' if row['final_pyramid']['reduction_pct']['all_px'] >= TARGET_REDUCTION_PCT else 'not met'})"
+                    for name, row in epe.items() if name.startswith("bracketed")) + ".",
+        "",
+        "On the small-motion sets (the flows of the pipeline's bursts), the pyramid against one pass: "
+        + "; ".join(f"{name.replace('_', ' ')} {_fmt(row['final_pyramid']['reduction_pct']['all_px'], 1)} % against "
+                    f"{_fmt(row['final']['reduction_pct']['all_px'], 1)} %"
+                    for name, row in epe.items() if name.endswith("small_motion"))
+        + " (fine-tuned weights). The pipeline (`stages.refine`) runs the network once at full size.",
         "",
         f"Without fine-tuning (the paper's Fig. 2e ablation): on bracketed pairs the pre-trained-only network "
         f"gives {_fmt(bracketed['pretrained']['all_px'])} px ({_fmt(bracketed['pretrained']['reduction_pct']['all_px'], 1)} % "
@@ -523,6 +604,14 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         f"{_fmt(timing['fast_path']['pair_s'])} s — "
         f"**{'met' if target['time_met'] else 'not met'}**"
         + ("" if timed_on["torch_threads"] == 2 else " (not measured with 2 threads: rerun with `--threads 2`)") + ".",
+        "",
+    ]
+    pyramid = results["pyramid_timing"]
+    lines += [
+        f"The pyramid on the same {pyramid['width']}x{pyramid['height']} pair, measured on this benchmark's machine "
+        f"({machine['cpu']}, fast path {'in bfloat16' if pyramid['bfloat16'] else 'in float32: no AMX'}), median "
+        f"of {pyramid['repeats']} runs: one pass {_fmt(pyramid['one_pass_s'])} s, {pyramid['levels']} levels "
+        f"{_fmt(pyramid['pyramid_s'])} s ({pyramid['pyramid_s'] / pyramid['one_pass_s']:.2f} times).",
         "",
     ]
     if curves:
@@ -621,7 +710,7 @@ def main() -> None:
     epe, differences = {}, []
     for name, (config, size, mode) in sets.items():
         started = time.perf_counter()
-        row, difference = evaluate_set(validation_set(config, args.seed, size, mode), nets, fast)
+        row, difference = evaluate_set(validation_set(config, args.seed, size, mode), nets, PYRAMID_NETS, fast)
         epe[name] = row
         if difference is not None:
             differences.append(difference)
@@ -629,7 +718,9 @@ def main() -> None:
             row["final_bf16"] = carried["epe"][name]["final_bf16"]
         print(f"{name}: {size} pairs of {config.crop}² px, initial EPE {row['initial']['all_px']:.3f} px, "
               f"pre-trained {row['pretrained']['all_px']:.3f} px ({row['pretrained']['reduction_pct']['all_px']:.1f} %), "
-              f"fine-tuned {row['final']['all_px']:.3f} px ({row['final']['reduction_pct']['all_px']:.1f} %) "
+              f"fine-tuned {row['final']['all_px']:.3f} px ({row['final']['reduction_pct']['all_px']:.1f} %), "
+              f"as a {row['pyramid_levels']}-level pyramid {row['final_pyramid']['all_px']:.3f} px "
+              f"({row['final_pyramid']['reduction_pct']['all_px']:.1f} %) "
               f"[{time.perf_counter() - started:.0f} s]", flush=True)
     if carried is not None and not all("final_bf16" in epe[name] for name in MODES):
         raise SystemExit(f"bench_net: {args.carry_over} has other held-out sets (seed, pairs or crop) than this run")
@@ -639,6 +730,10 @@ def main() -> None:
     inference = carried["inference"] if carried else time_inference(args.weights_dir / FINAL_WEIGHTS, args.repeats)
     print(f"640x480 pair: float32 {inference['float32']['pair_s']:.3f} s, fast path "
           f"{inference['fast_path']['pair_s']:.3f} s (network {inference['fast_path']['network_s']:.3f} s)", flush=True)
+
+    pyramid_timing = time_pyramid(args.weights_dir / FINAL_WEIGHTS, args.repeats)
+    print(f"640x480 pair, fast path: one pass {pyramid_timing['one_pass_s']:.3f} s, {pyramid_timing['levels']}-level "
+          f"pyramid {pyramid_timing['pyramid_s']:.3f} s", flush=True)
 
     results = {
         "date": date.today().isoformat(),
@@ -658,6 +753,7 @@ def main() -> None:
         "epe": epe,
         "bf16": bf16,
         "inference": inference,
+        "pyramid_timing": pyramid_timing,
         "targets": {
             "bracketed_reduction_pct": TARGET_REDUCTION_PCT,
             "bracketed_reduction_met": epe["bracketed"]["final"]["reduction_pct"]["all_px"] >= TARGET_REDUCTION_PCT,

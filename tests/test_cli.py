@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from burstdepth.cli import _parser, _pipeline_config, main
+from burstdepth.cli import EXIT_ERROR, _parser, _pipeline_config, main
 from burstdepth.evaluation import depth_errors, psnr_db
 from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.outputs import read_depth_png
@@ -266,3 +266,15 @@ def test_a_short_video_is_used_with_a_note(bracketed_burst, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "gives only 12 frames" in err and "field of view" in err
     assert np.load(tmp_path / "out" / "depth.npy").shape == (240, 320)
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--finetune-steps", "0"], "must be positive"),
+    (["--pretrain-steps", "0"], "give init_weights"),
+    (["--finetune-lr", "0"], "learning rates must be positive"),
+])
+def test_bad_training_settings_fail_in_one_line(tmp_path, capsys, options, message):
+    assert main(["train", "--out", str(tmp_path / "train"), "--quiet", *options]) == EXIT_ERROR
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("burstdepth: error: train:") and message in err[0]
+    assert not (tmp_path / "train").exists()

@@ -23,7 +23,9 @@ from burstdepth.nets import (
     load_default,
     load_weights,
     normalise_input,
+    pyramid_levels,
     read_weights,
+    refine_flow_pyramid,
     save_weights,
     stack_input,
     train,
@@ -352,3 +354,49 @@ def test_shipped_weights_are_trained_and_help_on_bracketed_pairs():
         return np.linalg.norm(flow - batch.flow, axis=-1).mean()
 
     assert epe(batch.initial_flow + residual) < 0.85 * epe(batch.initial_flow)
+
+
+def test_pyramid_of_one_level_is_one_pass(pairs):
+    net = _random_net(3)
+    reference, target, flow = (_images(pairs, name) for name in ("reference", "target", "initial_flow"))
+    with torch.no_grad():
+        one_pass = flow + net(stack_input(reference, target, flow))
+        assert torch.equal(refine_flow_pyramid(net, reference, target, flow, levels=1), one_pass)
+
+
+def test_pyramid_brings_each_levels_correction_to_full_size_pixels():
+    """A 'network' that always answers (1, -0.5) px: level k's answer is 2^k full-size pixels."""
+
+    def constant(x):
+        residual = torch.zeros(x.shape[0], 2, *x.shape[2:])
+        residual[:, 0], residual[:, 1] = 1.0, -0.5
+        return residual
+
+    reference = torch.rand(2, 3, 64, 96)
+    flow = torch.full((2, 2, 64, 96), 0.25)
+    refined = refine_flow_pyramid(constant, reference, reference, flow, levels=3)
+    expected = 0.25 + (1 + 2 + 4) * torch.tensor([1.0, -0.5]).view(1, 2, 1, 1)
+    assert torch.allclose(refined, expected.expand_as(refined), atol=1e-5)
+
+
+def test_pyramid_levels_must_fit_the_image():
+    reference, flow = torch.rand(1, 3, 6, 6), torch.zeros(1, 2, 6, 6)
+    with pytest.raises(ValueError, match="at least 1 level"):
+        refine_flow_pyramid(_random_net(0), reference, reference, flow, levels=0)
+    with pytest.raises(ValueError, match="use fewer"):
+        refine_flow_pyramid(_random_net(0), reference, reference, flow, levels=4)  # 6 -> 3 -> 2 -> 1 px
+
+
+def test_shipped_weights_as_a_pyramid_beat_one_pass_on_hand_held_bracketed_pairs():
+    """Hand-held errors (0.5-1 px, bled across edges) on 192 px pairs: the coarse levels reach them."""
+    predictor = load_default()
+    batch = validation_set(DataConfig(crop=192), seed=4243, size=4, mode=FINETUNE)
+    reference, target, flow = (_images(batch, name) for name in ("reference", "target", "initial_flow"))
+    levels = pyramid_levels(192, 192)
+
+    def epe(refined):
+        return np.linalg.norm(refined.permute(0, 2, 3, 1).numpy() - batch.flow, axis=-1).mean()
+
+    one_pass = epe(flow + predictor(stack_input(reference, target, flow)))
+    pyramid = epe(refine_flow_pyramid(predictor, reference, target, flow, levels))
+    assert levels == 3 and pyramid < 0.9 * one_pass

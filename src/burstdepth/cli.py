@@ -310,16 +310,19 @@ def _train(args: argparse.Namespace) -> int:
     from .nets import DataConfig, TrainConfig, train
 
     defaults = TrainConfig()
-    config = TrainConfig(
-        pretrain_steps=defaults.pretrain_steps if args.pretrain_steps is None else args.pretrain_steps,
-        finetune_steps=defaults.finetune_steps if args.finetune_steps is None else args.finetune_steps,
-        seed=args.seed,
-        threads=args.threads,
-        data={"small": DataConfig.small_motion, "propagated": DataConfig.propagated}.get(args.motion, DataConfig)(),
-        lr_finetune=defaults.lr_finetune if args.finetune_lr is None else args.finetune_lr,
-        init_weights=None if args.init_weights is None else str(args.init_weights),
-        input_normalisation=args.input_normalisation,
-    )
+    try:
+        config = TrainConfig(
+            pretrain_steps=defaults.pretrain_steps if args.pretrain_steps is None else args.pretrain_steps,
+            finetune_steps=defaults.finetune_steps if args.finetune_steps is None else args.finetune_steps,
+            seed=args.seed,
+            threads=args.threads,
+            data={"small": DataConfig.small_motion, "propagated": DataConfig.propagated}.get(args.motion, DataConfig)(),
+            lr_finetune=defaults.lr_finetune if args.finetune_lr is None else args.finetune_lr,
+            init_weights=None if args.init_weights is None else str(args.init_weights),
+            input_normalisation=args.input_normalisation,
+        )
+    except ValueError as error:  # steps, threads or learning rate out of range
+        raise BurstInputError(f"train: {error}") from None
     weights = train(config, args.out, resume=not args.restart, progress=not args.quiet)
     _say(args.quiet, f"trained weights in {weights}; to ship them, copy the file to burstdepth/nets/weights/")
     return 0

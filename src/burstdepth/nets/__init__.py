@@ -16,6 +16,8 @@ from .model import (
     ResidualFlowPredictor,
     input_from_numpy,
     normalise_input,
+    pyramid_levels,
+    refine_flow_pyramid,
     stack_input,
     warp_bilinear,
 )
@@ -37,7 +39,9 @@ __all__ = [
     "load_default",
     "load_weights",
     "normalise_input",
+    "pyramid_levels",
     "read_weights",
+    "refine_flow_pyramid",
     "save_weights",
     "stack_input",
     "train",

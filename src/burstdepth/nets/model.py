@@ -1,8 +1,10 @@
-"""The residual-flow network of Im, Jeon and Kweon (CVPR 2018, Table 1), its input and its fast path.
+"""The residual-flow network of Im, Jeon and Kweon (CVPR 2018, Table 1), its input, its fast path and
+its coarse-to-fine use.
 
 The network sees the reference image, the target image warped onto the
 reference by an initial flow, and that initial flow, and predicts the residual
 that corrects the initial flow: ``refined = initial + residual``.
+:func:`refine_flow_pyramid` runs it at every level of an image pyramid.
 
 Conventions: pixels (x, y), x right, y down, integer coordinates are pixel
 centres; flow (dx, dy) in pixels from the reference to the target, so the
@@ -12,6 +14,7 @@ exists only inside :class:`ResidualFlowPredictor`.
 """
 
 import copy
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -304,3 +307,73 @@ def input_from_numpy(reference: np.ndarray, target: np.ndarray, initial_flow: np
         return torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32)).permute(2, 0, 1)[None]
 
     return stack_input(to_tensor(reference), to_tensor(target), to_tensor(initial_flow))
+
+
+PYRAMID_COARSEST_PX = 48  # the coarsest pyramid level keeps at least this many pixels on the shorter side
+PYRAMID_MOST_LEVELS = 4  # the most levels tried (development pairs of 96-480 px)
+
+
+def pyramid_levels(height: int, width: int) -> int:
+    """Levels of :func:`refine_flow_pyramid` for an image of (height, width) px: halve while the shorter side
+    stays at least PYRAMID_COARSEST_PX, at most PYRAMID_MOST_LEVELS levels, at least 1.
+
+    >>> pyramid_levels(96, 96), pyramid_levels(320, 320), pyramid_levels(480, 640), pyramid_levels(40, 40)
+    (2, 3, 4, 1)
+    """
+    levels, side = 1, min(height, width)
+    while levels < PYRAMID_MOST_LEVELS and (side + 1) // 2 >= PYRAMID_COARSEST_PX:
+        levels, side = levels + 1, (side + 1) // 2
+    return levels
+
+
+def _resize_flow(flow: torch.Tensor, size: tuple[int, int], mode: str) -> torch.Tensor:
+    """(B, 2, H, W) flow px resampled to ``size`` = (h, w), its (dx, dy) scaled by (w / W, h / H)."""
+    height, width = flow.shape[-2:]
+    scale = torch.tensor([size[1] / width, size[0] / height], dtype=flow.dtype, device=flow.device).view(1, 2, 1, 1)
+    if mode == "area":
+        return functional.interpolate(flow, size=size, mode="area") * scale
+    return functional.interpolate(flow, size=size, mode="bilinear", align_corners=False) * scale
+
+
+def refine_flow_pyramid(predictor: Callable[[torch.Tensor], torch.Tensor], reference: torch.Tensor,
+                        target: torch.Tensor, initial_flow: torch.Tensor, levels: int) -> torch.Tensor:
+    """The network at every level of an image pyramid, coarse to fine, as optical-flow pyramids run theirs.
+
+    **Beyond** the paper, which runs the network once at full resolution. Level k
+    holds the images and the flow area-averaged to 1/2^k of the size, rounded up
+    (the flow's pixels scaled with it). From the coarsest level to the finest, the flow so far
+    is corrected by the network's residual there, and the correction, upsampled
+    (bilinear) and rescaled, is added at the next level. At a coarse level the
+    network's 31 px receptive field spans 2^k times as many full-size pixels, so
+    it sees errors that are smooth over more than its reach at full size (the
+    initial flow bled across an edge, a bias). Costs 1 + 1/4 + 1/16 + ... of one pass.
+    On the small flows of propagated bursts it does worse than one pass
+    (docs/training.md), so stages.refine does not use it.
+
+    Args:
+        predictor: (B, 8, H, W) float32 input of :func:`stack_input` -> (B, 2, H, W) float32 residual, px.
+        reference, target: (B, 3, H, W) float32 RGB in [0, 1].
+        initial_flow: (B, 2, H, W) float32 reference-to-target flow (dx, dy), px.
+        levels: pyramid levels, >= 1 (1: a single pass at full size); see :func:`pyramid_levels`.
+
+    Returns:
+        (B, 2, H, W) float32 refined flow, px (the initial flow plus the accumulated residuals).
+    """
+    if levels < 1:
+        raise ValueError(f"a pyramid has at least 1 level, got {levels}")
+    sizes = [tuple(reference.shape[-2:])]
+    for _ in range(levels - 1):
+        sizes.append(((sizes[-1][0] + 1) // 2, (sizes[-1][1] + 1) // 2))
+    if min(sizes[-1]) < 2:
+        raise ValueError(f"{levels} pyramid levels leave a {sizes[-1][1]}x{sizes[-1][0]} image; use fewer")
+    correction = None  # (B, 2, h, w) residual accumulated at the coarser levels, px of that level
+    for level in reversed(range(levels)):
+        size = sizes[level]
+        ref, tgt, scaled = reference, target, initial_flow
+        if level > 0:
+            ref, tgt = (functional.interpolate(image, size=size, mode="area") for image in (reference, target))
+            scaled = _resize_flow(initial_flow, size, "area")
+        flow = scaled if correction is None else scaled + _resize_flow(correction, size, "bilinear")
+        refined = flow + predictor(stack_input(ref, tgt, flow)).to(flow.device, flow.dtype)
+        correction = refined - scaled
+    return refined

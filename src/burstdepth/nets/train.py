@@ -93,6 +93,8 @@ class TrainConfig:
                self.threads, self.validation_pairs) < 1 or self.pretrain_steps < 0:
             raise ValueError("batch size, fine-tuning steps, warm-up, log interval, threads and validation pairs "
                              "must be positive, pre-training steps at least 0")
+        if min(self.lr, self.lr_decayed, self.lr_finetune) <= 0:
+            raise ValueError("learning rates must be positive")
         if self.pretrain_steps == 0 and self.init_weights is None:
             raise ValueError("without pre-training steps, give init_weights to fine-tune")
 
