@@ -364,6 +364,21 @@ def _fmt(value: float, digits: int = 3) -> str:
     return f"{value:.{digits}f}" if np.isfinite(value) else "–"
 
 
+def _data_name(data: dict) -> str:
+    """How the report names a run's training data (a DataConfig as a dict, as the weights' JSON metadata holds it)."""
+
+    def same(config: DataConfig) -> bool:
+        return json.loads(json.dumps(dataclasses.asdict(config))) == json.loads(json.dumps(data))
+
+    if same(DataConfig.small_motion()):
+        return "small-motion data (`DataConfig.small_motion()`: the flows and initial-flow errors of propagated bursts)"
+    if same(DataConfig.propagated()):
+        return "propagated-burst data (`DataConfig.propagated()`)"
+    if same(DataConfig()):
+        return "hand-held data (the `DataConfig` defaults, as the first run)"
+    return f"data of its own (`DataConfig(**{data})`)"
+
+
 def _data_section(data: DataConfig, train: dict) -> list[str]:
     """What the generator of burstdepth.nets.data renders (from its docstrings), with the run's settings."""
     return [
@@ -452,8 +467,9 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
     further = results.get("further_config")
     if further is not None:
         lines += [f"- Further fine-tuning (the final weights): from `{further['init_weights']}`, seed {further['seed']}, "
-                  f"{further['finetune_steps']} steps at lr {further['lr_finetune']:g} on small-motion data "
-                  "(`DataConfig.small_motion()`: the flows and initial-flow errors of propagated bursts)"]
+                  f"{further['finetune_steps']} steps at lr {further['lr_finetune']:g} on {_data_name(further['data'])}"
+                  + (f", trained as a {further['pyramid_levels']}-level pyramid (`--pyramid-levels`)"
+                     if further.get("pyramid_levels", 1) > 1 else "")]
         flog = results.get("further_log")
         if flog is not None:
             lines += [f"- Its duration: {flog['seconds']:.0f} s for {flog['steps']} steps, {flog['steps_per_s']:.2f} "

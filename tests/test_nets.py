@@ -33,7 +33,7 @@ from burstdepth.nets import (
     warp_bilinear,
 )
 from burstdepth.nets.model import INPUT_NORMALISATIONS, _has_fused_convolution, bfloat16_is_fast
-from burstdepth.nets.train import end_point_error
+from burstdepth.nets.train import _validate, end_point_error
 
 SMALL_POOL = {"crop": 48, "n_textures": 6, "texture_size": 96}  # a small texture pool: fast to build
 SMALL_DATA = DataConfig(**SMALL_POOL)
@@ -400,3 +400,27 @@ def test_shipped_weights_as_a_pyramid_beat_one_pass_on_hand_held_bracketed_pairs
     one_pass = epe(flow + predictor(stack_input(reference, target, flow)))
     pyramid = epe(refine_flow_pyramid(predictor, reference, target, flow, levels))
     assert levels == 3 and pyramid < 0.9 * one_pass
+
+
+def test_training_validation_runs_the_network_as_the_pyramid_does(pairs):
+    net = _random_net(5)
+    tensors = tuple(_images(pairs, name) for name in ("reference", "target", "initial_flow", "flow"))
+
+    def epe(refined):
+        return float(torch.linalg.vector_norm(refined - tensors[3], dim=1).mean())
+
+    with torch.no_grad():
+        pyramid = epe(refine_flow_pyramid(net, *tensors[:3], levels=2))
+        one_pass = epe(tensors[2] + net(stack_input(*tensors[:3])))
+    cpu = torch.device("cpu")
+    assert _validate(net, {"set": tensors}, 5, 2, False, cpu)["set"] == pytest.approx(pyramid, rel=1e-5)
+    assert _validate(net, {"set": tensors}, 5, 1, False, cpu)["set"] == pytest.approx(one_pass, rel=1e-5)
+    assert abs(pyramid - one_pass) > 1e-3
+
+
+def test_pyramid_training_runs_and_refuses_levels_that_do_not_fit(tmp_path):
+    config = dataclasses.replace(TrainConfig.smoke(), pyramid_levels=2)
+    _, metadata = read_weights(train(config, tmp_path, progress=False))
+    assert metadata["config"]["pyramid_levels"] == 2 and metadata["val_epe_bracketed"] > 0
+    with pytest.raises(ValueError, match="use fewer"):
+        dataclasses.replace(config, pyramid_levels=6)  # 32 px crops: 32, 16, 8, 4, 2 px fit, 1 px does not

@@ -320,6 +320,7 @@ def _train(args: argparse.Namespace) -> int:
             lr_finetune=defaults.lr_finetune if args.finetune_lr is None else args.finetune_lr,
             init_weights=None if args.init_weights is None else str(args.init_weights),
             input_normalisation=args.input_normalisation,
+            pyramid_levels=args.pyramid_levels,
         )
     except ValueError as error:  # steps, threads or learning rate out of range
         raise BurstInputError(f"train: {error}") from None
@@ -396,6 +397,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--pretrain-steps", type=int, help="pre-training steps (default: the TrainConfig default)")
     train.add_argument("--finetune-steps", type=int, help="fine-tuning steps (default: the TrainConfig default)")
     train.add_argument("--finetune-lr", type=float, help="fine-tuning learning rate (default: 1e-5, the paper's)")
+    train.add_argument("--pyramid-levels", type=int, default=1,
+                       help="train the network as burstdepth.nets.refine_flow_pyramid runs it, with this many "
+                            "levels (default 1: one pass, the paper's)")
     train.add_argument("--init-weights", type=Path,
                        help="start from these weights (with --pretrain-steps 0: fine-tune them further)")
     train.add_argument("--motion", choices=("hand-held", "small", "propagated"), default="hand-held",

@@ -326,13 +326,41 @@ def pyramid_levels(height: int, width: int) -> int:
     return levels
 
 
-def _resize_flow(flow: torch.Tensor, size: tuple[int, int], mode: str) -> torch.Tensor:
-    """(B, 2, H, W) flow px resampled to ``size`` = (h, w), its (dx, dy) scaled by (w / W, h / H)."""
-    height, width = flow.shape[-2:]
-    scale = torch.tensor([size[1] / width, size[0] / height], dtype=flow.dtype, device=flow.device).view(1, 2, 1, 1)
-    if mode == "area":
-        return functional.interpolate(flow, size=size, mode="area") * scale
-    return functional.interpolate(flow, size=size, mode="bilinear", align_corners=False) * scale
+def pyramid_sizes(size: tuple[int, int], levels: int) -> list[tuple[int, int]]:
+    """(height, width) px of each level of a pyramid, finest (``size``) first, each half the one before, rounded up.
+
+    >>> pyramid_sizes((96, 125), 3)
+    [(96, 125), (48, 63), (24, 32)]
+    """
+    if levels < 1:
+        raise ValueError(f"a pyramid has at least 1 level, got {levels}")
+    sizes = [(int(size[0]), int(size[1]))]
+    for _ in range(levels - 1):
+        sizes.append(((sizes[-1][0] + 1) // 2, (sizes[-1][1] + 1) // 2))
+    if min(sizes[-1]) < 2:
+        raise ValueError(f"{levels} pyramid levels leave a {sizes[-1][1]}x{sizes[-1][0]} image; use fewer")
+    return sizes
+
+
+def _flow_scale(source: tuple[int, int], size: tuple[int, int], like: torch.Tensor) -> torch.Tensor:
+    """(1, 2, 1, 1) factors (w / W, h / H) that bring a flow from (H, W) px to (h, w) px."""
+    factors = [size[1] / source[1], size[0] / source[0]]
+    return torch.tensor(factors, dtype=like.dtype, device=like.device).view(1, 2, 1, 1)
+
+
+def at_size(image: torch.Tensor, size: tuple[int, int], flow: bool = False) -> torch.Tensor:
+    """(B, C, H, W) area-averaged to ``size`` = (h, w); with ``flow`` its (dx, dy) also scaled to the new pixels."""
+    source = tuple(image.shape[-2:])
+    if source == tuple(size):
+        return image
+    resized = functional.interpolate(image, size=size, mode="area")
+    return resized * _flow_scale(source, size, image) if flow else resized
+
+
+def upsample_flow(flow: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """(B, 2, h, w) flow px brought up to ``size`` = (H, W): bilinear, (dx, dy) scaled to the new pixels."""
+    upsampled = functional.interpolate(flow, size=size, mode="bilinear", align_corners=False)
+    return upsampled * _flow_scale(tuple(flow.shape[-2:]), size, flow)
 
 
 def refine_flow_pyramid(predictor: Callable[[torch.Tensor], torch.Tensor], reference: torch.Tensor,
@@ -359,21 +387,10 @@ def refine_flow_pyramid(predictor: Callable[[torch.Tensor], torch.Tensor], refer
     Returns:
         (B, 2, H, W) float32 refined flow, px (the initial flow plus the accumulated residuals).
     """
-    if levels < 1:
-        raise ValueError(f"a pyramid has at least 1 level, got {levels}")
-    sizes = [tuple(reference.shape[-2:])]
-    for _ in range(levels - 1):
-        sizes.append(((sizes[-1][0] + 1) // 2, (sizes[-1][1] + 1) // 2))
-    if min(sizes[-1]) < 2:
-        raise ValueError(f"{levels} pyramid levels leave a {sizes[-1][1]}x{sizes[-1][0]} image; use fewer")
     correction = None  # (B, 2, h, w) residual accumulated at the coarser levels, px of that level
-    for level in reversed(range(levels)):
-        size = sizes[level]
-        ref, tgt, scaled = reference, target, initial_flow
-        if level > 0:
-            ref, tgt = (functional.interpolate(image, size=size, mode="area") for image in (reference, target))
-            scaled = _resize_flow(initial_flow, size, "area")
-        flow = scaled if correction is None else scaled + _resize_flow(correction, size, "bilinear")
+    for size in reversed(pyramid_sizes(tuple(reference.shape[-2:]), levels)):
+        ref, tgt, scaled = at_size(reference, size), at_size(target, size), at_size(initial_flow, size, flow=True)
+        flow = scaled if correction is None else scaled + upsample_flow(correction, size)
         refined = flow + predictor(stack_input(ref, tgt, flow)).to(flow.device, flow.dtype)
         correction = refined - scaled
     return refined

@@ -10,6 +10,10 @@ draws jitter, exposure and noise independently for reference and target, at
 1e-5 (:mod:`.data`). The loss is the average end-point error (EPE) of the
 residual flow, in pixels.
 
+**Beyond** the paper, ``pyramid_levels`` > 1 trains the network as
+:func:`.model.refine_flow_pyramid` runs it (the loss and the log's train_epe:
+the mean of the levels' EPEs), and the validation runs it that way too.
+
 Speed (2 AMX cores, 2 threads, batches of 8 crops of 96^2): bfloat16 autocast
 with channels-last memory takes 71 ms per step against 359 ms in float32;
 rendering a batch takes 35-40 ms. With two threads, any other busy process on
@@ -49,7 +53,16 @@ from .data import (
     validation_set,
 )
 from .loading import WeightsError, read_weights, save_weights
-from .model import PAPER_PARAMETER_COUNT, ResidualFlowNet, bfloat16_is_fast, stack_input
+from .model import (
+    PAPER_PARAMETER_COUNT,
+    ResidualFlowNet,
+    at_size,
+    bfloat16_is_fast,
+    pyramid_sizes,
+    refine_flow_pyramid,
+    stack_input,
+    upsample_flow,
+)
 
 PRETRAINED_WEIGHTS = "residual_flow_pretrained.pt"
 FINAL_WEIGHTS = "residual_flow.pt"
@@ -82,6 +95,10 @@ class TrainConfig:
     validation_pairs: int = 64  # pairs in each held-out set (constant exposure, bracketed)
     threads: int = 2  # torch CPU threads (use 1 when other processes share the cores)
     bfloat16: bool = True  # autocast to bfloat16 where that is fast (AMX CPUs, bf16 GPUs)
+    # train the network as model.refine_flow_pyramid runs it, with this many levels (1: one pass, the paper's);
+    # the loss is the mean over the levels of each level's EPE in its own pixels, and no gradient flows
+    # from a level into the coarser ones (their flow is an input, as at inference)
+    pyramid_levels: int = 1
     log_every: int = 50  # steps per row of log.csv
     validate_every: int = 1000  # steps per validation (a multiple of log_every)
     checkpoint_every: int = 500  # steps per checkpoint (a multiple of log_every)
@@ -93,6 +110,7 @@ class TrainConfig:
                self.threads, self.validation_pairs) < 1 or self.pretrain_steps < 0:
             raise ValueError("batch size, fine-tuning steps, warm-up, log interval, threads and validation pairs "
                              "must be positive, pre-training steps at least 0")
+        pyramid_sizes((self.data.crop, self.data.crop), self.pyramid_levels)  # raises where the levels do not fit
         if min(self.lr, self.lr_decayed, self.lr_finetune) <= 0:
             raise ValueError("learning rates must be positive")
         if self.pretrain_steps == 0 and self.init_weights is None:
@@ -145,11 +163,13 @@ class _Batches:
         """(B, H, W, C) numpy -> (B, C, H, W) float32 on the device."""
         return torch.from_numpy(array).to(self.device).permute(0, 3, 1, 2).contiguous()
 
-    def inputs(self, batch: FlowBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, 8, H, W) network input and (B, 2, H, W) target residual flow, pixels."""
-        initial = self.tensor(batch.initial_flow)
-        x = stack_input(self.tensor(batch.reference), self.tensor(batch.target), initial)
-        return x.contiguous(memory_format=self.memory_format), self.tensor(batch.flow) - initial
+    def levels(self, batch: FlowBatch, levels: int) -> list[tuple[torch.Tensor, ...]]:
+        """(reference, target, initial flow, true flow), (B, C, h, w) each, at every level of the pyramid that
+        model.refine_flow_pyramid builds, coarsest first."""
+        images = [self.tensor(array) for array in (batch.reference, batch.target, batch.initial_flow, batch.flow)]
+        sizes = pyramid_sizes(tuple(images[0].shape[-2:]), levels)
+        return [tuple(at_size(image, size, flow=index >= 2) for index, image in enumerate(images))
+                for size in reversed(sizes)]
 
 
 class _Progress:
@@ -228,20 +248,41 @@ class _Log:
             csv.DictWriter(file, LOG_COLUMNS).writerow(row)
 
 
-def _validate(net: ResidualFlowNet, sets: dict[str, tuple[torch.Tensor, torch.Tensor]], chunk: int,
+def _validate(net: ResidualFlowNet, sets: dict[str, tuple[torch.Tensor, ...]], chunk: int, levels: int,
               autocast: bool, device: torch.device) -> dict[str, float]:
-    """Mean EPE of the refined flow on each held-out set, pixels."""
+    """Mean EPE of the refined flow on each held-out set (reference, target, initial flow, true flow), pixels,
+    with the network run as model.refine_flow_pyramid runs it (``levels`` 1: one pass)."""
     net.eval()
     errors = {}
     with torch.no_grad(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
-        for name, (x, residual) in sets.items():
+        for name, (reference, target, initial, truth) in sets.items():
             total = 0.0
-            for start in range(0, x.shape[0], chunk):
-                prediction = net(x[start:start + chunk]).float()
-                total += float(torch.linalg.vector_norm(prediction - residual[start:start + chunk], dim=1).sum())
-            errors[name] = total / residual[:, 0].numel()
+            for start in range(0, truth.shape[0], chunk):
+                part = slice(start, start + chunk)
+                refined = refine_flow_pyramid(lambda x: net(x).float(), reference[part], target[part],
+                                              initial[part], levels)
+                total += float(torch.linalg.vector_norm(refined - truth[part], dim=1).sum())
+            errors[name] = total / truth[:, 0].numel()
     net.train()
     return errors
+
+
+def _loss(net: ResidualFlowNet, levels: list[tuple[torch.Tensor, ...]], memory_format: torch.memory_format,
+          autocast: bool, device: torch.device) -> torch.Tensor:
+    """The training loss: the EPE of the residual flow (one level: the paper's), or with a pyramid the mean over
+    its levels (coarsest first, from _Batches.levels) of each level's EPE in that level's pixels; each level starts
+    from the coarser levels' correction, upsampled as model.refine_flow_pyramid does, and passes no gradient
+    into them."""
+    total, correction = 0.0, None
+    for reference, target, initial, truth in levels:
+        size = tuple(initial.shape[-2:])
+        flow = initial if correction is None else initial + upsample_flow(correction, size)
+        x = stack_input(reference, target, flow).contiguous(memory_format=memory_format)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
+            prediction = net(x).float()
+        total = total + end_point_error(prediction, truth - flow)
+        correction = (flow + prediction - initial).detach()
+    return total / len(levels)
 
 
 def train(config: TrainConfig, out_dir: Path, resume: bool = True, progress: bool = True) -> Path:
@@ -310,7 +351,9 @@ def _train(config: TrainConfig, out_dir: Path, resume: bool, progress: bool, dev
     held_out = {name: validation_set(config.data, config.validation_seed, config.validation_pairs, mode)
                 for name, mode in (("val_epe", PRETRAIN), ("val_epe_bracketed", FINETUNE))}
     initial_epe = held_out["val_epe"].initial_epe  # the same geometry, hence initial flow, in both sets
-    validation = {name: batches.inputs(pairs) for name, pairs in held_out.items()}
+    validation = {name: tuple(batches.tensor(array) for array in (pairs.reference, pairs.target, pairs.initial_flow,
+                                                                  pairs.flow))
+                  for name, pairs in held_out.items()}
 
     bar = _Progress(config.total_steps, start, progress)
     started = time.perf_counter()
@@ -320,10 +363,8 @@ def _train(config: TrainConfig, out_dir: Path, resume: bool, progress: bool, dev
         stage, lr = config.stage_at(step), config.lr_at(step)
         for group in optimiser.param_groups:
             group["lr"] = lr
-        x, residual = batches.inputs(generator.batch(training_rng(config.seed, step), config.batch_size, stage))
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
-            prediction = net(x)
-        loss = end_point_error(prediction.float(), residual)
+        batch = generator.batch(training_rng(config.seed, step), config.batch_size, stage)
+        loss = _loss(net, batches.levels(batch, config.pyramid_levels), batches.memory_format, autocast, device)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
@@ -336,7 +377,7 @@ def _train(config: TrainConfig, out_dir: Path, resume: bool, progress: bool, dev
             row = {"step": done, "stage": stage, "lr": lr, "train_epe": running_sum / running_count,
                    "seconds": round(seconds, 1)}
             if done % config.validate_every == 0 or stage_end:
-                errors = _validate(net, validation, 2 * config.batch_size, autocast, device)
+                errors = _validate(net, validation, 2 * config.batch_size, config.pyramid_levels, autocast, device)
                 row.update(errors, val_initial_epe=initial_epe)
                 last_val = errors["val_epe"]
             log.write(row)
