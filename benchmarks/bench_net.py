@@ -85,13 +85,14 @@ BF16_PERCENTILE = 99.0
 # --------------------------------------------------------------------------------------------- evaluation
 
 
+def _tensor(array: np.ndarray) -> torch.Tensor:
+    """(B, H, W, C) numpy -> (B, C, H, W) contiguous tensor of the same dtype."""
+    return torch.from_numpy(array).permute(0, 3, 1, 2).contiguous()
+
+
 def _inputs(batch: FlowBatch) -> torch.Tensor:
     """(B, 8, H, W) float32 network input of a FlowBatch (reference, warped target, initial flow)."""
-
-    def tensor(array: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(array).permute(0, 3, 1, 2).contiguous()
-
-    return stack_input(tensor(batch.reference), tensor(batch.target), tensor(batch.initial_flow))
+    return stack_input(_tensor(batch.reference), _tensor(batch.target), _tensor(batch.initial_flow))
 
 
 def _residuals(model: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> np.ndarray:
@@ -105,16 +106,12 @@ def _residuals(model: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -
 
 def _pyramid_residuals(model: Callable[[torch.Tensor], torch.Tensor], batch: FlowBatch, levels: int) -> np.ndarray:
     """(B, H, W, 2) float32 refined-minus-initial flow of ``model`` run as a pyramid of ``levels``, px, in chunks."""
-
-    def tensor(array: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(array).permute(0, 3, 1, 2).contiguous()
-
     parts = []
     with torch.no_grad():
         for start in range(0, batch.flow.shape[0], CHUNK):
             chunk = slice(start, start + CHUNK)
-            initial = tensor(batch.initial_flow[chunk])
-            refined = refine_flow_pyramid(model, tensor(batch.reference[chunk]), tensor(batch.target[chunk]),
+            initial = _tensor(batch.initial_flow[chunk])
+            refined = refine_flow_pyramid(model, _tensor(batch.reference[chunk]), _tensor(batch.target[chunk]),
                                           initial, levels)
             parts.append((refined - initial).permute(0, 2, 3, 1).numpy())
     return np.concatenate(parts)
@@ -185,17 +182,23 @@ def _median_time(function: Callable[[], object], repeats: int) -> float:
     return float(np.median(times))
 
 
+def _timing_pair() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The timed pair: (H, W, 3) float32 random reference, the target shifted by (1, 2) px, (H, W, 2) constant flow."""
+    height, width = TIMING_SIZE
+    reference = np.random.default_rng(0).random((height, width, 3), dtype=np.float32)
+    target = np.roll(reference, (1, 2), axis=(0, 1))
+    initial_flow = np.broadcast_to(np.array(TIMING_FLOW_PX, np.float32), (height, width, 2)).copy()
+    return reference, target, initial_flow
+
+
 def time_inference(path: Path, repeats: int) -> dict:
     """Wall time per 640x480 pair: float32 in the default layout, and the fast path (ResidualFlowPredictor).
 
     Each is timed from the pipeline's numpy arrays (input stacking, i.e. the
     warp, included) and for the network call alone.
     """
-    rng = np.random.default_rng(0)
     height, width = TIMING_SIZE
-    reference = rng.random((height, width, 3), dtype=np.float32)
-    target = np.roll(reference, (1, 2), axis=(0, 1))
-    initial_flow = np.broadcast_to(np.array(TIMING_FLOW_PX, np.float32), (height, width, 2)).copy()
+    reference, target, initial_flow = _timing_pair()
     x = input_from_numpy(reference, target, initial_flow)
     float32, _ = read_weights(path)  # float32, default (contiguous) layout, eval mode
     fast = ResidualFlowPredictor(read_weights(path)[0])  # its own copy: the predictor converts its network
@@ -219,11 +222,8 @@ def time_pyramid(path: Path, repeats: int) -> dict:
 
     Both from (1, C, H, W) tensors, the warps included, so the ratio is what the pyramid adds to one pass.
     """
-    rng = np.random.default_rng(0)
     height, width = TIMING_SIZE
-    reference = torch.from_numpy(rng.random((1, 3, height, width), dtype=np.float32))
-    target = torch.roll(reference, (1, 2), dims=(2, 3))
-    initial_flow = torch.tensor(TIMING_FLOW_PX, dtype=torch.float32).view(1, 2, 1, 1).expand(1, 2, height, width)
+    reference, target, initial_flow = (_tensor(array[None]) for array in _timing_pair())
     fast = ResidualFlowPredictor(read_weights(path)[0])
     levels = pyramid_levels(height, width)
     return {"height": height, "width": width, "repeats": repeats, "levels": levels, "bfloat16": fast.bfloat16,
@@ -529,12 +529,12 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         return [name.replace("_", " "), str(row["pairs"]), f"{row['width']}x{row['height']}",
                 f"{_fmt(row['initial']['all_px'])} ({_fmt(row['initial']['visible_px'])})"]
 
+    def epe_cells(r: dict) -> list[str]:
+        return [f"{_fmt(r['all_px'])} ({_fmt(r['visible_px'])})",
+                f"{_fmt(r['reduction_pct']['all_px'], 1)} % ({_fmt(r['reduction_pct']['visible_px'], 1)} %)"]
+
     for name, row in epe.items():
-        cells = set_cells(name, row)
-        for weights in columns:
-            r = row[weights]
-            cells += [f"{_fmt(r['all_px'])} ({_fmt(r['visible_px'])})",
-                      f"{_fmt(r['reduction_pct']['all_px'], 1)} % ({_fmt(r['reduction_pct']['visible_px'], 1)} %)"]
+        cells = set_cells(name, row) + [cell for weights in columns for cell in epe_cells(row[weights])]
         lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -549,11 +549,8 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         "|" + "---|" * 9,
     ]
     for name, row in epe.items():
-        cells = set_cells(name, row)[:4] + [str(row["pyramid_levels"])]
-        for weights in ("pretrained_pyramid", "final_pyramid"):
-            r = row[weights]
-            cells += [f"{_fmt(r['all_px'])} ({_fmt(r['visible_px'])})",
-                      f"{_fmt(r['reduction_pct']['all_px'], 1)} % ({_fmt(r['reduction_pct']['visible_px'], 1)} %)"]
+        cells = set_cells(name, row) + [str(row["pyramid_levels"])]
+        cells += [cell for weights in ("pretrained_pyramid", "final_pyramid") for cell in epe_cells(row[weights])]
         lines.append("| " + " | ".join(cells) + " |")
     if baseline:
         lines += ["", f"*{baseline['label']}*: `{baseline['path']}` ({baseline['stage']}, {baseline['steps']} steps, "

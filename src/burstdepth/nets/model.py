@@ -320,10 +320,15 @@ def pyramid_levels(height: int, width: int) -> int:
     >>> pyramid_levels(96, 96), pyramid_levels(320, 320), pyramid_levels(480, 640), pyramid_levels(40, 40)
     (2, 3, 4, 1)
     """
-    levels, side = 1, min(height, width)
-    while levels < PYRAMID_MOST_LEVELS and (side + 1) // 2 >= PYRAMID_COARSEST_PX:
-        levels, side = levels + 1, (side + 1) // 2
+    levels, size = 1, (height, width)
+    while levels < PYRAMID_MOST_LEVELS and min(_half(size)) >= PYRAMID_COARSEST_PX:
+        levels, size = levels + 1, _half(size)
     return levels
+
+
+def _half(size: tuple[int, int]) -> tuple[int, int]:
+    """(height, width) px of the next coarser pyramid level: halved, rounded up."""
+    return (size[0] + 1) // 2, (size[1] + 1) // 2
 
 
 def pyramid_sizes(size: tuple[int, int], levels: int) -> list[tuple[int, int]]:
@@ -336,7 +341,7 @@ def pyramid_sizes(size: tuple[int, int], levels: int) -> list[tuple[int, int]]:
         raise ValueError(f"a pyramid has at least 1 level, got {levels}")
     sizes = [(int(size[0]), int(size[1]))]
     for _ in range(levels - 1):
-        sizes.append(((sizes[-1][0] + 1) // 2, (sizes[-1][1] + 1) // 2))
+        sizes.append(_half(sizes[-1]))
     if min(sizes[-1]) < 2:
         raise ValueError(f"{levels} pyramid levels leave a {sizes[-1][1]}x{sizes[-1][0]} image; use fewer")
     return sizes

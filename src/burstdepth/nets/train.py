@@ -163,13 +163,16 @@ class _Batches:
         """(B, H, W, C) numpy -> (B, C, H, W) float32 on the device."""
         return torch.from_numpy(array).to(self.device).permute(0, 3, 1, 2).contiguous()
 
+    def tensors(self, batch: FlowBatch) -> tuple[torch.Tensor, ...]:
+        """(reference, target, initial flow, true flow), (B, C, H, W) each."""
+        return tuple(self.tensor(array) for array in (batch.reference, batch.target, batch.initial_flow, batch.flow))
+
     def levels(self, batch: FlowBatch, levels: int) -> list[tuple[torch.Tensor, ...]]:
-        """(reference, target, initial flow, true flow), (B, C, h, w) each, at every level of the pyramid that
-        model.refine_flow_pyramid builds, coarsest first."""
-        images = [self.tensor(array) for array in (batch.reference, batch.target, batch.initial_flow, batch.flow)]
-        sizes = pyramid_sizes(tuple(images[0].shape[-2:]), levels)
-        return [tuple(at_size(image, size, flow=index >= 2) for index, image in enumerate(images))
-                for size in reversed(sizes)]
+        """:meth:`tensors` at every level of the pyramid that model.refine_flow_pyramid builds, coarsest first."""
+        reference, target, initial, truth = self.tensors(batch)
+        return [(at_size(reference, size), at_size(target, size), at_size(initial, size, flow=True),
+                 at_size(truth, size, flow=True))
+                for size in reversed(pyramid_sizes(tuple(reference.shape[-2:]), levels))]
 
 
 class _Progress:
@@ -259,8 +262,7 @@ def _validate(net: ResidualFlowNet, sets: dict[str, tuple[torch.Tensor, ...]], c
             total = 0.0
             for start in range(0, truth.shape[0], chunk):
                 part = slice(start, start + chunk)
-                refined = refine_flow_pyramid(lambda x: net(x).float(), reference[part], target[part],
-                                              initial[part], levels)
+                refined = refine_flow_pyramid(net, reference[part], target[part], initial[part], levels)
                 total += float(torch.linalg.vector_norm(refined - truth[part], dim=1).sum())
             errors[name] = total / truth[:, 0].numel()
     net.train()
@@ -351,9 +353,7 @@ def _train(config: TrainConfig, out_dir: Path, resume: bool, progress: bool, dev
     held_out = {name: validation_set(config.data, config.validation_seed, config.validation_pairs, mode)
                 for name, mode in (("val_epe", PRETRAIN), ("val_epe_bracketed", FINETUNE))}
     initial_epe = held_out["val_epe"].initial_epe  # the same geometry, hence initial flow, in both sets
-    validation = {name: tuple(batches.tensor(array) for array in (pairs.reference, pairs.target, pairs.initial_flow,
-                                                                  pairs.flow))
-                  for name, pairs in held_out.items()}
+    validation = {name: batches.tensors(pairs) for name, pairs in held_out.items()}
 
     bar = _Progress(config.total_steps, start, progress)
     started = time.perf_counter()
