@@ -118,9 +118,14 @@ def _pyramid_residuals(model: Callable[[torch.Tensor], torch.Tensor], batch: Flo
 
 
 def _epe(batch: FlowBatch, flow: np.ndarray) -> dict[str, float]:
-    """Mean end-point error of ``flow`` (B, H, W, 2) px against the truth: all pixels and visible pixels."""
+    """Mean end-point error of ``flow`` (B, H, W, 2) px against the truth: all, visible and hidden pixels.
+
+    Hidden: the pixels that are not visible (occluded in the target, outside it, or at a soft layer edge),
+    where the target holds no photometric evidence of the flow.
+    """
     error = np.linalg.norm(flow.astype(np.float64) - batch.flow, axis=-1)  # (B, H, W), pixels
-    return {"all_px": float(error.mean()), "visible_px": float(error[batch.visible].mean())}
+    return {"all_px": float(error.mean()), "visible_px": float(error[batch.visible].mean()),
+            "hidden_px": float(error[~batch.visible].mean())}
 
 
 def _reduction_pct(initial: float, after: float) -> float:
@@ -146,7 +151,8 @@ def evaluate_set(batch: FlowBatch, nets: dict[str, ResidualFlowNet], pyramid: tu
     x = _inputs(batch)
     levels = pyramid_levels(*batch.flow.shape[1:3])
     result = {"pairs": int(batch.flow.shape[0]), "height": int(batch.flow.shape[1]),
-              "width": int(batch.flow.shape[2]), "pyramid_levels": levels, "initial": _epe(batch, batch.initial_flow)}
+              "width": int(batch.flow.shape[2]), "pyramid_levels": levels,
+              "hidden_pixel_pct": 100.0 * float((~batch.visible).mean()), "initial": _epe(batch, batch.initial_flow)}
     residuals = {name: _residuals(net, x) for name, net in nets.items()}
     residuals.update({f"{name}_pyramid": _pyramid_residuals(nets[name], batch, levels) for name in pyramid})
     for name, residual in residuals.items():
@@ -585,6 +591,7 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         f"({_fmt(bracketed['final']['reduction_pct']['all_px'], 1)} %) after fine-tuning; on constant-exposure "
         f"pairs {_fmt(epe['constant']['pretrained']['all_px'])} px against {_fmt(epe['constant']['final']['all_px'])} px.",
         "",
+        *_remaining_error_section(epe),
         "## bfloat16 fast path",
         "",
         carried_note + f"`ResidualFlowPredictor(net, bfloat16=True)` (bfloat16 channels-last, ReLUs fused into oneDNN's "
@@ -636,6 +643,50 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
     return "\n".join(lines)
 
 
+def _remaining_error_section(epe: dict) -> list[str]:
+    """Report lines: the bracketed sets' EPE on visible and on hidden pixels, and what the target asks of each.
+
+    The all-pixel EPE is the pixel-weighted mean of the two, so with one part as the pyramid leaves it,
+    the target fixes the EPE the other part needs.
+    """
+    lines = [
+        "### Where the remaining error is",
+        "",
+        "Bracketed sets, fine-tuned weights. *Hidden*: the pixels that are not visible (occluded in the target, "
+        "outside it, or at a soft layer edge), where the target holds no evidence of the flow; EPE px, reduction "
+        "in brackets. *Needs*: the EPE of one part that, with the other part as the pyramid leaves it, would "
+        f"bring the all-pixel EPE to {TARGET_REDUCTION_PCT:.0f} % below the initial flow's (*none would do*: "
+        "not even a perfect flow there).",
+        "",
+        "| set | hidden pixels | initial visible / hidden | one pass visible / hidden | pyramid visible / hidden | "
+        "hidden share of the pyramid's error | the target needs, hidden | the target needs, visible |",
+        "|" + "---|" * 8,
+    ]
+
+    def split(r: dict) -> str:
+        reduction = r.get("reduction_pct")
+        if reduction is None:
+            return f"{_fmt(r['visible_px'])} / {_fmt(r['hidden_px'])}"
+        return (f"{_fmt(r['visible_px'])} ({_fmt(reduction['visible_px'], 1)} %) / "
+                f"{_fmt(r['hidden_px'])} ({_fmt(reduction['hidden_px'], 1)} %)")
+
+    for name, row in epe.items():
+        if not name.startswith("bracketed"):
+            continue
+        hidden, initial, pyramid = row["hidden_pixel_pct"] / 100.0, row["initial"], row["final_pyramid"]
+        allowed_all = (1.0 - TARGET_REDUCTION_PCT / 100.0) * initial["all_px"]
+        needs = []
+        for part, share, other, other_share in (("hidden_px", hidden, "visible_px", 1.0 - hidden),
+                                                ("visible_px", 1.0 - hidden, "hidden_px", hidden)):
+            allowed = (allowed_all - other_share * pyramid[other]) / share
+            needs.append("met" if pyramid["all_px"] <= allowed_all else "none would do" if allowed <= 0 else
+                         f"{_fmt(allowed)} ({_fmt(_reduction_pct(initial[part], allowed), 1)} %)")
+        lines.append(f"| {name.replace('_', ' ')} | {_fmt(100.0 * hidden, 1)} % | {split(initial)} | "
+                     f"{split(row['final'])} | {split(pyramid)} | "
+                     f"{_fmt(100.0 * hidden * pyramid['hidden_px'] / pyramid['all_px'], 1)} % | {' | '.join(needs)} |")
+    return lines + [""]
+
+
 # --------------------------------------------------------------------------------------------- main
 
 
@@ -655,7 +706,7 @@ def _same_set(earlier: dict | None, row: dict) -> bool:
     """Whether an earlier run's row is of the same held-out pairs (same size, count and initial flow)."""
     return (earlier is not None and "final_bf16" in earlier
             and all(earlier[key] == row[key] for key in ("pairs", "height", "width"))
-            and all(np.isclose(earlier["initial"][key], row["initial"][key], rtol=1e-6) for key in row["initial"]))
+            and all(np.isclose(earlier["initial"][key], row["initial"][key], rtol=1e-6) for key in ("all_px", "visible_px")))
 
 
 def shown_path(path: Path) -> str:
