@@ -674,13 +674,15 @@ def _remaining_error_section(epe: dict) -> list[str]:
         if not name.startswith("bracketed"):
             continue
         hidden, initial, pyramid = row["hidden_pixel_pct"] / 100.0, row["initial"], row["final_pyramid"]
+        share = {"hidden_px": hidden, "visible_px": 1.0 - hidden}  # all_px = the share-weighted sum of the two
         allowed_all = (1.0 - TARGET_REDUCTION_PCT / 100.0) * initial["all_px"]
-        needs = []
-        for part, share, other, other_share in (("hidden_px", hidden, "visible_px", 1.0 - hidden),
-                                                ("visible_px", 1.0 - hidden, "hidden_px", hidden)):
-            allowed = (allowed_all - other_share * pyramid[other]) / share
-            needs.append("met" if pyramid["all_px"] <= allowed_all else "none would do" if allowed <= 0 else
-                         f"{_fmt(allowed)} ({_fmt(_reduction_pct(initial[part], allowed), 1)} %)")
+        needs = ["met"] * 2
+        if pyramid["all_px"] > allowed_all:
+            needs = []
+            for part, other in (("hidden_px", "visible_px"), ("visible_px", "hidden_px")):
+                allowed = (allowed_all - share[other] * pyramid[other]) / share[part]
+                needs.append("none would do" if allowed <= 0 else
+                             f"{_fmt(allowed)} ({_fmt(_reduction_pct(initial[part], allowed), 1)} %)")
         lines.append(f"| {name.replace('_', ' ')} | {_fmt(100.0 * hidden, 1)} % | {split(initial)} | "
                      f"{split(row['final'])} | {split(pyramid)} | "
                      f"{_fmt(100.0 * hidden * pyramid['hidden_px'] / pyramid['all_px'], 1)} % | {' | '.join(needs)} |")
@@ -706,7 +708,8 @@ def _same_set(earlier: dict | None, row: dict) -> bool:
     """Whether an earlier run's row is of the same held-out pairs (same size, count and initial flow)."""
     return (earlier is not None and "final_bf16" in earlier
             and all(earlier[key] == row[key] for key in ("pairs", "height", "width"))
-            and all(np.isclose(earlier["initial"][key], row["initial"][key], rtol=1e-6) for key in ("all_px", "visible_px")))
+            and all(np.isclose(earlier["initial"][key], row["initial"][key], rtol=1e-6)
+                    for key in ("all_px", "visible_px")))
 
 
 def shown_path(path: Path) -> str:
