@@ -40,7 +40,7 @@ from burstdepth.evaluation import psnr_db
 from burstdepth.io import load_burst
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.pipeline import PipelineConfig, estimate_depth, make_photographs
-from burstdepth.stages.align import align, valid_mean
+from burstdepth.photo.align import align, valid_mean
 from burstdepth.synth import generate_burst
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -131,7 +131,7 @@ def write_report(rows: list[dict], docs: Path, command: str, lens_rows: list[dic
         f"{date.today().isoformat()}, {machine_description()}. Reproduce with `{command}`.",
         "",
         "Generated bursts of 28 frames at 640x480. *Calibrated*: the true K; *start x*: the focal length hidden and "
-        "started at x times the true one, then self-calibrated from the tracks (burstdepth.stages.calibrate). Bad "
+        "started at x times the true one, then self-calibrated from the tracks (burstdepth.motion.calibrate). Bad "
         "pixels of the propagated depth (paper's metric).",
         "",
         f"Targets: focal length within {TARGETS['focal_pct']:.0f} %; bad pixels within {TARGETS['bad_points']:.0f} "

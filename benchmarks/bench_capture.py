@@ -47,8 +47,8 @@ from timing import machine_description
 from burstdepth.geometry.flow_depth import flow_from_inverse_depth
 from burstdepth.nets import FINETUNE, PRETRAIN, DataConfig, load_weights, read_weights, validation_set
 from burstdepth.pipeline import PipelineConfig, estimate_depth
-from burstdepth.stages.derotate import derotate
-from burstdepth.stages.refine import (  # _residual_flow: the pipeline's network call
+from burstdepth.depth.derotate import derotate
+from burstdepth.depth.refine import (  # _residual_flow: the pipeline's network call
     RefineConfig,
     _residual_flow,
     frame_baselines,

@@ -43,8 +43,8 @@ from burstdepth.nets import load_weights
 from burstdepth.nets.loading import SHIPPED_WEIGHTS
 from burstdepth.outputs import depth_from_inverse_depth, inverse_depth_preview
 from burstdepth.pipeline import PipelineConfig, estimate_depth
-from burstdepth.stages.derotate import derotate
-from burstdepth.stages.refine import RefineConfig, refine
+from burstdepth.depth.derotate import derotate
+from burstdepth.depth.refine import RefineConfig, refine
 from burstdepth.synth import exposure_offsets, generate_burst, simulate_capture
 from burstdepth.types import Burst
 

@@ -47,11 +47,11 @@ from burstdepth.geometry.camera import pixel_rays, project
 from burstdepth.geometry.flow_depth import derotated_translation, flow_from_inverse_depth
 from burstdepth.outputs import depth_from_inverse_depth, inverse_depth_preview
 from burstdepth.pipeline import structure_from_small_motion
-from burstdepth.stages.derotate import derotate
-from burstdepth.stages.init_depth import (InitialDepthConfig, PropagationConfig, SampleConfig, dense_inverse_depth,
+from burstdepth.depth.derotate import derotate
+from burstdepth.depth.initial import (InitialDepthConfig, PropagationConfig, SampleConfig, dense_inverse_depth,
                                           propagate, sparse_points)
-from burstdepth.stages.median_filter import MedianConfig, weighted_median
-from burstdepth.stages.refine import RefineConfig, _photometric_residual, frame_baselines, visiting_order
+from burstdepth.depth.median_filter import MedianConfig, weighted_median
+from burstdepth.depth.refine import RefineConfig, _photometric_residual, frame_baselines, visiting_order
 from burstdepth.synth import generate_burst, project_reference_points
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -145,7 +145,7 @@ def sample_diagnosis(synthetic, burst, points, n_tracks: int, config: InitialDep
 def photometric_evidence(burst, derotated, K: np.ndarray, dense: np.ndarray, true_depth: np.ndarray) -> dict:
     """How often the frames favour the true depth over the propagated one at its bad pixels (an oracle).
 
-    The refinement's frames (stages.refine.visiting_order: the RefineConfig.max_frames of largest baseline) are warped onto the reference by the
+    The refinement's frames (depth.refine.visiting_order: the RefineConfig.max_frames of largest baseline) are warped onto the reference by the
     flow of each depth; per frame the box-averaged colour residual after the exposure gain (the photometric
     term of the refinement's confidence) over its median, then the median over the frames. Pixels within the refinement's
     border are left out.
@@ -271,9 +271,9 @@ def write_report(rows: list[dict], docs: Path, command: str) -> None:
         "whose inverse depth differs by more than "
         f"{100 * VARIANTS['samples'].max_disagreement:.0f} % from what the propagation of the others gives at its "
         "pixel is dropped (four folds; `InitialDepthConfig.max_disagreement`, "
-        "`burstdepth.stages.init_depth.agree_with_neighbours`). Last, the propagated depth's colour-guided weighted "
+        "`burstdepth.depth.initial.agree_with_neighbours`). Last, the propagated depth's colour-guided weighted "
         f"median ({MEDIAN.iterations} passes, window radius {MEDIAN.radius_share:g} of the long side, "
-        f"{round(MEDIAN.radius_share * 640)} px here; `burstdepth.stages.median_filter`) moves "
+        f"{round(MEDIAN.radius_share * 640)} px here; `burstdepth.depth.median_filter`) moves "
         "its steps onto the reference's colour edges.",
         "- **no median**: the same points, propagated without the weighted median (the default before the median "
         "was added).",

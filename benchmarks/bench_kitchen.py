@@ -46,7 +46,7 @@ from burstdepth.geometry.distortion import distort_pixels, undistort_frames
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.pipeline import DepthResult, PipelineConfig, estimate_depth
-from burstdepth.stages.init_depth import SparseDepth, dense_inverse_depth, sparse_points
+from burstdepth.depth.initial import SparseDepth, dense_inverse_depth, sparse_points
 from burstdepth.types import Burst
 
 SMOOTH_WINDOW_PX = 9  # tracks whose Kinect depth varies by more than SMOOTH_STEP in this window are left out

@@ -583,7 +583,7 @@ def write_report(results: dict, command: str, bench_command: str, curves: bool) 
         + "; ".join(f"{name.replace('_', ' ')} {_fmt(row['final_pyramid']['reduction_pct']['all_px'], 1)} % against "
                     f"{_fmt(row['final']['reduction_pct']['all_px'], 1)} %"
                     for name, row in epe.items() if name.endswith("small_motion"))
-        + " (fine-tuned weights). The pipeline (`stages.refine`) runs the network once at full size.",
+        + " (fine-tuned weights). The pipeline (`depth.refine`) runs the network once at full size.",
         "",
         f"Without fine-tuning (the paper's Fig. 2e ablation): on bracketed pairs the pre-trained-only network "
         f"gives {_fmt(bracketed['pretrained']['all_px'])} px ({_fmt(bracketed['pretrained']['reduction_pct']['all_px'], 1)} % "

@@ -81,7 +81,7 @@ def _worker_init() -> None:
 def method_config(method: str, labels: int | None, scale: float | None, bracketed: bool):
     """The PipelineConfig of one METHODS entry: equalised input for the baselines on brackets, the sweep's setting."""
     from burstdepth.pipeline import PipelineConfig
-    from burstdepth.stages.plane_sweep import PlaneSweepConfig
+    from burstdepth.depth.baselines.plane_sweep import PlaneSweepConfig
 
     sweep = PlaneSweepConfig() if labels is None else PlaneSweepConfig(labels=labels, scale=scale)
     return PipelineConfig(equalize_input=bracketed and method != "dmvs", plane_sweep=sweep)
@@ -95,8 +95,8 @@ def run_case(case) -> dict:
     from burstdepth.nets.loading import SHIPPED_WEIGHTS
     from burstdepth.outputs import depth_from_inverse_depth
     from burstdepth.pipeline import estimate_depth
-    from burstdepth.stages.derotate import derotate
-    from burstdepth.stages.refine import RefineConfig, refine
+    from burstdepth.depth.derotate import derotate
+    from burstdepth.depth.refine import RefineConfig, refine
     from burstdepth.synth import generate_burst
 
     source, seed, sigma, bracketed = case
@@ -268,7 +268,7 @@ def write_report(rows: list[dict], docs: Path, command: str) -> list[str]:
         "Methods: **ours** = `burstdepth run --method dmvs` (shipped weights); **propagation** = `--method "
         "propagation` (the Im et al. 2015 baseline, here with this project's triangulated grid samples and "
         "constants, i.e. stronger than the paper's version); **plane sweep** = `--method planesweep` (the Ha et al. "
-        "2016 baseline, `burstdepth/stages/plane_sweep.py`) with its code's default 64 labels at scale 0.5 and its "
+        "2016 baseline, `burstdepth/depth/baselines/plane_sweep.py`) with its code's default 64 labels at scale 0.5 and its "
         "paper's 256 labels at full scale. **On bracketed bursts both baselines get histogram-equalised frames** "
         "(`--equalize-input`), as the paper fed them; ours gets the frames as captured.",
         "",

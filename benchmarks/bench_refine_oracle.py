@@ -1,7 +1,7 @@
 """How good must the residual-flow network be for the dmvs targets? The refinement with emulated networks.
 
 On the generated bursts of docs/depth.md, each burst's cameras and propagated
-depth come from the pipeline; then the dmvs refinement (stages.refine) runs with
+depth come from the pipeline; then the dmvs refinement (depth.refine) runs with
 the network replaced by an *emulated network* that knows the truth. Its target
 is the *true-depth flow*: the flow that the true inverse depth, brought into the
 reconstruction's gauge (median ratio), gives with the pipeline's own cameras:
@@ -45,8 +45,8 @@ from burstdepth.geometry.flow_depth import flow_basis, flow_from_inverse_depth
 from burstdepth.nets import input_from_numpy, load_default
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.pipeline import PipelineConfig, estimate_depth
-from burstdepth.stages.derotate import derotate
-from burstdepth.stages.refine import RefineConfig, frame_baselines, refine, visiting_order
+from burstdepth.depth.derotate import derotate
+from burstdepth.depth.refine import RefineConfig, frame_baselines, refine, visiting_order
 from burstdepth.synth import generate_burst
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -24,8 +24,8 @@ from burstdepth.evaluation import motion_errors, pose_errors
 from burstdepth.geometry.camera import intrinsics_matrix, project
 from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.io import load_burst
-from burstdepth.stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
-from burstdepth.stages.track import track
+from burstdepth.motion.bundle_adjust import BundleAdjustConfig, bundle_adjust
+from burstdepth.motion.track import track
 from burstdepth.synth import generate_burst, project_reference_points
 
 ROOT = Path(__file__).resolve().parent.parent

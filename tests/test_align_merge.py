@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from burstdepth.evaluation import psnr_db
-from burstdepth.stages.align import align
-from burstdepth.stages.merge import exposure_levels, merge
+from burstdepth.photo.align import align
+from burstdepth.photo.merge import exposure_levels, merge
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +74,7 @@ def test_exposure_times_give_the_gains_and_a_radiance_map(bracketed_burst, truly
 
 
 def test_occluded_pixels_are_invalid(bracketed_burst, truly_aligned):
-    from burstdepth.stages.align import AlignConfig
+    from burstdepth.photo.align import AlignConfig
 
     n = bracketed_burst.n_frames
     truth = bracketed_burst.true_reconstruction()

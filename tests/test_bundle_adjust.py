@@ -7,8 +7,8 @@ from burstdepth.errors import ReconstructionError
 from burstdepth.evaluation import motion_errors
 from burstdepth.geometry.camera import pixel_rays, project
 from burstdepth.geometry.rotation import so3_exp
-from burstdepth.stages import bundle_adjust as ba
-from burstdepth.stages.bundle_adjust import BundleAdjustConfig, bundle_adjust
+from burstdepth.motion import bundle_adjust as ba
+from burstdepth.motion.bundle_adjust import BundleAdjustConfig, bundle_adjust
 from burstdepth.synth import project_reference_points
 
 

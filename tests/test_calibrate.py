@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from burstdepth.stages.calibrate import calibrate_focal
-from burstdepth.stages.track import track
+from burstdepth.motion.calibrate import calibrate_focal
+from burstdepth.motion.track import track
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import pytest
 from burstdepth.cli import main
 from burstdepth.evaluation import psnr_db
 from burstdepth.geometry.distortion import distort_frames, distort_pixels, undistort_frames, undistort_pixels
-from burstdepth.stages.bundle_adjust import bundle_adjust, bundle_adjust_lens
+from burstdepth.motion.bundle_adjust import bundle_adjust, bundle_adjust_lens
 from burstdepth.types import Tracks
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])

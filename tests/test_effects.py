@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from burstdepth.cli import main
-from burstdepth.stages.effects import RefocusConfig, refocus, stylize
+from burstdepth.photo.effects import RefocusConfig, refocus, stylize
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,7 @@ def test_refocus_and_stylize_commands(tmp_path, capsys):
 
 
 def test_the_focus_is_taken_from_the_nearest_known_depth():
-    from burstdepth.stages.effects import focus_at
+    from burstdepth.photo.effects import focus_at
 
     inverse_depth = np.zeros((5, 6))
     inverse_depth[4, 5] = 0.5
@@ -82,7 +82,7 @@ def test_the_focus_is_taken_from_the_nearest_known_depth():
 
 
 def test_wide_blurs_rendered_coarser_match_the_full_resolution_render(monkeypatch):
-    from burstdepth.stages import effects
+    from burstdepth.photo import effects
 
     ys, xs = np.mgrid[0:240, 0:320]
     pattern = 0.5 + 0.3 * np.sin(2 * np.pi * xs / 60) * np.cos(2 * np.pi * ys / 50)
@@ -102,7 +102,7 @@ def test_wide_blurs_rendered_coarser_match_the_full_resolution_render(monkeypatc
 def test_the_coarse_fill_matches_the_full_resolution_normalised_convolution():
     import cv2
 
-    from burstdepth.stages.effects import _fill
+    from burstdepth.photo.effects import _fill
 
     ys, xs = np.mgrid[0:240, 0:320]
     colour = np.stack([0.5 + 0.3 * np.sin(xs / 20), 0.5 + 0.3 * np.cos(ys / 15), 0.4 + 0 * xs], -1).astype(np.float32)
@@ -119,7 +119,7 @@ def test_the_coarse_fill_matches_the_full_resolution_normalised_convolution():
 
 
 def test_runs_of_sharp_layers_are_composited_exactly(monkeypatch):
-    from burstdepth.stages import effects
+    from burstdepth.photo import effects
 
     rng = np.random.default_rng(2)
     image = rng.uniform(0.1, 0.9, (90, 120, 3)).astype(np.float32)

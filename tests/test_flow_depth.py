@@ -12,7 +12,7 @@ from burstdepth.geometry.flow_depth import (
     flow_from_inverse_depth,
     inverse_depth_from_flow,
 )
-from burstdepth.stages.derotate import derotate
+from burstdepth.depth.derotate import derotate
 from burstdepth.synth import project_reference_points
 
 

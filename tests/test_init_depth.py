@@ -8,8 +8,8 @@ from burstdepth.evaluation import depth_errors
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.geometry.flow_depth import derotated_translation, flow_basis
 from burstdepth.pipeline import structure_from_small_motion
-from burstdepth.stages.derotate import derotation_homography
-from burstdepth.stages.init_depth import (
+from burstdepth.depth.derotate import derotation_homography
+from burstdepth.depth.initial import (
     InitialDepthConfig,
     PropagationConfig,
     SampleConfig,
@@ -27,7 +27,7 @@ from burstdepth.stages.init_depth import (
     sparse_points,
     triangulate_samples,
 )
-from burstdepth.stages.median_filter import weighted_median
+from burstdepth.depth.median_filter import weighted_median
 from burstdepth.synth import project_reference_points
 
 

@@ -1,7 +1,7 @@
 import cv2
 import numpy as np
 
-from burstdepth.stages.median_filter import ColourGuidedFilter, MedianConfig, weighted_median
+from burstdepth.depth.median_filter import ColourGuidedFilter, MedianConfig, weighted_median
 
 
 def test_with_a_flat_guide_the_guided_filter_is_a_box_mean_of_box_means():

@@ -12,8 +12,8 @@ from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.camera import intrinsics_matrix
 from burstdepth.geometry.flow_depth import flow_from_inverse_depth
 from burstdepth.pipeline import PipelineConfig, estimate_depth
-from burstdepth.stages.derotate import DerotatedBurst
-from burstdepth.stages.plane_sweep import (
+from burstdepth.depth.derotate import DerotatedBurst
+from burstdepth.depth.baselines.plane_sweep import (
     PlaneSweepConfig,
     SweptDepth,
     plane_homography,
@@ -21,7 +21,7 @@ from burstdepth.stages.plane_sweep import (
     sweep,
     sweep_labels,
 )
-from burstdepth.stages.track import equalized_frames
+from burstdepth.motion.track import equalized_frames
 
 K = intrinsics_matrix(300.0, 300.0, 79.5, 59.5)
 

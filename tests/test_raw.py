@@ -6,7 +6,7 @@ import pytest
 from burstdepth.cli import main
 from burstdepth.errors import BurstInputError
 from burstdepth.io import load_burst, read_image
-from burstdepth.stages.merge import GAMMA
+from burstdepth.photo.merge import GAMMA
 
 tifffile = pytest.importorskip("tifffile")
 WHITE = 4095  # 12-bit sensor

@@ -7,9 +7,9 @@ import torch
 
 from burstdepth.errors import ReconstructionError
 from burstdepth.nets import load_default
-from burstdepth.stages.derotate import DerotatedBurst, derotate
+from burstdepth.depth.derotate import DerotatedBurst, derotate
 from burstdepth.geometry.flow_depth import flow_basis
-from burstdepth.stages.refine import RefineConfig, frame_baselines, refine
+from burstdepth.depth.refine import RefineConfig, frame_baselines, refine
 
 BORDER_PX = RefineConfig().border_px
 

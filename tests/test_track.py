@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from burstdepth.errors import ReconstructionError
-from burstdepth.stages.track import TrackConfig, track, tracking_copy
+from burstdepth.motion.track import TrackConfig, track, tracking_copy
 from burstdepth.synth import project_reference_points, random_texture
 from burstdepth.types import Burst
 

@@ -5,8 +5,8 @@ import pytest
 
 from burstdepth.evaluation import depth_errors
 from burstdepth.pipeline import PipelineConfig, estimate_depth, make_photographs
-from burstdepth.stages.init_depth import InitialDepthConfig, SampleConfig
-from burstdepth.stages.upsample import downscaled_burst, guided_upsample, working_size
+from burstdepth.depth.initial import InitialDepthConfig, SampleConfig
+from burstdepth.depth.upsample import downscaled_burst, guided_upsample, working_size
 
 
 def test_working_size_keeps_the_aspect_and_leaves_small_frames_alone():

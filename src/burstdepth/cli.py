@@ -31,10 +31,10 @@ from .outputs import (
     write_point_cloud,
 )
 from .pipeline import METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
-from .stages.bundle_adjust import BundleAdjustConfig
-from .stages.plane_sweep import PlaneSweepConfig
-from .stages.refine import RefineConfig
-from .stages.track import TrackConfig
+from .motion.bundle_adjust import BundleAdjustConfig
+from .depth.baselines.plane_sweep import PlaneSweepConfig
+from .depth.refine import RefineConfig
+from .motion.track import TrackConfig
 from .types import Burst
 
 EXIT_ERROR = 1
@@ -237,7 +237,7 @@ def _read_result(out: Path) -> tuple[np.ndarray, int, np.ndarray]:
 
 
 def _refocus(args: argparse.Namespace) -> int:
-    from .stages.effects import RefocusConfig, focus_at, refocus
+    from .photo.effects import RefocusConfig, focus_at, refocus
 
     image, bit_depth, depth = _read_result(args.out)
     height, width = depth.shape
@@ -262,7 +262,7 @@ def _refocus(args: argparse.Namespace) -> int:
 
 
 def _stylize(args: argparse.Namespace) -> int:
-    from .stages.effects import stylize
+    from .photo.effects import stylize
 
     image, bit_depth, depth = _read_result(args.out)
     try:

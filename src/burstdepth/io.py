@@ -61,7 +61,7 @@ def read_raw(path: Path) -> np.ndarray:
     (which rescales a frame whose brightest pixel is within 75 % of the white
     level): both would change the exposure ratios of a bracket by a factor
     per frame. The result is encoded with the pipeline's
-    assumed gamma (stages.merge.GAMMA), so that linearising it gives back the
+    assumed gamma (photo.merge.GAMMA), so that linearising it gives back the
     sensor's linear values.
 
     Raises:
@@ -83,9 +83,9 @@ def read_raw(path: Path) -> np.ndarray:
 
 @functools.cache
 def _gamma_encoding_table() -> np.ndarray:
-    """(65536,) uint16: the gamma-encoded code (stages.merge.GAMMA) of every linear 16-bit code."""
-    from .stages.align import to_codes
-    from .stages.merge import GAMMA
+    """(65536,) uint16: the gamma-encoded code (photo.merge.GAMMA) of every linear 16-bit code."""
+    from .photo.align import to_codes
+    from .photo.merge import GAMMA
 
     return to_codes((np.arange(65536) / 65535.0) ** (1.0 / GAMMA), 16)
 

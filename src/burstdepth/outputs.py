@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from .io import write_json
-from .stages.align import AlignedBurst, to_codes
+from .photo.align import AlignedBurst, to_codes
 
 PNG_MAX = 65535  # 16-bit depth.png: depth = value * scale
 # Huffman coding of the left-neighbour differences: 10-15 % faster than OpenCV's default on 12-megapixel

@@ -12,18 +12,18 @@ import numpy as np
 from .geometry.camera import scaled_intrinsics
 from .geometry.distortion import NO_DISTORTION, Distortion, undistort_frames
 from .outputs import depth_from_inverse_depth
-from .stages.align import AlignConfig, AlignedBurst, align
-from .stages.bundle_adjust import BundleAdjustConfig, bundle_adjust, bundle_adjust_lens
-from .stages.calibrate import FocalCalibration, FocalCalibrationConfig, calibrate_focal, undistorted_tracks
-from .stages.derotate import derotate
-from .stages.effects import focus_at, refocus
-from .stages.init_depth import InitialDepth, InitialDepthConfig, propagate, sparse_points
-from .stages.median_filter import weighted_median
-from .stages.merge import MergeConfig, MergedBurst, merge
-from .stages.plane_sweep import PlaneSweepConfig, refine_sweep, sweep, sweep_labels
-from .stages.refine import Predictor, RefineConfig, refine
-from .stages.track import TrackConfig, equalized_frames, track
-from .stages.upsample import (
+from .photo.align import AlignConfig, AlignedBurst, align
+from .motion.bundle_adjust import BundleAdjustConfig, bundle_adjust, bundle_adjust_lens
+from .motion.calibrate import FocalCalibration, FocalCalibrationConfig, calibrate_focal, undistorted_tracks
+from .depth.derotate import derotate
+from .photo.effects import focus_at, refocus
+from .depth.initial import InitialDepth, InitialDepthConfig, propagate, sparse_points
+from .depth.median_filter import weighted_median
+from .photo.merge import MergeConfig, MergedBurst, merge
+from .depth.baselines.plane_sweep import PlaneSweepConfig, refine_sweep, sweep, sweep_labels
+from .depth.refine import Predictor, RefineConfig, refine
+from .motion.track import TrackConfig, equalized_frames, track
+from .depth.upsample import (
     downscaled_burst,
     guided_upsample,
     rescaled_reconstruction,
@@ -149,7 +149,7 @@ def estimate_depth(
 
     Frames with a long side above ``config.working_long_side`` are processed
     downscaled to it; the depth comes back at the input resolution (guided
-    upsampling, stages.upsample) and the cameras in the input's pixels.
+    upsampling, depth.upsample) and the cameras in the input's pixels.
 
     Args:
         burst: the frames and intrinsics.
@@ -157,7 +157,7 @@ def estimate_depth(
         method: "dmvs" refines the propagated depth with the residual-flow
             network (the paper's method); "propagation" stops after the
             colour-guided propagation of the sparse points (the Im et al. 2015 baseline);
-            "planesweep" is the Ha et al. 2016 baseline (stages.plane_sweep).
+            "planesweep" is the Ha et al. 2016 baseline (depth.baselines.plane_sweep).
         predictor: the residual-flow network; default: the shipped one
             (burstdepth.nets.load_default()), loaded only for "dmvs".
         progress: called with a short description before each stage.

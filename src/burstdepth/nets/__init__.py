@@ -4,8 +4,8 @@
 forward maps the (B, 8, H, W) float32 input of :func:`stack_input` (reference
 RGB, target RGB warped by the initial flow, initial flow in pixels) to the
 (B, 2, H, W) float32 residual flow in pixels. Importing this package imports
-torch (so does importing burstdepth: the photographic stages, stages.merge
-and stages.effects, compute with it).
+torch (so does importing burstdepth: the photographic stages, photo.merge
+and photo.effects, compute with it).
 """
 
 from .data import FINETUNE, PRETRAIN, DataConfig, FlowBatch, PairGenerator, validation_set

@@ -381,7 +381,7 @@ def refine_flow_pyramid(predictor: Callable[[torch.Tensor], torch.Tensor], refer
     it sees errors that are smooth over more than its reach at full size (the
     initial flow bled across an edge, a bias). Costs 1 + 1/4 + 1/16 + ... of one pass.
     On the small flows of propagated bursts it does worse than one pass
-    (docs/training.md), so stages.refine does not use it.
+    (docs/training.md), so depth.refine does not use it.
 
     Args:
         predictor: (B, 8, H, W) float32 input of :func:`stack_input` -> (B, 2, H, W) float32 residual, px.

@@ -36,10 +36,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..errors import ReconstructionError
-from ..geometry.camera import scaled_intrinsics
-from .derotate import DerotatedBurst
-from .init_depth import PropagationConfig, propagate
+from ...errors import ReconstructionError
+from ...geometry.camera import scaled_intrinsics
+from ..derotate import DerotatedBurst
+from ..initial import PropagationConfig, propagate
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ reference itself clips: there the confidence is 0 by construction), or where
 it is occluded in frame i: a nearer reference pixel lands on the same pixel of
 frame i (a z-buffer of the reference's own points; the parts of frame i that
 the reference does not see cannot occlude and are not tested). The robust
-merge (stages.merge) down-weights what these tests miss.
+merge (photo.merge) down-weights what these tests miss.
 
 Aligned frames are stored as the input's integer codes (8 or 16 bit): what is
 merged is exactly what is written to aligned/NNN.png, and a 12-megapixel burst

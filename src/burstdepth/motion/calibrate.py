@@ -10,7 +10,7 @@ reprojection RMS of a bundle adjustment of a fixed subset of the tracks without
 outlier rounds, so that every candidate is judged on the same observations.
 
 Radial distortion (k1, k2) is estimated inside the bundle adjustment, started
-from this focal length (stages.bundle_adjust.bundle_adjust_lens); the tracks are
+from this focal length (motion.bundle_adjust.bundle_adjust_lens); the tracks are
 then carried into the pinhole image (undistorted_tracks).
 """
 

@@ -34,7 +34,7 @@ the same weights serve every level.
 - The default constants weigh the data much more than the smoothness and use a
   tighter colour scale (see PropagationConfig): with the paper's, the solution
   is smoothed across depth edges.
-- The propagated depth's colour-guided weighted median (stages.median_filter,
+- The propagated depth's colour-guided weighted median (depth.median_filter,
   :func:`dense_inverse_depth`) moves its steps onto the colour edges.
 """
 
@@ -54,7 +54,7 @@ from ..geometry.flow_depth import derotated_translation, flow_basis_at
 from ..types import Burst, Reconstruction
 from .derotate import derotation_homography
 from .median_filter import MedianConfig, weighted_median
-from .track import tracking_copy
+from ..motion.track import tracking_copy
 
 
 @dataclass(frozen=True)
@@ -653,7 +653,7 @@ class InitialDepthConfig:
     # predict one another (on the nine bursts of docs/init_depth.md the test took the tracks-only depth from 21.2
     # to 24.1 % bad pixels on average), so it does not run without the samples
     max_disagreement: float = 0.1
-    # the propagated depth's colour-guided weighted median (beyond; stages.median_filter; iterations=0: off)
+    # the propagated depth's colour-guided weighted median (beyond; depth.median_filter; iterations=0: off)
     median: MedianConfig = MedianConfig()
 
 

@@ -1,1 +1,0 @@
-"""Pipeline stages, each a function from one artifact to the next."""
