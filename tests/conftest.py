@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from burstdepth.pipeline import structure_from_small_motion
 from burstdepth.synth import generate_burst, project_reference_points, reference_point_visibility
 from burstdepth.types import Tracks
 
@@ -30,3 +31,10 @@ def true_tracks(bracketed_burst):
     keep = np.flatnonzero(seen)[:400]
     tracks = Tracks(xy=xy[:, keep], visible=np.ones((xy.shape[0], len(keep)), bool), reference=0)
     return tracks, 1.0 / points[keep, 2]
+
+
+@pytest.fixture(scope="session")
+def bracketed_motion(bracketed_burst):
+    """The bracketed burst as the pipeline reads it and its structure from small motion (the estimated cameras)."""
+    burst = bracketed_burst.to_burst()
+    return burst, structure_from_small_motion(burst).reconstruction

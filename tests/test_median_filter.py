@@ -1,7 +1,7 @@
 import cv2
 import numpy as np
 
-from burstdepth.depth.median_filter import ColourGuidedFilter, MedianConfig, weighted_median
+from burstdepth.depth.median_filter import LEVELS, ColourGuidedFilter, MedianConfig, weighted_median
 
 
 def test_with_a_flat_guide_the_guided_filter_is_a_box_mean_of_box_means():
@@ -42,7 +42,7 @@ def test_a_smooth_surface_moves_by_at_most_about_one_level_interval():
     ys, xs = np.mgrid[0:240, 0:320]
     slanted = (0.5 + 0.0012 * xs + 0.0006 * ys).astype(np.float32)
     filtered = weighted_median(slanted, image)
-    interval = np.log(slanted.max() / slanted.min()) / MedianConfig().n_levels
+    interval = np.log(slanted.max() / slanted.min()) / LEVELS
     assert np.max(np.abs(np.log(filtered / slanted))) <= 1.5 * interval
     assert np.mean(filtered == slanted) > 0.8
     np.testing.assert_array_equal(weighted_median(np.full((240, 320), 0.7, np.float32), image), np.float32(0.7))

@@ -23,9 +23,7 @@ from burstdepth.nets import (
     load_default,
     load_weights,
     normalise_input,
-    pyramid_levels,
     read_weights,
-    refine_flow_pyramid,
     save_weights,
     stack_input,
     train,
@@ -301,17 +299,6 @@ def test_small_motion_pairs_have_small_flows_and_small_initial_errors():
     assert small.initial_epe < 0.5 * hand_held.initial_epe
 
 
-def test_propagated_pairs_are_mostly_right_with_halos_at_layer_edges():
-    def errors(data):
-        batch = PairGenerator(dataclasses.replace(data, **SMALL_POOL), np.random.default_rng(3)).batch(
-            np.random.default_rng(0), 8, FINETUNE)
-        return np.linalg.norm(batch.flow - batch.initial_flow, axis=-1)
-
-    small, propagated = errors(DataConfig.small_motion()), errors(DataConfig.propagated())
-    assert np.mean(propagated < 0.1) > 3 * np.mean(small < 0.1)  # the smooth errors are small ...
-    assert np.mean(propagated > 0.4) > 0.05  # ... the errors across layer edges are not
-
-
 def test_weights_round_trip_and_bad_files(tmp_path):
     net = _random_net(2)
     path = tmp_path / "weights.pt"
@@ -356,71 +343,12 @@ def test_shipped_weights_are_trained_and_help_on_bracketed_pairs():
     assert epe(batch.initial_flow + residual) < 0.85 * epe(batch.initial_flow)
 
 
-def test_pyramid_of_one_level_is_one_pass(pairs):
-    net = _random_net(3)
-    reference, target, flow = (_images(pairs, name) for name in ("reference", "target", "initial_flow"))
-    with torch.no_grad():
-        one_pass = flow + net(stack_input(reference, target, flow))
-        assert torch.equal(refine_flow_pyramid(net, reference, target, flow, levels=1), one_pass)
-
-
-def test_pyramid_brings_each_levels_correction_to_full_size_pixels():
-    """A 'network' that always answers (1, -0.5) px: level k's answer is 2^k full-size pixels."""
-
-    def constant(x):
-        residual = torch.zeros(x.shape[0], 2, *x.shape[2:])
-        residual[:, 0], residual[:, 1] = 1.0, -0.5
-        return residual
-
-    reference = torch.rand(2, 3, 64, 96)
-    flow = torch.full((2, 2, 64, 96), 0.25)
-    refined = refine_flow_pyramid(constant, reference, reference, flow, levels=3)
-    expected = 0.25 + (1 + 2 + 4) * torch.tensor([1.0, -0.5]).view(1, 2, 1, 1)
-    assert torch.allclose(refined, expected.expand_as(refined), atol=1e-5)
-
-
-def test_pyramid_levels_must_fit_the_image():
-    reference, flow = torch.rand(1, 3, 6, 6), torch.zeros(1, 2, 6, 6)
-    with pytest.raises(ValueError, match="at least 1 level"):
-        refine_flow_pyramid(_random_net(0), reference, reference, flow, levels=0)
-    with pytest.raises(ValueError, match="use fewer"):
-        refine_flow_pyramid(_random_net(0), reference, reference, flow, levels=4)  # 6 -> 3 -> 2 -> 1 px
-
-
-def test_shipped_weights_as_a_pyramid_beat_one_pass_on_hand_held_bracketed_pairs():
-    """Hand-held errors (0.5-1 px, bled across edges) on 192 px pairs: the coarse levels reach them."""
-    predictor = load_default()
-    batch = validation_set(DataConfig(crop=192), seed=4243, size=4, mode=FINETUNE)
-    reference, target, flow = (_images(batch, name) for name in ("reference", "target", "initial_flow"))
-    levels = pyramid_levels(192, 192)
-
-    def epe(refined):
-        return np.linalg.norm(refined.permute(0, 2, 3, 1).numpy() - batch.flow, axis=-1).mean()
-
-    one_pass = epe(flow + predictor(stack_input(reference, target, flow)))
-    pyramid = epe(refine_flow_pyramid(predictor, reference, target, flow, levels))
-    assert levels == 3 and pyramid < 0.9 * one_pass
-
-
-def test_training_validation_runs_the_network_as_the_pyramid_does(pairs):
+def test_training_validation_measures_the_networks_one_pass(pairs):
     net = _random_net(5)
     tensors = tuple(_images(pairs, name) for name in ("reference", "target", "initial_flow", "flow"))
-
-    def epe(refined):
-        return float(torch.linalg.vector_norm(refined - tensors[3], dim=1).mean())
-
     with torch.no_grad():
-        pyramid = epe(refine_flow_pyramid(net, *tensors[:3], levels=2))
-        one_pass = epe(tensors[2] + net(stack_input(*tensors[:3])))
-    cpu = torch.device("cpu")
-    assert _validate(net, {"set": tensors}, 5, 2, False, cpu)["set"] == pytest.approx(pyramid, rel=1e-5)
-    assert _validate(net, {"set": tensors}, 5, 1, False, cpu)["set"] == pytest.approx(one_pass, rel=1e-5)
-    assert abs(pyramid - one_pass) > 1e-3
-
-
-def test_pyramid_training_runs_and_refuses_levels_that_do_not_fit(tmp_path):
-    config = dataclasses.replace(TrainConfig.smoke(), pyramid_levels=2)
-    _, metadata = read_weights(train(config, tmp_path, progress=False))
-    assert metadata["config"]["pyramid_levels"] == 2 and metadata["val_epe_bracketed"] > 0
-    with pytest.raises(ValueError, match="use fewer"):
-        dataclasses.replace(config, pyramid_levels=6)  # 32 px crops: 32, 16, 8, 4, 2 px fit, 1 px does not
+        refined = tensors[2] + net(stack_input(*tensors[:3]))
+    one_pass = float(torch.linalg.vector_norm(refined - tensors[3], dim=1).mean())
+    initial = float(torch.linalg.vector_norm(tensors[2] - tensors[3], dim=1).mean())
+    assert _validate(net, {"set": tensors}, 5, False, torch.device("cpu"))["set"] == pytest.approx(one_pass, rel=1e-5)
+    assert abs(one_pass - initial) > 1e-3  # the random network moves the flow

@@ -80,7 +80,7 @@ def test_the_sweep_finds_both_planes_and_the_refinement_keeps_them():
     assert swept.kept.mean() == pytest.approx(0.9, abs=0.01)  # the least confident 10 % are discarded
     assert np.median(swept.confidence) > np.median(swept.confidence[~swept.kept])
 
-    inverse_depth, confidence = refine_sweep(burst.images[0], swept, config)
+    inverse_depth, confidence = refine_sweep(burst.images[0], swept)
     assert inverse_depth.shape == confidence.shape == truth.shape
     assert 0.0 <= confidence.min() and confidence.max() <= 1.0
     assert np.median(np.abs(inverse_depth - truth)[interior]) < 0.05
@@ -91,7 +91,7 @@ def test_the_working_scale_returns_full_resolution_depth():
     config = PlaneSweepConfig(labels=41, scale=0.5)
     swept = sweep(burst, K, np.linspace(0.5, 2.5, 41), config)
     assert swept.winner.shape == (60, 80)
-    inverse_depth, _ = refine_sweep(burst.images[0], swept, config)
+    inverse_depth, _ = refine_sweep(burst.images[0], swept)
     assert inverse_depth.shape == (120, 160)
     assert np.median(np.abs(inverse_depth[10:-10, 10:70] - 2.0)) < 0.1
     assert np.median(np.abs(inverse_depth[10:-10, 90:-10] - 0.8)) < 0.1

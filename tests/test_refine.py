@@ -9,9 +9,7 @@ from burstdepth.errors import ReconstructionError
 from burstdepth.nets import load_default
 from burstdepth.depth.derotate import DerotatedBurst, derotate
 from burstdepth.geometry.flow_depth import flow_basis
-from burstdepth.depth.refine import RefineConfig, frame_baselines, refine
-
-BORDER_PX = RefineConfig().border_px
+from burstdepth.depth.refine import BORDER_PX, RefineConfig, frame_baselines, refine
 
 
 @pytest.fixture(scope="module")
@@ -70,9 +68,7 @@ def test_refinement_brings_a_biased_depth_towards_the_truth(scene, network, orde
     """An initial depth 40 % too far with blurred edges: the network pulls it towards the true depth."""
     derotated, K, truth = scene
     initial = cv2.GaussianBlur(truth, (0, 0), 4.0) * np.float32(0.6)
-    # A weak prior: the initial depth is far off. With the rotation averaging: without it the
-    # network's image-axis bias costs a third of the gain here (0.40 -> 0.28 instead of 0.19).
-    config = RefineConfig(order=order, prior_baseline_px=0.25, rotation_average=True)
+    config = RefineConfig(order=order, prior_baseline_px=0.25)  # a weak prior: the initial depth is far off
     refined = refine(derotated, K, initial, network, config)
     inner = inner_mask(truth.shape)
     before = median_relative_error(initial, truth, inner)
@@ -145,8 +141,7 @@ def test_confidence_drops_with_flow_across_the_epipolar_lines(scene):
         across = torch.stack([-flow[:, 1], flow[:, 0]], dim=1) / flow.norm(dim=1, keepdim=True)
         return across * region_t  # 1 px
 
-    config = RefineConfig(rotation_average=False)
-    refined = refine(derotated, K, truth, sideways, config)
+    refined = refine(derotated, K, truth, sideways)
     np.testing.assert_allclose(refined.inverse_depth, truth, rtol=1e-5)
     outside = inner_mask(truth.shape)
     outside[90:150, 130:210] = False

@@ -1,18 +1,18 @@
-"""burstdepth: depth, camera motion and better photographs from a hand-held burst."""
+"""burstdepth: depth, camera motion and better photographs from a hand-held burst.
 
-__version__ = "0.1.0"
+The pipeline's names (estimate_depth and its results) load on first use, with torch: ``import burstdepth``
+itself stays light, so that the command can set its process-wide options first (burstdepth.__main__).
+"""
 
-import os
-
-# burstdepth runs OpenCV and file-writing threads beside torch's. OpenMP's default active wait keeps torch's
-# idle workers spinning on the cores those threads need (a 12-megapixel merge, while the aligned frames are
-# written: 26.6 s -> 23.9 s passive). Set before torch is first imported; a user's own setting is kept.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import importlib
 
 from .errors import BurstDepthError, BurstInputError, ReconstructionError
 from .io import load_burst, load_intrinsics
-from .pipeline import DepthResult, MotionResult, PipelineConfig, estimate_depth, structure_from_small_motion
 from .types import Burst, Reconstruction, Tracks
+
+__version__ = "0.1.0"
+
+_PIPELINE_NAMES = ("DepthResult", "MotionResult", "PipelineConfig", "estimate_depth", "structure_from_small_motion")
 
 __all__ = [
     "Burst",
@@ -29,3 +29,13 @@ __all__ = [
     "load_intrinsics",
     "structure_from_small_motion",
 ]
+
+
+def __getattr__(name: str):
+    if name in _PIPELINE_NAMES:
+        return getattr(importlib.import_module(".pipeline", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_PIPELINE_NAMES})

@@ -4,9 +4,7 @@ Every error a user can provoke is printed on one line with a non-zero exit.
 """
 
 import argparse
-import ctypes
 import dataclasses
-import platform
 import sys
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -30,11 +28,11 @@ from .outputs import (
     write_png,
     write_point_cloud,
 )
-from .pipeline import METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
-from .motion.bundle_adjust import BundleAdjustConfig
 from .depth.baselines.plane_sweep import PlaneSweepConfig
 from .depth.refine import RefineConfig
-from .motion.track import TrackConfig
+from .motion.bundle_adjust import ROTATION_MODELS, BundleAdjustConfig
+from .motion.track import EQUALIZATIONS, TrackConfig
+from .pipeline import METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
 from .types import Burst
 
 EXIT_ERROR = 1
@@ -101,8 +99,7 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
     aligned/, denoised, fused, refocus (radiance.hdr) and report.html.
 
     One writer thread writes the depth's files while the frames are aligned, then the aligned frames while
-    they are merged. A second writer only took cores from the merge (12 megapixels: photographs 44.2 s with
-    two, 41.8 s with one).
+    they are merged (a second writer only takes cores from the merge: docs/findings.md).
 
     Returns:
         Seconds per photographic stage (none without ``photographs``).
@@ -255,7 +252,11 @@ def _refocus(args: argparse.Namespace) -> int:
         except ValueError as error:
             raise BurstInputError(str(error)) from None
         where = f"pixel {x},{y} (depth {1.0 / focus:.3f})"
-    result = refocus(image, inverse_depth, focus, RefocusConfig(aperture_px=args.aperture))
+    try:
+        config = RefocusConfig(aperture_px=args.aperture)
+    except ValueError as error:
+        raise BurstInputError(f"--aperture: {error}") from None
+    result = refocus(image, inverse_depth, focus, config)
     write_png(args.out / "refocus.png", encode_image(result, bit_depth))
     _say(args.quiet, f"focused at {where}, aperture {args.aperture:g} px: wrote {args.out / 'refocus.png'}")
     return 0
@@ -316,11 +317,10 @@ def _train(args: argparse.Namespace) -> int:
             finetune_steps=defaults.finetune_steps if args.finetune_steps is None else args.finetune_steps,
             seed=args.seed,
             threads=args.threads,
-            data={"small": DataConfig.small_motion, "propagated": DataConfig.propagated}.get(args.motion, DataConfig)(),
+            data=DataConfig.small_motion() if args.motion == "small" else DataConfig(),
             lr_finetune=defaults.lr_finetune if args.finetune_lr is None else args.finetune_lr,
             init_weights=None if args.init_weights is None else str(args.init_weights),
             input_normalisation=args.input_normalisation,
-            pyramid_levels=args.pyramid_levels,
         )
     except ValueError as error:  # steps, threads or learning rate out of range
         raise BurstInputError(f"train: {error}") from None
@@ -373,9 +373,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--every", dest="video_every", type=int, default=1,
                      help="from a video: use every k-th frame (default 1)")
     run.add_argument("--reference", type=int, default=0, help="index of the reference frame (default: 0, the first)")
-    run.add_argument("--rotation-model", choices=("exact", "first_order"), default="exact",
+    run.add_argument("--rotation-model", choices=ROTATION_MODELS, default="exact",
                      help="exact exponential map (default) or the paper's first-order model")
-    run.add_argument("--equalization", choices=("global", "clahe"), default="global",
+    run.add_argument("--equalization", choices=EQUALIZATIONS, default="global",
                      help="histogram equalisation of the tracking copies (default: global, as the paper)")
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
     run.set_defaults(handler=_run)
@@ -397,15 +397,11 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--pretrain-steps", type=int, help="pre-training steps (default: the TrainConfig default)")
     train.add_argument("--finetune-steps", type=int, help="fine-tuning steps (default: the TrainConfig default)")
     train.add_argument("--finetune-lr", type=float, help="fine-tuning learning rate (default: 1e-5, the paper's)")
-    train.add_argument("--pyramid-levels", type=int, default=1,
-                       help="train the network as burstdepth.nets.refine_flow_pyramid runs it, with this many "
-                            "levels (default 1: one pass, the paper's)")
     train.add_argument("--init-weights", type=Path,
                        help="start from these weights (with --pretrain-steps 0: fine-tune them further)")
-    train.add_argument("--motion", choices=("hand-held", "small", "propagated"), default="hand-held",
-                       help="training flows: hand-held (up to about 8 px, the default), small "
-                            "(the 0.2-3 px flows and 0.01-0.3 px initial errors of propagated bursts) or "
-                            "propagated (small flows, initial flow mostly within 0.1 px, 0.4-1.6 px halos at edges)")
+    train.add_argument("--motion", choices=("hand-held", "small"), default="hand-held",
+                       help="training flows: hand-held (up to about 8 px, the default) or small "
+                            "(the 0.2-3 px flows and 0.01-0.3 px initial errors of propagated bursts)")
     train.add_argument("--input-normalisation", choices=INPUT_NORMALISATIONS,
                        help="of the images: per_image (each image's own mean and spread per channel, the default) "
                             "or imagenet (the paper's); with --init-weights, theirs")
@@ -440,40 +436,8 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _keep_freed_memory() -> None:
-    """Have the process reuse the memory it frees instead of taking fresh pages from the kernel.
-
-    The pipeline allocates and frees big arrays over and over (frames, network activations, merge bands),
-    and on the 2-core machine a fresh page is dear: the kernel zeroes it on first touch, and a fresh 2 MB
-    transparent huge page (NumPy asks for them for its large arrays) cost 2.3 s per GiB on first use
-    against 0.35 s for small pages. Measured on a 12-megapixel run:
-
-    - glibc's malloc takes large blocks from its heap instead of a fresh mmap each (4.6 million page
-      faults, 24 s of kernel time before) and keeps freed memory there: 69 -> 61 s;
-    - every thread allocates from that one heap (a thread's own arena mmaps every block above 64 MB
-      anyway): kernel time 26 -> 16 s, 66.5 -> 62.8 s;
-    - no transparent huge pages for the process: 59.5 -> 58.2 s (two runs each).
-
-    A command's memory then stays at its peak until it exits, which is why only the command does this,
-    not the library. No-op where malloc is not glibc's or the kernel not Linux.
-    """
-    if platform.libc_ver()[0] != "glibc":
-        return
-    try:
-        libc = ctypes.CDLL(None)
-        mallopt, prctl = libc.mallopt, libc.prctl
-    except (OSError, AttributeError):
-        return
-    m_trim_threshold, m_mmap_max, m_arena_max = -1, -4, -8  # <malloc.h>
-    pr_set_thp_disable = 41  # <linux/prctl.h>
-    mallopt(m_mmap_max, 0)  # no mmap for large blocks: they come from the heap ...
-    mallopt(m_trim_threshold, 2**31 - 1)  # ... freed memory stays there (up to 2 GiB free at its top) ...
-    mallopt(m_arena_max, 1)  # ... and there is one heap for all threads
-    prctl(pr_set_thp_disable, 1, 0, 0, 0)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    _keep_freed_memory()
+    """Run the command given by ``argv`` (default: the process's arguments); returns the exit status."""
     args = _parser().parse_args(argv)
     try:
         return args.handler(args)
@@ -486,7 +450,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("burstdepth: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

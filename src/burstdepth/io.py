@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import BurstInputError
 from .geometry.camera import intrinsics_matrix
-from .types import Burst, Reconstruction, to_unit
+from .types import GAMMA, Burst, Reconstruction, to_codes, to_unit
 
 RAW_SUFFIXES = (".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef", ".srw")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", *RAW_SUFFIXES)
@@ -61,7 +61,7 @@ def read_raw(path: Path) -> np.ndarray:
     (which rescales a frame whose brightest pixel is within 75 % of the white
     level): both would change the exposure ratios of a bracket by a factor
     per frame. The result is encoded with the pipeline's
-    assumed gamma (photo.merge.GAMMA), so that linearising it gives back the
+    assumed gamma (types.GAMMA), so that linearising it gives back the
     sensor's linear values.
 
     Raises:
@@ -83,10 +83,7 @@ def read_raw(path: Path) -> np.ndarray:
 
 @functools.cache
 def _gamma_encoding_table() -> np.ndarray:
-    """(65536,) uint16: the gamma-encoded code (photo.merge.GAMMA) of every linear 16-bit code."""
-    from .photo.align import to_codes
-    from .photo.merge import GAMMA
-
+    """(65536,) uint16: the gamma-encoded code (types.GAMMA) of every linear 16-bit code."""
     return to_codes((np.arange(65536) / 65535.0) ** (1.0 / GAMMA), 16)
 
 

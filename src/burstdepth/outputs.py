@@ -12,11 +12,12 @@ import cv2
 import numpy as np
 
 from .io import write_json
-from .photo.align import AlignedBurst, to_codes
+from .photo.align import AlignedBurst
+from .types import to_codes
 
 PNG_MAX = 65535  # 16-bit depth.png: depth = value * scale
-# Huffman coding of the left-neighbour differences: 10-15 % faster than OpenCV's default on 12-megapixel
-# frames (0.43 s against 0.49 s for an RGBA aligned frame) at the same size; lossless as every PNG
+# Huffman coding of the left-neighbour differences: faster than OpenCV's default on large frames at the same
+# size (docs/findings.md); lossless as every PNG
 _FAST_PNG = [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
              cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
 

@@ -12,46 +12,47 @@ import numpy as np
 from .geometry.camera import scaled_intrinsics
 from .geometry.distortion import NO_DISTORTION, Distortion, undistort_frames
 from .outputs import depth_from_inverse_depth
-from .photo.align import AlignConfig, AlignedBurst, align
-from .motion.bundle_adjust import BundleAdjustConfig, bundle_adjust, bundle_adjust_lens
-from .motion.calibrate import FocalCalibration, FocalCalibrationConfig, calibrate_focal, undistorted_tracks
-from .depth.derotate import derotate
-from .photo.effects import focus_at, refocus
-from .depth.initial import InitialDepth, InitialDepthConfig, propagate, sparse_points
-from .depth.median_filter import weighted_median
-from .photo.merge import MergeConfig, MergedBurst, merge
 from .depth.baselines.plane_sweep import PlaneSweepConfig, refine_sweep, sweep, sweep_labels
+from .depth.derotate import derotate
+from .depth.initial import InitialDepth, InitialDepthConfig, sparse_points
+from .depth.median_filter import weighted_median
+from .depth.propagation import propagate
 from .depth.refine import Predictor, RefineConfig, refine
+from .depth.upsample import downscaled_burst, guided_upsample, rescaled_reconstruction, rescaled_tracks, working_size
+from .motion.bundle_adjust import BundleAdjustConfig, bundle_adjust, bundle_adjust_lens
+from .motion.calibrate import FocalCalibration, calibrate_focal, undistorted_tracks
 from .motion.track import TrackConfig, equalized_frames, track
-from .depth.upsample import (
-    downscaled_burst,
-    guided_upsample,
-    rescaled_reconstruction,
-    rescaled_tracks,
-    working_size,
-)
+from .photo.align import AlignConfig, AlignedBurst, align
+from .photo.effects import focus_at, refocus
+from .photo.merge import MergedBurst, merge
 from .types import Burst, Reconstruction, Tracks
 
 Method = Literal["dmvs", "propagation", "planesweep"]
 METHODS: tuple[str, ...] = get_args(Method)  # the first is the default
-CONFIDENT_LEVEL = 0.3  # pixels of at least this confidence count as confident ...
-MIN_CONFIDENT_SHARE = 0.2  # ... and a depth map with fewer is reported as unreliable
+Calibration = Literal["none", "focal", "focal+distortion"]
+CALIBRATIONS: tuple[str, ...] = get_args(Calibration)
+_CONFIDENT_LEVEL = 0.3  # pixels of at least this confidence count as confident ...
+_MIN_CONFIDENT_SHARE = 0.2  # ... and a depth map with fewer is reported as unreliable
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
     track: TrackConfig = field(default_factory=TrackConfig)
     # self-calibrate the focal length before the bundle adjustment ("focal"), and then radial distortion in it
-    calibrate: Literal["none", "focal", "focal+distortion"] = "none"
-    focal_calibration: FocalCalibrationConfig = field(default_factory=FocalCalibrationConfig)
+    calibrate: Calibration = "none"
     bundle_adjust: BundleAdjustConfig = field(default_factory=BundleAdjustConfig)
     initial_depth: InitialDepthConfig = field(default_factory=InitialDepthConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
-    merge: MergeConfig = field(default_factory=MergeConfig)
     plane_sweep: PlaneSweepConfig = field(default_factory=PlaneSweepConfig)
     equalize_input: bool = False  # histogram-equalise every frame before the depth (the paper's baselines on brackets)
     working_long_side: int | None = 1024  # larger frames: depth at this long side, then guided upsampling (None: off)
+
+    def __post_init__(self):
+        if self.calibrate not in CALIBRATIONS:
+            raise ValueError(f"unknown calibration {self.calibrate!r}: use one of {', '.join(CALIBRATIONS)}")
+        if self.working_long_side is not None and self.working_long_side < 1:
+            raise ValueError(f"the working size must be at least 1 px (or None: no limit), got {self.working_long_side}")
 
 
 @dataclass(frozen=True)
@@ -118,7 +119,7 @@ def structure_from_small_motion(burst: Burst, config: PipelineConfig = PipelineC
     K, calibration, distortion = burst.K, None, NO_DISTORTION
     if config.calibrate in ("focal", "focal+distortion"):
         with _timed(timings_s, "calibrate"):
-            calibration = calibrate_focal(tracks, burst.K, config.bundle_adjust, config.focal_calibration)
+            calibration = calibrate_focal(tracks, burst.K, config.bundle_adjust)
         K = calibration.K
     with _timed(timings_s, "bundle_adjust"):
         if config.calibrate == "focal+distortion":
@@ -247,11 +248,11 @@ def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Metho
     inverse_depth = np.where(known, refined.inverse_depth, 0.0).astype(np.float32)
     confidence = np.where(known, refined.confidence, 0.0).astype(np.float32)
     warnings = []
-    confident_share = float(np.mean(confidence >= CONFIDENT_LEVEL))
-    if confident_share < MIN_CONFIDENT_SHARE:
+    confident_share = float(np.mean(confidence >= _CONFIDENT_LEVEL))
+    if confident_share < _MIN_CONFIDENT_SHARE:
         warnings.append(
             f"the depth is unreliable almost everywhere: only {100 * confident_share:.0f} % of the pixels have a "
-            f"confidence of {CONFIDENT_LEVEL} or more; the frames disagree after alignment (moving objects, too "
+            f"confidence of {_CONFIDENT_LEVEL} or more; the frames disagree after alignment (moving objects, too "
             "little motion, blur or a wrong focal length?)"
         )
     return DepthResult(motion, initial, inverse_depth, confidence, method, timings_s, tuple(warnings))
@@ -270,7 +271,7 @@ def _plane_sweep_depth(burst: Burst, motion: MotionResult, config: PipelineConfi
         swept = sweep(derotated, burst.K, labels, sweep_config)
     progress("refining the plane-sweep depth")
     with _timed(timings_s, "sweep_refine"):
-        inverse_depth, confidence = refine_sweep(burst.images[burst.reference], swept, sweep_config)
+        inverse_depth, confidence = refine_sweep(burst.images[burst.reference], swept)
     return DepthResult(motion, None, inverse_depth, confidence, "planesweep", timings_s)
 
 
@@ -315,7 +316,7 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
     with ThreadPoolExecutor(max_workers=1) as pool:
         refocusing: list[Future] = []
         with _timed(timings_s, "merge"):
-            merged = merge(aligned, config.merge, burst.exposure_times_s,
+            merged = merge(aligned, burst.exposure_times_s,
                            on_denoised=lambda denoised: refocusing.append(pool.submit(refocus_timed, denoised)))
         refocused = refocusing[0].result()
     return Photographs(aligned, merged, refocused, timings_s)

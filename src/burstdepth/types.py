@@ -10,6 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
+GAMMA = 2.2  # the assumed response curve: gamma-encoded values are linear light ** (1 / GAMMA), close to sRGB
+CLIP_LEVEL = 0.02  # a gamma-encoded channel within this of 0 or 1 is clipped (image units)
+
 
 def to_unit(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Gamma-encoded pixels as float32 in [0, 1]: uint8/uint16 codes divided by their peak, float32 as it is.
@@ -26,6 +29,13 @@ def to_unit(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         return out
     return np.multiply(image, np.float32(1.0 / np.iinfo(image.dtype).max), out=out, dtype=np.float32,
                        casting="unsafe")
+
+
+def to_codes(image: np.ndarray, bit_depth: int) -> np.ndarray:
+    """Float values in [0, 1] (clipped) -> uint8 (bit_depth 8) or uint16 (16) codes, rounded; any shape."""
+    peak, dtype = (255, np.uint8) if bit_depth == 8 else (65535, np.uint16)
+    scaled = np.clip(image, 0.0, 1.0) * np.float32(peak)
+    return np.rint(scaled, out=scaled).astype(dtype)
 
 
 @dataclass(frozen=True)
@@ -158,3 +168,18 @@ class Reconstruction:
                 float(data["reprojection_rms_px"]),
                 int(data["reference"]),
             )
+
+
+@dataclass(frozen=True)
+class SparseDepth:
+    """Sparse inverse depths in the reference view.
+
+    Attributes:
+        xy: (P, 2) float64 reference pixel positions (grid samples: the grid pixel plus the fitted offset).
+        inverse_depth: (P,) float64 inverse z-depths, in the gauge of the reconstruction.
+        rms_px: (P,) float64 RMS residual of the fit over the frames used, pixels (0 for tracks).
+    """
+
+    xy: np.ndarray
+    inverse_depth: np.ndarray
+    rms_px: np.ndarray

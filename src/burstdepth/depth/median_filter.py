@@ -8,8 +8,8 @@ al., 2013) of that level's indicator image, and the median is where that share c
 
 **Beyond** the paper. Propagation places a depth step where its colour-guided smoothness lets it, and
 without sparse points beside the step (their KLT windows straddle it and most are dropped) that is often
-several pixels off: on generated bursts outside the benchmarks 60-82 % of its bad pixels lie within 8 px of a
-true depth step. The median moves the step onto the colour edge that the surface's own colour ends at.
+several pixels off; the median moves the step onto the colour edge that the surface's own colour ends at
+(docs/init_depth.md, variant "no median"; docs/findings.md).
 """
 
 from dataclasses import dataclass
@@ -17,21 +17,19 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+RADIUS_SHARE = 0.022  # window radius of the guided filter over the image's long side (14 px at 640)
+_EPSILON = 1e-4  # regularisation of the guided filter, squared colour units ([0, 1] RGB)
+LEVELS = 24  # levels of log w between its 0.1st and 99.9th percentiles
+_SUBSAMPLE = 2  # reduction of the guided filter's linear models (ColourGuidedFilter)
+
 
 @dataclass(frozen=True)
 class MedianConfig:
-    """Settings of weighted_median. Measured on generated bursts outside the benchmarks (seeds 50-55 and 60-63,
-    640x480; out of the propagation after the cross-check): the propagated bad pixels went from 6.42 to 6.09 %
-    on average with one pass at 14 px, 5.97 % with two (better than no median on 9 of the 10 bursts), 6.05 %
-    with two at 10 px; the subsampled guided filter changed them by 0.01 points. At 320x240 a 14 px radius made 3 of 5
-    bursts worse and 7 px made all 5 better, hence a radius in proportion to the image. On the benchmarks'
-    bursts: docs/init_depth.md (column "no median") and docs/depth.md."""
-
-    radius_share: float = 0.022  # window radius of the guided filter over the image's long side (14 px at 640)
-    epsilon: float = 1e-4  # regularisation of the guided filter, squared colour units ([0, 1] RGB)
-    n_levels: int = 24  # levels of log w between its 0.1st and 99.9th percentiles
-    subsample: int = 2  # reduction of the guided filter's linear models (ColourGuidedFilter)
     iterations: int = 2  # passes of the median (0: none)
+
+    def __post_init__(self):
+        if self.iterations < 0:
+            raise ValueError(f"the median's iterations must be at least 0, got {self.iterations}")
 
 
 class ColourGuidedFilter:
@@ -100,7 +98,7 @@ def weighted_median(inverse_depth: np.ndarray, reference: np.ndarray,
 
     A pixel whose median falls in the level interval of its own value keeps its value; elsewhere it takes
     the median, interpolated linearly within the interval where the weighted share crosses one half. So a
-    smooth surface moves by at most about one interval (the range of log w over ``n_levels``), a step by as
+    smooth surface moves by at most about one interval (the range of log w over LEVELS), a step by as
     far as the colours say.
 
     Args:
@@ -115,13 +113,13 @@ def weighted_median(inverse_depth: np.ndarray, reference: np.ndarray,
     known = np.isfinite(inverse_depth) & (inverse_depth > 0)
     if not known.any():
         return inverse_depth
-    radius_px = round(config.radius_share * max(inverse_depth.shape))
+    radius_px = round(RADIUS_SHARE * max(inverse_depth.shape))
     if radius_px < 1 or config.iterations < 1:
         return inverse_depth
-    guided = ColourGuidedFilter(reference, radius_px, config.epsilon, config.subsample)
+    guided = ColourGuidedFilter(reference, radius_px, _EPSILON, _SUBSAMPLE)
     filtered = np.where(known, inverse_depth, inverse_depth[known].min()).astype(np.float32)
     for _ in range(config.iterations):
-        filtered = _median_pass(filtered, guided, config.n_levels)
+        filtered = _median_pass(filtered, guided, LEVELS)
     return np.where(known, filtered, inverse_depth).astype(np.float32)
 
 

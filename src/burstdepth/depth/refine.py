@@ -18,34 +18,19 @@ Two orders (RefineConfig.order):
   the initial depth and every frame's w_i so far, both to predict the next
   frame and as the result. Frame i's weight at a pixel is ``|a_i|^2`` (the
   least-squares weight of ``w = a.v / |a|^2`` for flow errors of equal size)
-  times its quality ``q_i`` (below); the initial depth weighs like one frame of
+  times its quality ``q_i`` (see :func:`refine`); the initial depth weighs like one frame of
   baseline ``prior_baseline_px`` at every pixel.
 
 A frame gives nothing at a pixel whose refined flow lands outside the frame or
-on its invalid (de-rotation) border, nor where a_i vanishes (the epipole).
+on its invalid (de-rotation) border, nor where a_i vanishes (the epipole), nor
+within BORDER_PX of the image border, where the network's 7x7 layers see their
+zero padding.
 
 **Beyond**: only the ``max_frames`` frames of largest baseline are refined with
-(4 by default; the paper uses every frame). The network's flow error is about
-the same whatever the baseline, so the frames of small baseline say least
-about the depth; in the "baseline" fusion they weigh least too. Fewer frames
-cost less network time in proportion.
-
-**Beyond**, optional (``rotation_average``, off by default): the network's
-output is averaged with its output on the pair rotated by 180 degrees, at
-twice the network time. Both
-estimate the same residual, but the network is not rotation-equivariant, and
-the part of its error that does not rotate with the images cancels: a bias in
-image axes (given two identical synthetic images and a zero flow the shipped
-network returns 0.04-0.08 px in -x, mirrored images or not) and more besides
-(subtracting that bias alone gains little). Measured on a 28-frame bracketed
-VGA synthetic burst with true poses, "baseline" order, with the weights of the
-first training run: bad pixels 14.3 % -> 10.4 %, median inverse-depth error
-5.0 % -> 3.5 %. With the shipped weights (further fine-tuned on small motions)
-and the pipeline's own cameras and initial depth it moves the bad pixels by
-0.3 points at most on every burst of docs/depth.md, too little for doubling
-the refinement's time. And frames give nothing within
-``border_px`` of the image border, where the network's 7x7 layers see their
-zero padding.
+(the paper uses every frame). The network's flow error is about the same
+whatever the baseline, so the frames of small baseline say least about the
+depth, and fewer frames cost less network time in proportion (docs/depth.md,
+column "all frames").
 """
 
 from collections.abc import Callable
@@ -63,12 +48,18 @@ from ..geometry.flow_depth import (
     flow_from_inverse_depth,
     inverse_depth_from_flow,
 )
+from ..types import CLIP_LEVEL
 from .derotate import DerotatedBurst
 
 if TYPE_CHECKING:
     import torch
 
 Predictor = Callable[["torch.Tensor"], "torch.Tensor"]  # (B, 8, H, W) float32 -> (B, 2, H, W) residual flow, px
+BORDER_PX = 16  # frames give nothing this close to the image border, where the network sees its padding, px
+PHOTOMETRIC_WINDOW_PX = 5  # side of the box window that averages the colour residual, px
+_SPREAD_SCALE = 0.1  # relative standard error of the fused w at which confidence is 1/e
+_ORTHOGONAL_SCALE_PX = 0.5  # RMS refined flow orthogonal to a_i at which confidence is 1/e, px
+_PHOTOMETRIC_FACTOR = 3.0  # colour residual, in multiples of the frame's median one, at which confidence is 1/e
 _GAIN_STRIDE = 4  # px, sampling step of the pixels that estimate a frame's exposure gain
 _MIN_GAIN_SAMPLES = 64  # fewer usable samples: the gain is taken as 1
 _BASELINE_STRIDE = 4  # px, sampling step of the pixels whose median |a_i| gives a frame's baseline
@@ -76,7 +67,7 @@ _BASELINE_STRIDE = 4  # px, sampling step of the pixels whose median |a_i| gives
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """How the inverse depth is refined, and how its confidence is measured.
+    """How the inverse depth is refined.
 
     A frame's baseline (px) is the median over the image of |a_i| times the median
     initial inverse depth: the typical flow of frame i at the initial depth.
@@ -85,37 +76,20 @@ class RefineConfig:
     order: Literal["baseline", "capture"] = "baseline"  # visiting order and fusion (module docstring)
     transform: Transform = "exact"  # flow-depth transform, "exact" or the paper's constant-vector form
     min_baseline_px: float = 0.2  # frames with a smaller baseline are skipped, px
-    # refine with this many frames at most, those of the largest baselines (None: all). On generated 28-frame
-    # bursts outside the benchmarks (seeds 50-55) the refinement moves the propagated depth's bad pixels by
-    # 0.2 points at most: their largest baselines are 0.5-1.4 px, and the prior weighs like a frame of
-    # prior_baseline_px. 8 frames took them from 6.64 to 6.60 % on average, 3, 4 or 5 frames to 6.62 %, at a
-    # seventh of the network time of every frame for 4 (docs/depth.md, column "all frames")
-    max_frames: int | None = 4
-    # a lighter prior pays only with a far better network than the shipped one: with 1 px its depth is worse on
-    # every generated burst, with emulated networks of unbiased 0.05-0.2 px errors better (docs/refine_oracle.md)
-    prior_baseline_px: float = 8.0  # "baseline" order: the initial depth weighs like a frame of this baseline, px (docs/depth.md)
-    rotation_average: bool = False  # average the network with its 180-degree rotated twin (2x the time)
-    border_px: int = 16  # frames give nothing this close to the image border, where the network sees its padding
-    clip_level: float = 0.02  # a channel within this of 0 or 1 is clipped (image units)
-    spread_scale: float = 0.1  # relative standard error of the fused w at which confidence is 1/e
-    orthogonal_scale_px: float = 0.5  # RMS refined flow orthogonal to a_i at which confidence is 1/e, px
-    photometric_factor: float = 3.0  # colour residual, in multiples of the frame's median one, at which confidence is 1/e
-    photometric_window_px: int = 5  # side of the box window that averages the colour residual, px
+    max_frames: int | None = 4  # refine with this many frames at most, those of the largest baselines (None: all)
+    # "baseline" order: the initial depth weighs like a frame of this baseline, px (docs/depth.md; a lighter prior
+    # pays only with a far better network than the shipped one: docs/refine_oracle.md)
+    prior_baseline_px: float = 8.0
 
     def __post_init__(self):
         if self.order not in ("baseline", "capture"):
             raise ValueError(f"unknown refinement order {self.order!r}: use 'baseline' or 'capture'")
         if self.transform not in ("exact", "paper"):
             raise ValueError(f"unknown transform {self.transform!r}: use 'exact' or 'paper'")
-        scales = (self.spread_scale, self.orthogonal_scale_px, self.photometric_factor)
-        if min(scales) <= 0 or self.photometric_window_px < 1:
-            raise ValueError("the confidence scales and the photometric window must be positive")
-        if self.min_baseline_px < 0 or self.prior_baseline_px < 0 or self.border_px < 0:
-            raise ValueError("min_baseline_px, prior_baseline_px and border_px must be >= 0")
+        if not (self.min_baseline_px >= 0 and self.prior_baseline_px >= 0):
+            raise ValueError("min_baseline_px and prior_baseline_px must be >= 0")
         if self.max_frames is not None and self.max_frames < 1:
             raise ValueError(f"max_frames must be at least 1 (or None: all frames), got {self.max_frames}")
-        if not 0 <= self.clip_level < 0.5:
-            raise ValueError(f"clip_level must be in [0, 0.5), got {self.clip_level}")
 
 
 @dataclass(frozen=True)
@@ -155,7 +129,7 @@ class _FrameEstimate:
 @dataclass(frozen=True)
 class _ImageContext:
     """What every frame's estimate shares: pixel-centre coordinates xs, ys (H, W) float32, px; ``inner``
-    (H, W) bool, at least border_px from the image border; ``reference_unclipped`` (H, W) bool."""
+    (H, W) bool, at least BORDER_PX from the image border; ``reference_unclipped`` (H, W) bool."""
 
     xs: np.ndarray
     ys: np.ndarray
@@ -169,7 +143,7 @@ def frame_baselines(
     """(F,) float64 baseline of every frame, px: median |a_i| over the image times median |w| (0 for the reference).
 
     The median of |a_i| is taken over every ``_BASELINE_STRIDE``-th pixel of every such row: a_i is affine
-    in the pixel position, and on generated bursts that median is within 0.5 % of the whole image's.
+    in the pixel position, so that sample's median is close to the whole image's (docs/findings.md).
     """
     height, width = initial_inverse_depth.shape
     columns, rows = np.arange(0, width, _BASELINE_STRIDE)[None, :], np.arange(0, height, _BASELINE_STRIDE)[:, None]
@@ -205,30 +179,11 @@ def visiting_order(baseline_px: np.ndarray, reference: int, config: RefineConfig
     return tuple(kept)
 
 
-def _residual_flow(predictor: Predictor, reference: np.ndarray, image: np.ndarray, flow: np.ndarray,
-                   rotation_average: bool) -> np.ndarray:
-    """The network's residual flow (H, W, 2) float32, px, for the initial flow ``flow`` (H, W, 2) px.
-
-    With ``rotation_average`` the pair is also run rotated by 180 degrees:
-    rotating both images maps pixel p to p' = (W-1, H-1) - p and the flow to
-    ``v'(p') = -v(p)``, so that output, rotated back and negated, estimates the
-    same residual. The rotated input is the input rotated, with its flow
-    channels negated (bilinear warping commutes with the rotation). The two run
-    as two calls: on 2 CPU cores a batch of two VGA pairs is slower than two
-    single pairs (0.28 s against 0.23 s, measured).
-    """
-    import torch
-
+def _residual_flow(predictor: Predictor, reference: np.ndarray, image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """The network's residual flow (H, W, 2) float32, px, for the initial flow ``flow`` (H, W, 2) px."""
     from ..nets import input_from_numpy
 
-    def run(x: torch.Tensor) -> np.ndarray:
-        return predictor(x).float().cpu().numpy()[0]  # (2, H, W)
-
-    x = input_from_numpy(reference, image, flow)  # (1, 8, H, W): reference, warped frame, flow
-    residual = run(x)
-    if rotation_average:
-        rotated = torch.cat([x[:, :6].flip(2, 3), -x[:, 6:].flip(2, 3)], dim=1)
-        residual = 0.5 * (residual - run(rotated)[:, ::-1, ::-1])
+    residual = predictor(input_from_numpy(reference, image, flow)).float().cpu().numpy()[0]  # (2, H, W)
     return np.ascontiguousarray(residual.transpose(1, 2, 0))
 
 
@@ -272,7 +227,7 @@ def _estimate_frame(predictor: Predictor, derotated: DerotatedBurst, frame: int,
     reference, image = derotated.images[derotated.reference], derotated.images[frame]
     a = flow_basis(K, translation, inverse_depth.shape, config.transform).astype(np.float32)  # (H, W, 2) px per unit w
     predicted = flow_from_inverse_depth(inverse_depth, K, translation, config.transform)
-    flow = predicted + _residual_flow(predictor, reference, image, predicted, config.rotation_average)
+    flow = predicted + _residual_flow(predictor, reference, image, predicted)
     w = inverse_depth_from_flow(flow, K, translation, config.transform)
 
     squared = np.einsum("hwk,hwk->hw", a, a)
@@ -282,12 +237,12 @@ def _estimate_frame(predictor: Predictor, derotated: DerotatedBurst, frame: int,
                       borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
     usable = lands & np.isfinite(w) & (squared > 0) & context.inner
     warped = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    target_clipped = _clipped_share(warped, config.clip_level)
+    target_clipped = _clipped_share(warped, CLIP_LEVEL)
     measurable = usable & (target_clipped == 0) & context.reference_unclipped
-    photometric = _photometric_residual(reference, warped, measurable, config.photometric_window_px)
+    photometric = _photometric_residual(reference, warped, measurable, PHOTOMETRIC_WINDOW_PX)
     typical = float(np.median(photometric[measurable])) if measurable.any() else 0.0
     photometric = photometric / max(typical, 1e-6)  # relative: the noise level and exposure change cancel
-    quality = np.exp(-(orthogonal_px / config.orthogonal_scale_px) ** 2 - (photometric / config.photometric_factor) ** 2)
+    quality = np.exp(-(orthogonal_px / _ORTHOGONAL_SCALE_PX) ** 2 - (photometric / _PHOTOMETRIC_FACTOR) ** 2)
     return _FrameEstimate(
         inverse_depth=np.where(usable, w, 0.0).astype(np.float32),
         weight=np.where(usable, squared * (1.0 - target_clipped), 0.0).astype(np.float32),
@@ -333,7 +288,7 @@ def refine(
     |a_i|^2 where frame i is usable, times the share of unclipped channels of
     frame i at p + v_i; 0 elsewhere)::
 
-        c = exp(-(s / spread_scale)^2 - O / orthogonal_scale_px^2 - P / photometric_factor^2) * (1 - k)
+        c = exp(-(s / _SPREAD_SCALE)^2 - O / _ORTHOGONAL_SCALE_PX^2 - P / _PHOTOMETRIC_FACTOR^2) * (1 - k)
 
     with s the error of the fused w relative to |w|: the standard error of the
     frames' mean m (their weighted spread ``sqrt(sum b_i q_i (w_i - m)^2 / sum b_i q_i)``
@@ -345,9 +300,9 @@ def refine(
     residual p_i (relative to frame i's median residual, so that noise and
     exposure differences cancel), and k the share of the reference's channels
     that clip. Each frame's
-    quality ``q_i = exp(-(o_i / orthogonal_scale_px)^2 - (p_i / photometric_factor)^2)``
+    quality ``q_i = exp(-(o_i / _ORTHOGONAL_SCALE_PX)^2 - (p_i / _PHOTOMETRIC_FACTOR)^2)``
     weights it in the "baseline" fusion. c is 0 where no frame saw the pixel
-    (e.g. within ``border_px`` of the border, where w stays the initial one).
+    (e.g. within BORDER_PX of the border, where w stays the initial one).
 
     Args:
         derotated: the de-rotated frames (F, H, W, 3), their validity and translations t'_i
@@ -356,7 +311,7 @@ def refine(
         initial_inverse_depth: (H, W) inverse z-depth of the reference, in the gauge of t'_i.
         predictor: the residual-flow network (burstdepth.nets.load_default()), or any
             callable from a (B, 8, H, W) float32 torch tensor to a (B, 2, H, W) residual flow, px.
-        config: order, transform, frame selection and confidence scales.
+        config: order, transform and frame selection.
 
     Returns:
         The refined inverse depth (H, W) float32, its confidence, the frames used and
@@ -380,9 +335,9 @@ def refine(
     typical_w = float(np.median(np.abs(initial)))  # > 0, or no frame would have a baseline
     prior_weight = (config.prior_baseline_px / typical_w) ** 2 if config.order == "baseline" else 0.0  # of w_init
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
-    margin = config.border_px
+    margin = BORDER_PX
     inner = (xs >= margin) & (xs <= width - 1 - margin) & (ys >= margin) & (ys <= height - 1 - margin)
-    reference_clipped = _clipped_share(derotated.images[derotated.reference], config.clip_level)
+    reference_clipped = _clipped_share(derotated.images[derotated.reference], CLIP_LEVEL)
     context = _ImageContext(xs, ys, inner, reference_clipped == 0)
     geometric = np.zeros((height, width))  # sum b_i
     orthogonal = np.zeros((height, width))  # sum b_i o_i^2
@@ -420,7 +375,7 @@ def refine(
         relative_spread2 = np.where(seen, error2 / np.maximum(w.astype(np.float64) ** 2, 1e-12), 0.0)
         mean_orthogonal2 = np.where(seen, orthogonal / geometric, 0.0)
         mean_photometric2 = np.where(seen, photometric / geometric, 0.0)
-    exponent = (relative_spread2 / config.spread_scale**2 + mean_orthogonal2 / config.orthogonal_scale_px**2
-                + mean_photometric2 / config.photometric_factor**2)
+    exponent = (relative_spread2 / _SPREAD_SCALE**2 + mean_orthogonal2 / _ORTHOGONAL_SCALE_PX**2
+                + mean_photometric2 / _PHOTOMETRIC_FACTOR**2)
     confidence = np.where(seen, np.exp(-exponent) * (1.0 - reference_clipped), 0.0).astype(np.float32)
     return RefinedDepth(w.astype(np.float32), confidence, frames, baseline_px)

@@ -52,26 +52,35 @@ from ..geometry.rotation import first_order_rotation, skew, so3_exp, so3_log
 from ..types import Reconstruction, Tracks
 
 
+ROTATION_MODELS = ("exact", "first_order")
+_INITIAL_DEPTH = 1.0  # the constant depth every point starts at (gauge units)
+_MULTISTART_POINTS = 80  # tracks the competing starts are solved on
+_MULTISTART_ITERATIONS = 6  # Levenberg-Marquardt iterations per start
+_MULTISTART_TRANSLATION = 0.02  # the ramps' final translation (gauge units: median depth 1)
+_MULTISTART_MARGIN = 0.1  # another start replaces the paper's only if its cost is this much lower
+_MAX_ITERATIONS = 60  # Levenberg-Marquardt iterations per round
+_RELATIVE_TOLERANCE = 1e-6  # stop when an accepted step lowers the cost less than this
+_HUBER_PX = 1.0  # the robust loss is quadratic below, linear above this error
+_OUTLIER_SIGMAS = 3.0  # reject errors above this many robust standard deviations ...
+_MIN_OUTLIER_THRESHOLD_PX = 0.5  # ... but never below this error
+_MIN_OBSERVATIONS = 3  # tracks with fewer inlier observations (reference excluded) are dropped
+_MIN_POINTS = 30  # fewer points left: the reconstruction is degenerate
+_MIN_PARALLAX_PX = 0.3  # the largest per-frame median parallax must exceed this
+_MAX_REPROJECTION_RMS_PX = 2.0  # worse after the solve: it failed
+
+
 @dataclass(frozen=True)
 class BundleAdjustConfig:
     rotation_model: Literal["exact", "first_order"] = "exact"  # exp map, or the paper's I + [r]x
     refine_reference: bool = True  # refine each track's reference pixel (beyond the paper), or keep it fixed
-    initial_depth: float = 1.0  # the constant depth every point starts at (gauge units)
     multistart: bool = True  # also try the six ramped translation starts (beyond the paper)
-    multistart_points: int = 80  # tracks the competing starts are solved on
-    multistart_iterations: int = 6  # Levenberg-Marquardt iterations per start
-    multistart_translation: float = 0.02  # the ramps' final translation (gauge units: median depth 1)
-    multistart_margin: float = 0.1  # another start replaces the paper's only if its cost is this much lower
-    max_iterations: int = 60  # Levenberg-Marquardt iterations per round
-    relative_tolerance: float = 1e-6  # stop when an accepted step lowers the cost less than this
-    huber_px: float = 1.0  # the robust loss is quadratic below, linear above this error
     outlier_rounds: int = 2  # reject outliers and re-solve this many times
-    outlier_sigmas: float = 3.0  # reject errors above this many robust standard deviations ...
-    min_outlier_threshold_px: float = 0.5  # ... but never below this error
-    min_observations: int = 3  # tracks with fewer inlier observations (reference excluded) are dropped
-    min_points: int = 30  # fewer points left: the reconstruction is degenerate
-    min_parallax_px: float = 0.3  # the largest per-frame median parallax must exceed this
-    max_reprojection_rms_px: float = 2.0  # worse after the solve: it failed
+
+    def __post_init__(self):
+        if self.rotation_model not in ROTATION_MODELS:
+            raise ValueError(f"unknown rotation model {self.rotation_model!r}: use 'exact' or 'first_order'")
+        if self.outlier_rounds < 0:
+            raise ValueError(f"outlier_rounds must be at least 0, got {self.outlier_rounds}")
 
 
 _EXACT_FIT_COST = 1e-24  # per observation (px^2): an exact fit, as on noise-free tracks
@@ -321,14 +330,15 @@ def _fix_scale(state: _State, alive: np.ndarray) -> _State:
                   state.reference_offsets, state.lens)
 
 
-def _levenberg_marquardt(problem: _Problem, state: _State, mask: np.ndarray, config: BundleAdjustConfig) -> _State:
+def _levenberg_marquardt(problem: _Problem, state: _State, mask: np.ndarray,
+                         max_iterations: int = _MAX_ITERATIONS) -> _State:
     """Minimise the Huber reprojection cost over the observations in ``mask`` (F, P)."""
     alive = mask.any(axis=0)
     residuals = _residuals(problem, state)
-    cost = _robust_cost(residuals, mask, config.huber_px) + _prior_cost(problem, state)
+    cost = _robust_cost(residuals, mask, _HUBER_PX) + _prior_cost(problem, state)
     damping = 1e-4
-    for _ in range(config.max_iterations):
-        _, weights = _huber(np.linalg.norm(residuals, axis=-1), config.huber_px)
+    for _ in range(max_iterations):
+        _, weights = _huber(np.linalg.norm(residuals, axis=-1), _HUBER_PX)
         blocks = _normal_equations(problem, state, residuals, weights * mask)
         while damping < 1e12:
             try:
@@ -338,7 +348,7 @@ def _levenberg_marquardt(problem: _Problem, state: _State, mask: np.ndarray, con
                 continue
             candidate = _fix_scale(_apply_step(problem, state, *steps), alive)
             candidate_residuals = _residuals(problem, candidate)
-            candidate_cost = _robust_cost(candidate_residuals, mask, config.huber_px) + _prior_cost(problem, candidate)
+            candidate_cost = _robust_cost(candidate_residuals, mask, _HUBER_PX) + _prior_cost(problem, candidate)
             if np.isfinite(candidate_cost) and candidate_cost < cost:
                 break
             damping *= 10.0
@@ -347,7 +357,7 @@ def _levenberg_marquardt(problem: _Problem, state: _State, mask: np.ndarray, con
         improvement = (cost - candidate_cost) / max(cost, 1e-300)
         state, residuals, cost = candidate, candidate_residuals, candidate_cost
         damping = max(damping / 10.0, 1e-12)
-        if improvement < config.relative_tolerance or cost < _EXACT_FIT_COST * mask.sum():
+        if improvement < _RELATIVE_TOLERANCE or cost < _EXACT_FIT_COST * mask.sum():
             break
     return state
 
@@ -361,8 +371,8 @@ def _initial_states(problem: _Problem, n_points: int, config: BundleAdjustConfig
     return [
         _State(
             rotation_vectors=np.zeros((n_frames, 3)),
-            translations=config.multistart_translation * ramp[:, None] * direction,
-            inverse_depths=np.full(n_points, 1.0 / config.initial_depth),
+            translations=_MULTISTART_TRANSLATION * ramp[:, None] * direction,
+            inverse_depths=np.full(n_points, 1.0 / _INITIAL_DEPTH),
             reference_offsets=np.zeros((n_points, 2)),
         )
         for direction in directions
@@ -376,16 +386,15 @@ def _best_start(problem: _Problem, mask: np.ndarray, config: BundleAdjustConfig)
     starts = _initial_states(problem, n_points, config)
     if len(starts) == 1:
         return starts[0]
-    subset = np.linspace(0, n_points - 1, min(config.multistart_points, n_points)).astype(int)
+    subset = np.linspace(0, n_points - 1, min(_MULTISTART_POINTS, n_points)).astype(int)
     sub_problem = _Problem(problem.K, problem.observed[:, subset], problem.reference, problem.rotation_model,
                            problem.refine_reference)
     sub_mask = mask[:, subset]
-    brief = BundleAdjustConfig(**{**config.__dict__, "max_iterations": config.multistart_iterations})
-    solved = [_levenberg_marquardt(sub_problem, start, sub_mask, brief)
+    solved = [_levenberg_marquardt(sub_problem, start, sub_mask, _MULTISTART_ITERATIONS)
               for start in _initial_states(sub_problem, len(subset), config)]
-    costs = [_robust_cost(_residuals(sub_problem, state), sub_mask, config.huber_px) for state in solved]
+    costs = [_robust_cost(_residuals(sub_problem, state), sub_mask, _HUBER_PX) for state in solved]
     best = int(np.argmin(costs))
-    if costs[best] > (1.0 - config.multistart_margin) * costs[0]:
+    if costs[best] > (1.0 - _MULTISTART_MARGIN) * costs[0]:
         return starts[0]  # no clearly better basin: the paper's start
     return _State(solved[best].rotation_vectors, solved[best].translations, starts[0].inverse_depths,
                   starts[0].reference_offsets)
@@ -443,31 +452,31 @@ def _bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig, ca
     mask[ref] = True
     state = _best_start(problem, mask, config)
     if calibrate_lens:  # the lens is freed once the motion explains the tracks as far as a pinhole can
-        state = _levenberg_marquardt(replace(problem, calibrate_lens=False), state, mask, config)
+        state = _levenberg_marquardt(replace(problem, calibrate_lens=False), state, mask)
 
     for round_index in range(config.outlier_rounds + 1):
-        state = _levenberg_marquardt(problem, state, mask, config)
+        state = _levenberg_marquardt(problem, state, mask)
         error_px = np.linalg.norm(_residuals(problem, state), axis=-1)
         if round_index == config.outlier_rounds:
             break
         robust_sigma = 1.4826 * np.median(error_px[others][mask[others]]) / np.sqrt(2.0)  # per axis, from 2-D norms
-        threshold = max(config.min_outlier_threshold_px, config.outlier_sigmas * robust_sigma * np.sqrt(2.0))
+        threshold = max(_MIN_OUTLIER_THRESHOLD_PX, _OUTLIER_SIGMAS * robust_sigma * np.sqrt(2.0))
         mask[others] &= error_px[others] < threshold
         mask &= (state.inverse_depths > 0)[None, :]  # points behind the reference camera
-        mask &= (mask[others].sum(axis=0) >= config.min_observations)[None, :]
-        if mask.any(axis=0).sum() < config.min_points:
+        mask &= (mask[others].sum(axis=0) >= _MIN_OBSERVATIONS)[None, :]
+        if mask.any(axis=0).sum() < _MIN_POINTS:
             break
 
     keep = mask.any(axis=0) & (state.inverse_depths > 0)
-    if keep.sum() < config.min_points:
+    if keep.sum() < _MIN_POINTS:
         raise ReconstructionError(
-            f"only {keep.sum()} tracks are consistent with one rigid camera motion (need {config.min_points}): "
+            f"only {keep.sum()} tracks are consistent with one rigid camera motion (need {_MIN_POINTS}): "
             "the scene moves, or the tracks are unreliable"
         )
     mask = mask[:, keep]
     error_px = error_px[:, keep]
     reprojection_rms_px = float(np.sqrt(np.mean(error_px[others][mask[others]] ** 2)))
-    if reprojection_rms_px > config.max_reprojection_rms_px:
+    if reprojection_rms_px > _MAX_REPROJECTION_RMS_PX:
         raise ReconstructionError(
             f"bundle adjustment did not fit the tracks (reprojection RMS {reprojection_rms_px:.2f} px): "
             "the burst may not be of a static scene"
@@ -486,9 +495,9 @@ def _bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig, ca
     moved = rotated + inverse_depths[None, :, None] * translations[:, None, :]
     parallax_px = np.linalg.norm(project(K_solved, moved) - project(K_solved, rotated), axis=-1)
     largest_parallax_px = float(np.max(np.median(parallax_px, axis=1)))
-    if largest_parallax_px < config.min_parallax_px:
+    if largest_parallax_px < _MIN_PARALLAX_PX:
         raise ReconstructionError(
-            f"the camera barely moved (largest parallax {largest_parallax_px:.2f} px, need {config.min_parallax_px}): "
+            f"the camera barely moved (largest parallax {largest_parallax_px:.2f} px, need {_MIN_PARALLAX_PX}): "
             "depth cannot be seen from this burst; hand-held motion is needed, a tripod or a pure rotation gives none"
         )
 

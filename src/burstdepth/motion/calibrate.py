@@ -24,14 +24,10 @@ from ..types import Tracks
 from .bundle_adjust import BundleAdjustConfig, bundle_adjust
 
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
-
-
-@dataclass(frozen=True)
-class FocalCalibrationConfig:
-    search_range: tuple[float, float] = (0.6, 1.6)  # focal lengths searched, times the starting one
-    tolerance: float = 0.002  # stop when the bracket is narrower than this (relative)
-    tracks: int = 400  # tracks the candidates are scored on (a fixed random subset)
-    seed: int = 0  # of the subset
+_SEARCH_RANGE = (0.6, 1.6)  # focal lengths searched, times the starting one
+_TOLERANCE = 0.002  # stop when the bracket is narrower than this (relative)
+_SCORING_TRACKS = 400  # tracks the candidates are scored on (a fixed random subset) ...
+_SCORING_SEED = 0  # ... drawn with this seed
 
 
 @dataclass(frozen=True)
@@ -43,14 +39,14 @@ class FocalCalibration:
     rms_px: tuple[float, ...]
 
 
-def calibrate_focal(tracks: Tracks, K: np.ndarray, bundle_adjust_config: BundleAdjustConfig = BundleAdjustConfig(),
-                    config: FocalCalibrationConfig = FocalCalibrationConfig()) -> FocalCalibration:
+def calibrate_focal(tracks: Tracks, K: np.ndarray,
+                    bundle_adjust_config: BundleAdjustConfig = BundleAdjustConfig()) -> FocalCalibration:
     """The focal length that the tracks fit best, starting from K's.
 
     Raises:
         ReconstructionError: no candidate focal length gives a reconstruction (the bundle adjustment's reason).
     """
-    sample = _scoring_sample(tracks, config.tracks, config.seed)
+    sample = _scoring_sample(tracks, _SCORING_TRACKS, _SCORING_SEED)
     scoring = replace(bundle_adjust_config, outlier_rounds=0)
     tried, scores, failures = [], [], []
 
@@ -67,10 +63,10 @@ def calibrate_focal(tracks: Tracks, K: np.ndarray, bundle_adjust_config: BundleA
         scores.append(float(rms))
         return rms
 
-    low, high = np.log(config.search_range[0]), np.log(config.search_range[1])
+    low, high = np.log(_SEARCH_RANGE[0]), np.log(_SEARCH_RANGE[1])
     inner_low, inner_high = high - _GOLDEN * (high - low), low + _GOLDEN * (high - low)
     score_low, score_high = score(inner_low), score(inner_high)
-    while high - low > config.tolerance:
+    while high - low > _TOLERANCE:
         if score_low <= score_high:
             high, inner_high, score_high = inner_high, inner_low, score_low
             inner_low = high - _GOLDEN * (high - low)

@@ -23,26 +23,35 @@ from ..errors import ReconstructionError
 from ..types import Burst, Tracks
 
 
+_MAX_CORNERS = 4000  # Harris corners detected on the reference
+_DETECTION_BLUR_PX = 1.5  # Gaussian sigma applied before detection, so that noise makes no corners
+_CORNER_QUALITY = 0.0005  # relative to the strongest corner response
+_MIN_CORNER_DISTANCE_PX = 4.0
+_BORDER_PX = 8  # no corners this close to the image border
+_WINDOW_PX = 21  # KLT window side
+_PYRAMID_LEVELS = 3  # KLT pyramid levels above the full resolution
+_KLT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01)  # at most 30 iterations, or a 0.01 px update
+_MAX_FORWARD_BACKWARD_PX = 0.5  # forward-backward disagreement allowed
+_MAX_WINDOW_DISAGREEMENT = 2.0  # consistency check: drop tracks above this many times the median disagreement ...
+_MIN_WINDOW_DISAGREEMENT_PX = 0.1  # ... or above this, whichever is larger
+_MIN_VISIBLE_FRACTION = 0.6  # keep tracks followed into at least this share of frames
+_MIN_TRACKS = 50  # fewer surviving tracks: the burst has too little texture
+_MIN_TRACKS_PER_FRAME = 15  # fewer in any frame: that frame cannot be posed
+_THREADS = 2  # frames tracked concurrently (OpenCV releases the GIL)
+EQUALIZATIONS = ("global", "clahe")
+
+
 @dataclass(frozen=True)
 class TrackConfig:
     equalization: Literal["global", "clahe"] = "global"  # histogram equalisation of the tracking copies
-    max_corners: int = 4000  # Harris corners detected on the reference
-    detection_blur_px: float = 1.5  # Gaussian sigma applied before detection, so that noise makes no corners
-    corner_quality: float = 0.0005  # relative to the strongest corner response
-    min_corner_distance_px: float = 4.0
-    border_px: int = 8  # no corners this close to the image border
-    window_px: int = 21  # KLT window side
-    pyramid_levels: int = 3  # KLT pyramid levels above the full resolution
-    max_klt_iterations: int = 30
-    klt_epsilon_px: float = 0.01  # KLT stops when an update is smaller than this
-    max_forward_backward_px: float = 0.5  # forward-backward disagreement allowed
     consistency_window_px: int = 11  # second, smaller KLT window of the consistency check (0: no check)
-    max_window_disagreement: float = 2.0  # drop tracks above this many times the median disagreement ...
-    min_window_disagreement_px: float = 0.1  # ... or above this, whichever is larger
-    min_visible_fraction: float = 0.6  # keep tracks followed into at least this share of frames
-    min_tracks: int = 50  # fewer surviving tracks: the burst has too little texture
-    min_tracks_per_frame: int = 15  # fewer in any frame: that frame cannot be posed
-    threads: int = 2  # frames tracked concurrently (OpenCV releases the GIL)
+
+    def __post_init__(self):
+        if self.equalization not in EQUALIZATIONS:
+            raise ValueError(f"unknown equalization {self.equalization!r}: use 'global' or 'clahe'")
+        if self.consistency_window_px != 0 and not 3 <= self.consistency_window_px < _WINDOW_PX:
+            raise ValueError(f"the consistency check's KLT window must be 0 (no check) or 3 to {_WINDOW_PX - 1} px, "
+                             f"got {self.consistency_window_px}")
 
 
 def tracking_copy(image: np.ndarray, equalization: str) -> np.ndarray:
@@ -84,7 +93,7 @@ def equalized_frames(images: np.ndarray) -> np.ndarray:
     return equalized
 
 
-def detect_corners(grey: np.ndarray, config: TrackConfig) -> np.ndarray:
+def detect_corners(grey: np.ndarray) -> np.ndarray:
     """Harris corners of the reference, (P, 2) float32 pixel positions.
 
     Detected on a blurred copy: at high ISO, noise alone makes Harris corners
@@ -92,16 +101,15 @@ def detect_corners(grey: np.ndarray, config: TrackConfig) -> np.ndarray:
     itself uses the unblurred frames.)
     """
     height, width = grey.shape
-    if config.detection_blur_px > 0:
-        grey = cv2.GaussianBlur(grey, (0, 0), config.detection_blur_px)
+    grey = cv2.GaussianBlur(grey, (0, 0), _DETECTION_BLUR_PX)
     mask = np.zeros_like(grey)
-    b = config.border_px
+    b = _BORDER_PX
     mask[b : height - b, b : width - b] = 255
     corners = cv2.goodFeaturesToTrack(
         grey,
-        maxCorners=config.max_corners,
-        qualityLevel=config.corner_quality,
-        minDistance=config.min_corner_distance_px,
+        maxCorners=_MAX_CORNERS,
+        qualityLevel=_CORNER_QUALITY,
+        minDistance=_MIN_CORNER_DISTANCE_PX,
         mask=mask,
         useHarrisDetector=True,
         k=0.04,
@@ -123,33 +131,32 @@ def track(burst: Burst, config: TrackConfig = TrackConfig()) -> Tracks:
     """
     greys = [tracking_copy(burst.frame(i), config.equalization) for i in range(burst.n_frames)]
     ref = burst.reference
-    corners = detect_corners(greys[ref], config)
-    if len(corners) < config.min_tracks:
+    corners = detect_corners(greys[ref])
+    if len(corners) < _MIN_TRACKS:
         raise ReconstructionError(
             f"only {len(corners)} corners found in the reference frame {burst.files[ref]}: "
-            f"the scene has too little texture to track (need {config.min_tracks})"
+            f"the scene has too little texture to track (need {_MIN_TRACKS})"
         )
 
     start = corners.reshape(-1, 1, 2)
     height, width = greys[ref].shape
-    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, config.max_klt_iterations, config.klt_epsilon_px)
 
     def klt(source: np.ndarray, target: np.ndarray, points: np.ndarray, window_px: int, guess=None):
         """Pyramidal KLT: (P, 2) positions in ``target`` and (P,) success flags."""
         flags = 0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW
         found, ok, _ = cv2.calcOpticalFlowPyrLK(
             source, target, points, guess, winSize=(window_px, window_px),
-            maxLevel=config.pyramid_levels, criteria=criteria, flags=flags,
+            maxLevel=_PYRAMID_LEVELS, criteria=_KLT_CRITERIA, flags=flags,
         )
         return found.reshape(-1, 2), ok.ravel() == 1
 
     def follow(frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions (P, 2), success (P,), and disagreement with the small window (P,) px."""
-        forward, ok_forward = klt(greys[ref], greys[frame], start, config.window_px)
-        backward, ok_backward = klt(greys[frame], greys[ref], forward.reshape(-1, 1, 2), config.window_px, start.copy())
+        forward, ok_forward = klt(greys[ref], greys[frame], start, _WINDOW_PX)
+        backward, ok_backward = klt(greys[frame], greys[ref], forward.reshape(-1, 1, 2), _WINDOW_PX, start.copy())
         round_trip_px = np.linalg.norm(backward - corners, axis=1)
         inside = (forward[:, 0] >= 0) & (forward[:, 0] <= width - 1) & (forward[:, 1] >= 0) & (forward[:, 1] <= height - 1)
-        ok = ok_forward & ok_backward & (round_trip_px < config.max_forward_backward_px) & inside
+        ok = ok_forward & ok_backward & (round_trip_px < _MAX_FORWARD_BACKWARD_PX) & inside
         disagreement_px = np.full(len(corners), np.nan)
         if config.consistency_window_px:
             small, ok_small = klt(greys[ref], greys[frame], start, config.consistency_window_px,
@@ -159,7 +166,7 @@ def track(burst: Burst, config: TrackConfig = TrackConfig()) -> Tracks:
         return forward, ok, disagreement_px
 
     others = [i for i in range(burst.n_frames) if i != ref]
-    with ThreadPoolExecutor(max_workers=config.threads) as pool:
+    with ThreadPoolExecutor(max_workers=_THREADS) as pool:
         results = dict(zip(others, pool.map(follow, others)))
 
     n_frames, n_corners = burst.n_frames, len(corners)
@@ -172,23 +179,23 @@ def track(burst: Burst, config: TrackConfig = TrackConfig()) -> Tracks:
         visible[frame] = ok
         disagreement_px[frame] = disagreement
 
-    keep = visible.sum(axis=0) >= max(2, config.min_visible_fraction * n_frames)
+    keep = visible.sum(axis=0) >= max(2, _MIN_VISIBLE_FRACTION * n_frames)
     if config.consistency_window_px and keep.any():
         track_disagreement_px = _nan_median(disagreement_px[:, keep])
-        threshold_px = max(config.min_window_disagreement_px,
-                           config.max_window_disagreement * float(np.nanmedian(track_disagreement_px)))
+        threshold_px = max(_MIN_WINDOW_DISAGREEMENT_PX,
+                           _MAX_WINDOW_DISAGREEMENT * float(np.nanmedian(track_disagreement_px)))
         keep[keep] = track_disagreement_px <= threshold_px
-    if keep.sum() < config.min_tracks:
+    if keep.sum() < _MIN_TRACKS:
         raise ReconstructionError(
             f"only {keep.sum()} of {n_corners} features could be tracked through the burst "
-            f"(need {config.min_tracks}): too little texture, too much blur, or frames of a different scene"
+            f"(need {_MIN_TRACKS}): too little texture, too much blur, or frames of a different scene"
         )
     per_frame = visible[:, keep].sum(axis=1)
     weakest = int(np.argmin(per_frame))
-    if per_frame[weakest] < config.min_tracks_per_frame:
+    if per_frame[weakest] < _MIN_TRACKS_PER_FRAME:
         raise ReconstructionError(
             f"frame {burst.files[weakest]}: only {per_frame[weakest]} features could be tracked into it "
-            f"(need {config.min_tracks_per_frame}); is it saturated, black or of another scene? remove it"
+            f"(need {_MIN_TRACKS_PER_FRAME}); is it saturated, black or of another scene? remove it"
         )
     return Tracks(xy=xy[:, keep], visible=visible[:, keep], reference=ref)
 

@@ -4,8 +4,7 @@
 forward maps the (B, 8, H, W) float32 input of :func:`stack_input` (reference
 RGB, target RGB warped by the initial flow, initial flow in pixels) to the
 (B, 2, H, W) float32 residual flow in pixels. Importing this package imports
-torch (so does importing burstdepth: the photographic stages, photo.merge
-and photo.effects, compute with it).
+torch.
 """
 
 from .data import FINETUNE, PRETRAIN, DataConfig, FlowBatch, PairGenerator, validation_set
@@ -16,8 +15,6 @@ from .model import (
     ResidualFlowPredictor,
     input_from_numpy,
     normalise_input,
-    pyramid_levels,
-    refine_flow_pyramid,
     stack_input,
     warp_bilinear,
 )
@@ -39,9 +36,7 @@ __all__ = [
     "load_default",
     "load_weights",
     "normalise_input",
-    "pyramid_levels",
     "read_weights",
-    "refine_flow_pyramid",
     "save_weights",
     "stack_input",
     "train",

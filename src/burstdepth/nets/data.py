@@ -24,18 +24,17 @@ centres; flow (dx, dy) in pixels from the reference to the target (the target
 shows reference pixel p at p + flow(p)); images RGB, gamma-encoded, in [0, 1].
 """
 
-import dataclasses
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from ..synth import random_texture
+from ..types import GAMMA
 
 PRETRAIN = "pretrain"  # one photometric jitter for both images
 FINETUNE = "finetune"  # independent jitter, exposure and noise per image
 MODES = (PRETRAIN, FINETUNE)
-GAMMA = 2.2  # encoding: stored = linear ** (1 / GAMMA)
 _EDGE_ALPHA = 0.02  # a pixel with a layer's alpha in (this, 1 - this) is on a soft edge
 _LABEL_ALPHA = 0.5  # a layer owns a pixel where its alpha exceeds this
 _MASK_SHIFT = 4  # fractional bits of the vertex coordinates given to cv2 drawing
@@ -84,20 +83,6 @@ class DataConfig:
         """
         return cls(background_motion_px=1.5, relative_motion_px=0.5, init_blur_px=(2.0, 8.0), init_scale_sigma=0.05,
                    init_bias_px=0.1, init_noise_px=0.2, wrong_patch_probability=0.3)
-
-    @classmethod
-    def propagated(cls) -> "DataConfig":
-        """Small motion with the initial-flow errors measured inside the pipeline (docs/capture.md).
-
-        There the flow predicted from the propagated depth is within 0.1 px on
-        70-92 % of the pixels and off by 0.4-1.6 px on 2-9 %, in halos beside
-        depth edges. ``small_motion()`` spreads its errors everywhere (20 % of
-        the pixels within 0.1 px) and teaches corrections that add 0.03-0.05 px
-        to the right pixels; here the smooth errors (scale, bias, noise) are
-        small, the halos (blur across edges, wrong patches) stay: 65 % of the
-        pixels within 0.1 px, 10 % above 0.4 px.
-        """
-        return dataclasses.replace(cls.small_motion(), init_scale_sigma=0.03, init_bias_px=0.02, init_noise_px=0.05)
 
 
 @dataclass(frozen=True)
@@ -207,7 +192,7 @@ class PairGenerator:
         config: generation settings.
         rng: random generator of the texture pool (consumed here only).
 
-    The pool is built once (about 30 ms per 256^2 texture); every pair then picks
+    The pool is built once; every pair then picks
     textures from it and places them with a random rotation, scale and offset.
     """
 

@@ -1,10 +1,8 @@
-"""The residual-flow network of Im, Jeon and Kweon (CVPR 2018, Table 1), its input, its fast path and
-its coarse-to-fine use.
+"""The residual-flow network of Im, Jeon and Kweon (CVPR 2018, Table 1), its input and its fast path.
 
 The network sees the reference image, the target image warped onto the
 reference by an initial flow, and that initial flow, and predicts the residual
 that corrects the initial flow: ``refined = initial + residual``.
-:func:`refine_flow_pyramid` runs it at every level of an image pyramid.
 
 Conventions: pixels (x, y), x right, y down, integer coordinates are pixel
 centres; flow (dx, dy) in pixels from the reference to the target, so the
@@ -14,7 +12,6 @@ exists only inside :class:`ResidualFlowPredictor`.
 """
 
 import copy
-from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -143,10 +140,9 @@ def bfloat16_is_fast(device: torch.device) -> bool:
     """Whether bfloat16 convolutions beat float32 on this device.
 
     True on CPUs with AMX tiles (Intel Sapphire Rapids and later), where oneDNN
-    runs the network about 5x faster in bfloat16 with channels-last memory
-    (a 640x480 pair on 2 cores: 0.11 s against 0.56 s in float32);
+    runs the network several times faster in bfloat16 with channels-last memory;
     False elsewhere (without AMX, bfloat16 is emulated and slower) and on GPUs,
-    where float32 is already fast enough for this small network.
+    where float32 is already fast enough for this small network (docs/findings.md).
     """
     if device.type != "cpu" or not torch.backends.mkldnn.is_available():
         return False
@@ -159,10 +155,9 @@ class ResidualFlowPredictor(nn.Module):
 
     The bfloat16 path runs every layer in bfloat16 with float32 accumulation; on CPUs each hidden
     layer is one oneDNN convolution with its ReLU fused in (bit-identical to a convolution followed by
-    a ReLU, and 10-15 % faster at 1024x768). Only the residual is rounded to bfloat16 (8 significant
-    bits: 0.004 px on a 1 px residual); the float32 last layer it replaces cost a quarter of the pass
-    (16 -> 2 channels runs at a tenth of oneDNN's speed in float32). The difference to the float32
-    network, measured on held-out generated pairs, is in docs/training.md.
+    a ReLU, and faster). The last layer runs in bfloat16 too, so the residual is rounded to 8 significant
+    bits (0.004 px on a 1 px residual): a float32 last layer is slow in oneDNN. The difference to the
+    float32 network, measured on held-out generated pairs, is in docs/training.md; speeds in docs/findings.md.
 
     Args:
         net: the trained network; it is put in eval mode and moved to ``device``.
@@ -181,8 +176,8 @@ class ResidualFlowPredictor(nn.Module):
         self.bfloat16 = bfloat16_is_fast(self.device) if bfloat16 is None else bfloat16
         self.memory_format = torch.channels_last if self.device.type == "cpu" else torch.contiguous_format
         self.net = net.to(self.device)  # the float32 network, as given
-        # the same layers as convolutions: oneDNN runs a stride-1 transposed convolution about 1.6x slower
-        # than the convolution it equals (measured, bfloat16 channels-last, 1024x768)
+        # the same layers as convolutions: oneDNN runs a stride-1 transposed convolution slower than the
+        # convolution it equals
         layers = [copy.deepcopy(net.conv1), copy.deepcopy(net.conv2), _as_convolution(net.deconv2),
                   _as_convolution(net.deconv1), _as_convolution(net.deconv0)]  # copies: net stays float32
         dtype = torch.bfloat16 if self.bfloat16 else torch.float32
@@ -307,95 +302,3 @@ def input_from_numpy(reference: np.ndarray, target: np.ndarray, initial_flow: np
         return torch.from_numpy(np.ascontiguousarray(array, dtype=np.float32)).permute(2, 0, 1)[None]
 
     return stack_input(to_tensor(reference), to_tensor(target), to_tensor(initial_flow))
-
-
-PYRAMID_COARSEST_PX = 48  # the coarsest pyramid level keeps at least this many pixels on the shorter side
-PYRAMID_MOST_LEVELS = 4  # the most levels tried (development pairs of 96-480 px)
-
-
-def pyramid_levels(height: int, width: int) -> int:
-    """Levels of :func:`refine_flow_pyramid` for an image of (height, width) px: halve while the shorter side
-    stays at least PYRAMID_COARSEST_PX, at most PYRAMID_MOST_LEVELS levels, at least 1.
-
-    >>> pyramid_levels(96, 96), pyramid_levels(320, 320), pyramid_levels(480, 640), pyramid_levels(40, 40)
-    (2, 3, 4, 1)
-    """
-    levels, size = 1, (height, width)
-    while levels < PYRAMID_MOST_LEVELS and min(_half(size)) >= PYRAMID_COARSEST_PX:
-        levels, size = levels + 1, _half(size)
-    return levels
-
-
-def _half(size: tuple[int, int]) -> tuple[int, int]:
-    """(height, width) px of the next coarser pyramid level: halved, rounded up."""
-    return (size[0] + 1) // 2, (size[1] + 1) // 2
-
-
-def pyramid_sizes(size: tuple[int, int], levels: int) -> list[tuple[int, int]]:
-    """(height, width) px of each level of a pyramid, finest (``size``) first, each half the one before, rounded up.
-
-    >>> pyramid_sizes((96, 125), 3)
-    [(96, 125), (48, 63), (24, 32)]
-    """
-    if levels < 1:
-        raise ValueError(f"a pyramid has at least 1 level, got {levels}")
-    sizes = [(int(size[0]), int(size[1]))]
-    for _ in range(levels - 1):
-        sizes.append(_half(sizes[-1]))
-    if min(sizes[-1]) < 2:
-        raise ValueError(f"{levels} pyramid levels leave a {sizes[-1][1]}x{sizes[-1][0]} image; use fewer")
-    return sizes
-
-
-def _flow_scale(source: tuple[int, int], size: tuple[int, int], like: torch.Tensor) -> torch.Tensor:
-    """(1, 2, 1, 1) factors (w / W, h / H) that bring a flow from (H, W) px to (h, w) px."""
-    factors = [size[1] / source[1], size[0] / source[0]]
-    return torch.tensor(factors, dtype=like.dtype, device=like.device).view(1, 2, 1, 1)
-
-
-def at_size(image: torch.Tensor, size: tuple[int, int], flow: bool = False) -> torch.Tensor:
-    """(B, C, H, W) area-averaged to ``size`` = (h, w); with ``flow`` its (dx, dy) also scaled to the new pixels."""
-    source = tuple(image.shape[-2:])
-    if source == tuple(size):
-        return image
-    resized = functional.interpolate(image, size=size, mode="area")
-    return resized * _flow_scale(source, size, image) if flow else resized
-
-
-def upsample_flow(flow: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """(B, 2, h, w) flow px brought up to ``size`` = (H, W): bilinear, (dx, dy) scaled to the new pixels."""
-    upsampled = functional.interpolate(flow, size=size, mode="bilinear", align_corners=False)
-    return upsampled * _flow_scale(tuple(flow.shape[-2:]), size, flow)
-
-
-def refine_flow_pyramid(predictor: Callable[[torch.Tensor], torch.Tensor], reference: torch.Tensor,
-                        target: torch.Tensor, initial_flow: torch.Tensor, levels: int) -> torch.Tensor:
-    """The network at every level of an image pyramid, coarse to fine, as optical-flow pyramids run theirs.
-
-    **Beyond** the paper, which runs the network once at full resolution. Level k
-    holds the images and the flow area-averaged to 1/2^k of the size, rounded up
-    (the flow's pixels scaled with it). From the coarsest level to the finest, the flow so far
-    is corrected by the network's residual there, and the correction, upsampled
-    (bilinear) and rescaled, is added at the next level. At a coarse level the
-    network's 31 px receptive field spans 2^k times as many full-size pixels, so
-    it sees errors that are smooth over more than its reach at full size (the
-    initial flow bled across an edge, a bias). Costs 1 + 1/4 + 1/16 + ... of one pass.
-    On the small flows of propagated bursts it does worse than one pass
-    (docs/training.md), so depth.refine does not use it.
-
-    Args:
-        predictor: (B, 8, H, W) float32 input of :func:`stack_input` -> (B, 2, H, W) float32 residual, px.
-        reference, target: (B, 3, H, W) float32 RGB in [0, 1].
-        initial_flow: (B, 2, H, W) float32 reference-to-target flow (dx, dy), px.
-        levels: pyramid levels, >= 1 (1: a single pass at full size); see :func:`pyramid_levels`.
-
-    Returns:
-        (B, 2, H, W) float32 refined flow, px (the initial flow plus the accumulated residuals).
-    """
-    correction = None  # (B, 2, h, w) residual accumulated at the coarser levels, px of that level
-    for size in reversed(pyramid_sizes(tuple(reference.shape[-2:]), levels)):
-        ref, tgt, scaled = at_size(reference, size), at_size(target, size), at_size(initial_flow, size, flow=True)
-        flow = scaled if correction is None else scaled + upsample_flow(correction, size)
-        refined = flow + predictor(stack_input(ref, tgt, flow)).to(flow.device, flow.dtype)
-        correction = refined - scaled
-    return refined

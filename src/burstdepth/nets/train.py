@@ -10,15 +10,10 @@ draws jitter, exposure and noise independently for reference and target, at
 1e-5 (:mod:`.data`). The loss is the average end-point error (EPE) of the
 residual flow, in pixels.
 
-**Beyond** the paper, ``pyramid_levels`` > 1 trains the network as
-:func:`.model.refine_flow_pyramid` runs it (the loss and the log's train_epe:
-the mean of the levels' EPEs), and the validation runs it that way too.
-
-Speed (2 AMX cores, 2 threads, batches of 8 crops of 96^2): bfloat16 autocast
-with channels-last memory takes 71 ms per step against 359 ms in float32;
-rendering a batch takes 35-40 ms. With two threads, any other busy process on
-the two cores stalls every OpenMP barrier (5-8x slower): use ``threads=1``
-(6 steps/s) on a shared machine.
+On CPUs with AMX it trains in bfloat16 autocast with channels-last memory. With
+two threads, any other busy process on the two cores stalls every OpenMP
+barrier: use ``threads=1`` on a shared machine (speeds: docs/training.md,
+docs/findings.md).
 
 Everything is a pure function of the configuration: batch ``step`` is drawn from
 the random stream (seed, step), so an interrupted run resumed from its last
@@ -53,16 +48,7 @@ from .data import (
     validation_set,
 )
 from .loading import WeightsError, read_weights, save_weights
-from .model import (
-    PAPER_PARAMETER_COUNT,
-    ResidualFlowNet,
-    at_size,
-    bfloat16_is_fast,
-    pyramid_sizes,
-    refine_flow_pyramid,
-    stack_input,
-    upsample_flow,
-)
+from .model import PAPER_PARAMETER_COUNT, ResidualFlowNet, bfloat16_is_fast, stack_input
 
 PRETRAINED_WEIGHTS = "residual_flow_pretrained.pt"
 FINAL_WEIGHTS = "residual_flow.pt"
@@ -80,8 +66,8 @@ class TrainConfig:
 
     data: DataConfig = field(default_factory=DataConfig)  # crop size and augmentation
     batch_size: int = 8  # pairs per step
-    pretrain_steps: int = 27_000  # stage 1: 43-50 min at 9-10.5 steps/s (2 idle AMX cores, 2 threads)
-    finetune_steps: int = 9_000  # stage 2: 14-17 min
+    pretrain_steps: int = 27_000  # stage 1
+    finetune_steps: int = 9_000  # stage 2
     warmup_steps: int = 1000  # stage 1 learning rate rises linearly from 0 over these steps ...
     lr: float = 1e-4  # ... to this ...
     lr_decayed: float = 1e-5  # ... after the fraction decay_at of stage 1
@@ -95,10 +81,6 @@ class TrainConfig:
     validation_pairs: int = 64  # pairs in each held-out set (constant exposure, bracketed)
     threads: int = 2  # torch CPU threads (use 1 when other processes share the cores)
     bfloat16: bool = True  # autocast to bfloat16 where that is fast (AMX CPUs, bf16 GPUs)
-    # train the network as model.refine_flow_pyramid runs it, with this many levels (1: one pass, the paper's);
-    # the loss is the mean over the levels of each level's EPE in its own pixels, and no gradient flows
-    # from a level into the coarser ones (their flow is an input, as at inference)
-    pyramid_levels: int = 1
     log_every: int = 50  # steps per row of log.csv
     validate_every: int = 1000  # steps per validation (a multiple of log_every)
     checkpoint_every: int = 500  # steps per checkpoint (a multiple of log_every)
@@ -110,7 +92,6 @@ class TrainConfig:
                self.threads, self.validation_pairs) < 1 or self.pretrain_steps < 0:
             raise ValueError("batch size, fine-tuning steps, warm-up, log interval, threads and validation pairs "
                              "must be positive, pre-training steps at least 0")
-        pyramid_sizes((self.data.crop, self.data.crop), self.pyramid_levels)  # raises where the levels do not fit
         if min(self.lr, self.lr_decayed, self.lr_finetune) <= 0:
             raise ValueError("learning rates must be positive")
         if self.pretrain_steps == 0 and self.init_weights is None:
@@ -166,13 +147,6 @@ class _Batches:
     def tensors(self, batch: FlowBatch) -> tuple[torch.Tensor, ...]:
         """(reference, target, initial flow, true flow), (B, C, H, W) each."""
         return tuple(self.tensor(array) for array in (batch.reference, batch.target, batch.initial_flow, batch.flow))
-
-    def levels(self, batch: FlowBatch, levels: int) -> list[tuple[torch.Tensor, ...]]:
-        """:meth:`tensors` at every level of the pyramid that model.refine_flow_pyramid builds, coarsest first."""
-        reference, target, initial, truth = self.tensors(batch)
-        return [(at_size(reference, size), at_size(target, size), at_size(initial, size, flow=True),
-                 at_size(truth, size, flow=True))
-                for size in reversed(pyramid_sizes(tuple(reference.shape[-2:]), levels))]
 
 
 class _Progress:
@@ -251,10 +225,9 @@ class _Log:
             csv.DictWriter(file, LOG_COLUMNS).writerow(row)
 
 
-def _validate(net: ResidualFlowNet, sets: dict[str, tuple[torch.Tensor, ...]], chunk: int, levels: int,
-              autocast: bool, device: torch.device) -> dict[str, float]:
-    """Mean EPE of the refined flow on each held-out set (reference, target, initial flow, true flow), pixels,
-    with the network run as model.refine_flow_pyramid runs it (``levels`` 1: one pass)."""
+def _validate(net: ResidualFlowNet, sets: dict[str, tuple[torch.Tensor, ...]], chunk: int, autocast: bool,
+              device: torch.device) -> dict[str, float]:
+    """Mean EPE of the refined flow on each held-out set (reference, target, initial flow, true flow), pixels."""
     net.eval()
     errors = {}
     with torch.no_grad(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
@@ -262,29 +235,22 @@ def _validate(net: ResidualFlowNet, sets: dict[str, tuple[torch.Tensor, ...]], c
             total = 0.0
             for start in range(0, truth.shape[0], chunk):
                 part = slice(start, start + chunk)
-                refined = refine_flow_pyramid(net, reference[part], target[part], initial[part], levels)
+                residual = net(stack_input(reference[part], target[part], initial[part]))
+                refined = initial[part] + residual.to(initial.device, initial.dtype)
                 total += float(torch.linalg.vector_norm(refined - truth[part], dim=1).sum())
             errors[name] = total / truth[:, 0].numel()
     net.train()
     return errors
 
 
-def _loss(net: ResidualFlowNet, levels: list[tuple[torch.Tensor, ...]], memory_format: torch.memory_format,
+def _loss(net: ResidualFlowNet, batch: tuple[torch.Tensor, ...], memory_format: torch.memory_format,
           autocast: bool, device: torch.device) -> torch.Tensor:
-    """The training loss: the EPE of the residual flow (one level: the paper's), or with a pyramid the mean over
-    its levels (coarsest first, from _Batches.levels) of each level's EPE in that level's pixels; each level starts
-    from the coarser levels' correction, upsampled as model.refine_flow_pyramid does, and passes no gradient
-    into them."""
-    total, correction = 0.0, None
-    for reference, target, initial, truth in levels:
-        size = tuple(initial.shape[-2:])
-        flow = initial if correction is None else initial + upsample_flow(correction, size)
-        x = stack_input(reference, target, flow).contiguous(memory_format=memory_format)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
-            prediction = net(x).float()
-        total = total + end_point_error(prediction, truth - flow)
-        correction = (flow + prediction - initial).detach()
-    return total / len(levels)
+    """The training loss: the EPE of the residual flow for a batch (reference, target, initial flow, true flow)."""
+    reference, target, initial, truth = batch
+    x = stack_input(reference, target, initial).contiguous(memory_format=memory_format)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
+        prediction = net(x).float()
+    return end_point_error(prediction, truth - initial)
 
 
 def train(config: TrainConfig, out_dir: Path, resume: bool = True, progress: bool = True) -> Path:
@@ -364,7 +330,7 @@ def _train(config: TrainConfig, out_dir: Path, resume: bool, progress: bool, dev
         for group in optimiser.param_groups:
             group["lr"] = lr
         batch = generator.batch(training_rng(config.seed, step), config.batch_size, stage)
-        loss = _loss(net, batches.levels(batch, config.pyramid_levels), batches.memory_format, autocast, device)
+        loss = _loss(net, batches.tensors(batch), batches.memory_format, autocast, device)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
@@ -377,7 +343,7 @@ def _train(config: TrainConfig, out_dir: Path, resume: bool, progress: bool, dev
             row = {"step": done, "stage": stage, "lr": lr, "train_epe": running_sum / running_count,
                    "seconds": round(seconds, 1)}
             if done % config.validate_every == 0 or stage_end:
-                errors = _validate(net, validation, 2 * config.batch_size, config.pyramid_levels, autocast, device)
+                errors = _validate(net, validation, 2 * config.batch_size, autocast, device)
                 row.update(errors, val_initial_epe=initial_epe)
                 last_val = errors["val_epe"]
             log.write(row)

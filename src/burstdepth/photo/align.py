@@ -27,22 +27,20 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..types import Burst, Reconstruction, to_unit
+from ..types import CLIP_LEVEL, Burst, Reconstruction, to_codes, to_unit
+
+
+_MIN_CONFIDENCE = 0.1  # pixels of lower depth confidence are invalid in every frame but the reference
+_MARGIN_PX = 1.5  # x_i this close to frame i's border is invalid (the bicubic kernel's reach)
 
 
 @dataclass(frozen=True)
 class AlignConfig:
-    min_confidence: float = 0.1  # pixels of lower depth confidence are invalid in every frame but the reference
-    margin_px: float = 1.5  # x_i this close to frame i's border is invalid (the bicubic kernel's reach)
-    clip_level: float = 0.02  # a reference channel within this of 0 or 1 is clipped
     occlusion_tolerance: float = 0.03  # occluded: farther than this share of depth behind the nearest point there
 
-
-def to_codes(image: np.ndarray, bit_depth: int) -> np.ndarray:
-    """Float values in [0, 1] (clipped) -> uint8 (bit_depth 8) or uint16 (16) codes, rounded; any shape."""
-    peak, dtype = (255, np.uint8) if bit_depth == 8 else (65535, np.uint16)
-    scaled = np.clip(image, 0.0, 1.0) * np.float32(peak)
-    return np.rint(scaled, out=scaled).astype(dtype)
+    def __post_init__(self):
+        if not self.occlusion_tolerance >= 0:
+            raise ValueError(f"occlusion_tolerance must be at least 0, got {self.occlusion_tolerance}")
 
 
 @dataclass(frozen=True)
@@ -122,7 +120,7 @@ def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.nd
     """
     height, width = inverse_depth.shape
     map_x, map_y, z, cells, nearest = buffers.map_x, buffers.map_y, buffers.z, buffers.cells, buffers.nearest
-    m = config.margin_px
+    m = _MARGIN_PX
     rows_per_band = max(1, _BAND_PIXELS // width)
     for top in range(0, height, rows_per_band):
         rows = slice(top, top + rows_per_band)
@@ -162,8 +160,8 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     if confidence is not None:
         # where the reference clips, the confidence is 0 for lack of evidence, not for evidence against the
         # depth; the other exposures are all there is to see there, so the depth is used as it is
-        clipped = np.any((reference <= config.clip_level) | (reference >= 1.0 - config.clip_level), axis=-1)
-        trusted &= (confidence >= config.min_confidence) | clipped
+        clipped = np.any((reference <= CLIP_LEVEL) | (reference >= 1.0 - CLIP_LEVEL), axis=-1)
+        trusted &= (confidence >= _MIN_CONFIDENCE) | clipped
     codes = np.empty(burst.images.shape, np.uint8 if burst.bit_depth == 8 else np.uint16)
     valid = np.empty((n_frames, height, width), bool)
     warp_codes = burst.images.dtype == codes.dtype  # else float frames, warped and then quantised

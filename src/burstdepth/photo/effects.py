@@ -33,9 +33,15 @@ EFFECTS: tuple[str, ...] = ("grayscale", "blur", "darken")
 class RefocusConfig:
     aperture_px: float = 12.0  # blur radius of a point one median inverse depth off the focus plane, px
     layers: int = 24  # inverse-depth layers
-    max_radius_px: float = 40.0  # blur radii are capped at this
+
+    def __post_init__(self):
+        if not (np.isfinite(self.aperture_px) and self.aperture_px >= 0):
+            raise ValueError(f"the aperture must be a blur radius of at least 0 px, got {self.aperture_px}")
+        if self.layers < 1:
+            raise ValueError(f"the refocus needs at least 1 layer, got {self.layers}")
 
 
+_MAX_RADIUS_PX = 40.0  # blur radii are capped at this
 _COARSE_BLUR_RADIUS_PX = 4.0  # discs of at least twice this radius are blurred at a coarser scale
 _SHARP_RADIUS_PX = 0.5  # layers blurred less than this are not blurred
 
@@ -78,7 +84,7 @@ def _fill(colour: np.ndarray, mask: np.ndarray, sigma_px: float, out: np.ndarray
     spread /= np.maximum(weight, 1e-6)[..., None]
     if factor > 1:
         cv2.resize(spread, (width, height), dst=out, interpolation=cv2.INTER_LINEAR)
-    cv2.copyTo(colour, mask.view(np.uint8), out)  # np.copyto(..., where=) is 4x slower
+    cv2.copyTo(colour, mask.view(np.uint8), out)  # np.copyto(..., where=) is slower
 
 
 def focus_at(inverse_depth: np.ndarray, x: int, y: int) -> tuple[float, tuple[int, int]]:
@@ -160,7 +166,7 @@ def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: f
         np.equal(layer, k, out=own)
         if own.any():
             radii[k] = min(config.aperture_px * abs(float(np.median(w[own])) - focus_inverse_depth) / typical,
-                           config.max_radius_px)
+                           _MAX_RADIUS_PX)
     present = list(radii)
     for k, nearer in zip(present, present[1:] + [None]):
         np.equal(layer, k, out=own)

@@ -35,20 +35,15 @@ import cv2
 import numpy as np
 import torch
 
+from ..types import CLIP_LEVEL, GAMMA
 from .align import AlignedBurst
 
-GAMMA = 2.2
 _SAMPLE_STRIDE = 4  # px: gains and robust scales are taken from every 4th pixel of every 4th row ...
 _SAMPLE_PIXELS = 2**16  # ... or a sparser grid of about this many pixels per frame
 _BAND_VALUES = 2**22  # frame-pixel-channel values merged at a time (16 MB of float32 per array: cache-friendly)
-
-
-@dataclass(frozen=True)
-class MergeConfig:
-    clip_level: float = 0.02  # a channel within this of 0 or 1 (gamma-encoded) is clipped
-    robust_scale: float = 3.0  # Cauchy scale of the residuals, in units of their expected noise
-    rounds: int = 2  # robust re-weighting rounds
-    level_gap_ev: float = 0.25  # sorted gains further apart than this (stops) start a new exposure level
+_ROBUST_SCALE = 3.0  # Cauchy scale of the residuals, in units of their expected noise
+_ROUNDS = 2  # robust re-weighting rounds
+_LEVEL_GAP_EV = 0.25  # sorted gains further apart than this (stops) start a new exposure level
 
 
 @dataclass(frozen=True)
@@ -91,7 +86,7 @@ def _per_frame(values: np.ndarray, ndim: int) -> torch.Tensor:
 
 def _normalised(linear: torch.Tensor, gains: np.ndarray) -> torch.Tensor:
     """(F, 3, ...) normalised frames ``N_i = linear_i / g_i`` of (F, ..., 3) linear frames, channels first
-    (the per-pixel sums over frames and channels run 2-3x faster so), in one pass."""
+    (the per-pixel sums over frames and channels run faster so), in one pass."""
     frames = linear.movedim(-1, 1)
     return torch.div(frames, _per_frame(gains, frames.ndim), out=torch.empty(frames.shape, dtype=torch.float32))
 
@@ -99,7 +94,7 @@ def _normalised(linear: torch.Tensor, gains: np.ndarray) -> torch.Tensor:
 def _usable(codes: np.ndarray, valid: np.ndarray, level: float, peak: int) -> torch.Tensor:
     """(F, ...) bool: valid and no channel clipped (within ``level`` of 0 or 1).
 
-    One OpenCV range test of all three channels (3x faster than NumPy's channel minimum and maximum).
+    One OpenCV range test of all three channels (faster than NumPy's channel minimum and maximum).
     """
     darkest, brightest = math.floor(level * peak) + 1, math.ceil((1.0 - level) * peak) - 1  # unclipped codes
     pixels = codes.reshape(-1, codes.shape[-2], 3)
@@ -136,8 +131,8 @@ def exposure_gains(linear: torch.Tensor, usable: torch.Tensor, reference: int) -
 def _weighted_sum(weights: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
     """Per-pixel weighted sum (3, ...) of (F, 3, ...) frames with (F, ...) weights.
 
-    Accumulated a frame at a time: the running sum stays in cache, and each frame is read once (2.3x
-    faster than multiplying all frames and summing the products).
+    Accumulated a frame at a time: the running sum stays in cache, and each frame is read once (faster
+    than multiplying all frames and summing the products).
     """
     summed = frames[0] * weights[0]
     for frame, weight in zip(frames[1:], weights[1:]):
@@ -153,7 +148,7 @@ def _weighted_mean(weights: torch.Tensor, normalised: torch.Tensor) -> tuple[tor
 
 def _squared_residuals(normalised: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
     """(F, ...) squared distance of every frame's colour (F, 3, ...) to the mean (3, ...), summed a channel at
-    a time (its temporaries stay in cache: 1.3-1.5x faster than differencing all channels at once)."""
+    a time (its temporaries stay in cache: faster than differencing all channels at once)."""
     squared = torch.zeros(normalised.shape[:1] + normalised.shape[2:])
     for channel, channel_mean in zip(normalised.unbind(1), mean):
         difference = channel - channel_mean
@@ -161,7 +156,7 @@ def _squared_residuals(normalised: torch.Tensor, mean: torch.Tensor) -> torch.Te
     return squared
 
 
-def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.ndarray, config: MergeConfig,
+def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.ndarray,
                     scales: tuple[float, ...] | None = None) -> tuple[torch.Tensor, tuple[float, ...]]:
     """The robust weights (F, H, W) of the frames' last round, and the robust scale of every round.
 
@@ -173,7 +168,7 @@ def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.n
     """
     gains_column = _per_frame(gains, weights.ndim)
     robust, used = weights, []
-    for round_index in range(config.rounds):
+    for round_index in range(_ROUNDS):
         mean, _ = _weighted_mean(robust, normalised)
         # squared residual in units of the expected shot-noise variance N / g_i, up to the unknown sigma^2
         variance = mean.mean(dim=0).clamp_(min=1e-4)  # (H, W), for g = 1
@@ -183,7 +178,7 @@ def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.n
             used.append(float(sample.median().sqrt()) if sample.numel() else 1.0)
         else:
             used.append(scales[round_index])
-        robust = weights / squared.div_((config.robust_scale * max(used[-1], 1e-12)) ** 2).add_(1.0)
+        robust = weights / squared.div_((_ROBUST_SCALE * max(used[-1], 1e-12)) ** 2).add_(1.0)
     return robust, tuple(used)
 
 
@@ -226,8 +221,7 @@ def _level_image(summed: torch.Tensor, total: torch.Tensor, normalised: torch.Te
     return image.mul_(255.0).round_().to(torch.uint8).movedim(0, -1)
 
 
-def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
-          exposure_times_s: tuple[float, ...] | None = None,
+def merge(aligned: AlignedBurst, exposure_times_s: tuple[float, ...] | None = None,
           on_denoised: Callable[[np.ndarray], None] = lambda denoised: None) -> MergedBurst:
     """Exposure gains, the denoised reference, the exposure fusion and (with exposure times) the radiance.
 
@@ -245,15 +239,15 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
     sample = (slice(None), slice(None, None, stride), slice(None, None, stride))
     sample_codes, sample_valid = np.ascontiguousarray(aligned.codes[sample]), aligned.valid[sample]
     sample_linear = _linear(sample_codes, table)
-    sample_usable = _usable(sample_codes, sample_valid, config.clip_level, peak)
+    sample_usable = _usable(sample_codes, sample_valid, CLIP_LEVEL, peak)
     if exposure_times_s is not None:
         times = np.asarray(exposure_times_s, np.float64)
         gains, gain_source = times / times[reference], "exif"
     else:
         gains, gain_source = exposure_gains(sample_linear.movedim(-1, 1), sample_usable, reference), "estimated"
-    _, scales = _robust_weights(_normalised(sample_linear, gains), sample_usable * _per_frame(gains, 3), gains, config)
+    _, scales = _robust_weights(_normalised(sample_linear, gains), sample_usable * _per_frame(gains, 3), gains)
 
-    level_of = exposure_levels(gains, config.level_gap_ev)
+    level_of = exposure_levels(gains, _LEVEL_GAP_EV)
     levels = sorted(set(level_of.tolist()))
     # the bands hold the frames grouped by exposure level (each level a slice), so that the levels' sums are
     # views and add up to the denoising's sum
@@ -272,8 +266,8 @@ def merge(aligned: AlignedBurst, config: MergeConfig = MergeConfig(),
         rows = slice(top, top + rows_per_band)
         codes, valid = aligned.codes[order, rows], aligned.valid[order, rows]
         normalised = _normalised(_linear(codes, table), ordered_gains)  # the reference's: its linear light (g = 1)
-        weights = _usable(codes, valid, config.clip_level, peak) * ordered_gains_column
-        robust, _ = _robust_weights(normalised, weights, ordered_gains, config, scales)
+        weights = _usable(codes, valid, CLIP_LEVEL, peak) * ordered_gains_column
+        robust, _ = _robust_weights(normalised, weights, ordered_gains, scales)
         sums = [_weighted_sum(robust[members], normalised[members]) for members in level_slices]
         totals = [robust[members].sum(dim=0) for members in level_slices]
         total = sum(totals)

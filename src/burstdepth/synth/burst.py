@@ -20,12 +20,11 @@ import numpy as np
 
 from ..geometry.camera import intrinsics_matrix, pixel_rays, project
 from ..geometry.rotation import rotation_angle, so3_exp
-from ..types import Burst, Reconstruction
+from ..types import GAMMA, Burst, Reconstruction
 from .scene import Scene, random_scene
 
 EV_CYCLE = (0.0, -1.0, 1.0, -0.5, 0.5, -1.5, 1.5)  # EV offsets of bracketed frames, repeated
 FOCAL_PER_WIDTH = 0.82  # focal length / image width (525 px at 640 px wide)
-GAMMA = 2.2  # encoding: stored = linear ** (1 / GAMMA)
 MEDIAN_RANGE = (0.18, 0.25)  # median linear value of the reference at EV 0
 _HIGHLIGHT_QUANTILE = 0.995  # the brightest 0.5 % of the reference ...
 _HIGHLIGHT_EV = 1.5  # ... clips at this EV where the median range allows it

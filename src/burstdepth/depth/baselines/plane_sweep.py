@@ -23,15 +23,13 @@ meant to keep the baseline as good as its description allows:
   to 1.1 times the nearest track; the range is then no wider than the scene;
 - samples that fall outside a frame take the value of its nearest border
   pixel (DfUSMC's remap counts them as black);
-- the refinement is the colour-guided solve of :mod:`.init_depth` with the
+- the refinement is the colour-guided solve of depth.propagation with the
   kept pixels as data, in place of Yang's tree-based upsampling. Like the tree
-  filter it smooths the kept pixels too, not only the discarded ones: a light
-  data weight (0.1 against a smoothness of 10, colour scale 0.1) was the best
-  of five settings on a generated burst outside the benchmarks (seed 50), and
-  is the default.
+  filter it smooths the kept pixels too, not only the discarded ones, with a
+  light data weight (_REFINEMENT; docs/findings.md).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -39,27 +37,30 @@ import numpy as np
 from ...errors import ReconstructionError
 from ...geometry.camera import scaled_intrinsics
 from ..derotate import DerotatedBurst
-from ..initial import PropagationConfig, propagate
+from ..propagation import PropagationConfig, propagate
+
+_GRADIENT_WEIGHT = 3.0  # lambda
+_COST_WINDOW_PX = 3  # box filter of the cost
+_DISCARD_SHARE = 0.1  # the least confident share of the pixels is filled in by the refinement
+# an edge-aware smoothing filter in the role of DfUSMC's tree upsampling (see the module docstring)
+_REFINEMENT = PropagationConfig(data_weight=0.1, smoothness_weight=10.0, colour_sigma=0.1)
 
 
 @dataclass(frozen=True)
 class PlaneSweepConfig:
     labels: int = 64  # planes between the near and far end of the range (DfUSMC's paper: 256)
     scale: float = 0.5  # working scale of the sweep (DfUSMC's paper: 1.0)
-    gradient_weight: float = 3.0  # lambda
-    window_px: int = 3  # box filter of the cost
     range_margin: float = 0.1  # the tracks' inverse-depth range is widened by this fraction on each side
     range_percentile: float = 1.0  # ... after dropping this percentage of tracks at each end
-    discard_share: float = 0.1  # the least confident share of the pixels is filled in by the refinement
-    # an edge-aware smoothing filter in the role of DfUSMC's tree upsampling (see the module docstring)
-    refinement: PropagationConfig = field(default_factory=lambda: PropagationConfig(
-        data_weight=0.1, smoothness_weight=10.0, colour_sigma=0.1))
 
     def __post_init__(self):
         if self.labels < 2:
             raise ValueError(f"a plane sweep needs at least 2 labels, got {self.labels}")
         if not 0.0 < self.scale <= 1.0:
             raise ValueError(f"the plane-sweep scale must be in (0, 1], got {self.scale}")
+        if not (self.range_margin >= 0 and 0 <= self.range_percentile < 50):
+            raise ValueError(f"the plane sweep's range margin must be at least 0 and its percentile in [0, 50), "
+                             f"got {self.range_margin} and {self.range_percentile}")
 
 
 @dataclass(frozen=True)
@@ -163,24 +164,22 @@ def sweep(derotated: DerotatedBurst, K: np.ndarray, labels: np.ndarray,
         colour_mean = colour_sum[..., :3] / n_frames
         colour_variance = np.maximum(colour_squares[..., :3] / n_frames - colour_mean**2, 0.0)
         gradient_variance = np.maximum(gradient_squares / n_frames - (gradient_sum / n_frames)**2, 0.0)
-        cost = colour_variance.sum(axis=-1) + config.gradient_weight * gradient_variance.sum(axis=-1)
-        cost = cv2.blur(cost, (config.window_px, config.window_px), borderType=cv2.BORDER_REPLICATE)
+        cost = colour_variance.sum(axis=-1) + _GRADIENT_WEIGHT * gradient_variance.sum(axis=-1)
+        cost = cv2.blur(cost, (_COST_WINDOW_PX, _COST_WINDOW_PX), borderType=cv2.BORDER_REPLICATE)
         better = cost < best_cost
         best_cost[better] = cost[better]
         winner[better] = label
         confidence[better] = 1.0 - np.sum(colour_variance / (colour_mean + 1e-16), axis=-1)[better]
-    kept = confidence >= np.quantile(confidence, config.discard_share)
+    kept = confidence >= np.quantile(confidence, _DISCARD_SHARE)
     return SweptDepth(labels, labels[winner].astype(np.float32), confidence, kept)
 
 
-def refine_sweep(reference: np.ndarray, swept: SweptDepth, config: PlaneSweepConfig = PlaneSweepConfig()
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def refine_sweep(reference: np.ndarray, swept: SweptDepth) -> tuple[np.ndarray, np.ndarray]:
     """Fill the discarded pixels edge-aware and bring the result to the reference's resolution.
 
     Args:
         reference: (H, W, 3) float32 RGB in [0, 1], the reference frame at full resolution.
         swept: the winner-takes-all result.
-        config: settings (its ``refinement`` weights).
 
     Returns:
         (H, W) float32 inverse depth and (H, W) float32 confidence in [0, 1] (0 where the sweep was discarded).
@@ -195,7 +194,7 @@ def refine_sweep(reference: np.ndarray, swept: SweptDepth, config: PlaneSweepCon
     guide = reference if small == (height, width) else cv2.resize(reference, small[::-1], interpolation=cv2.INTER_AREA)
     rows, cols = np.nonzero(swept.kept)
     filled = propagate(guide, np.stack([cols, rows], axis=1).astype(np.float64), swept.winner[rows, cols],
-                       config.refinement)
+                       _REFINEMENT)
     confidence = np.where(swept.kept, np.clip(swept.confidence, 0.0, 1.0), 0.0).astype(np.float32)
     if small != (height, width):
         filled = cv2.resize(filled, (width, height), interpolation=cv2.INTER_LINEAR)

@@ -1,0 +1,83 @@
+"""The benchmarks' experiments (benchmarks/experiments): the flow pyramid and the rotation-averaged network."""
+
+import numpy as np
+import pytest
+import torch
+
+from benchmarks.experiments.flow_pyramid import pyramid_levels, refine_flow_pyramid
+from benchmarks.experiments.rotation_average import RotationAveraged
+from burstdepth.nets import DataConfig, ResidualFlowNet, load_default, stack_input, validation_set
+from burstdepth.nets.data import FINETUNE
+
+
+def _random_net(seed: int) -> ResidualFlowNet:
+    """A network with every layer random (the last one starts at zero otherwise)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        net = ResidualFlowNet()
+        torch.nn.init.normal_(net.deconv0.weight, std=0.02)
+    return net.eval()
+
+
+def _images(batch, name):
+    return torch.from_numpy(getattr(batch, name)).permute(0, 3, 1, 2).contiguous()
+
+
+@pytest.fixture(scope="module")
+def hand_held_pairs():
+    """Hand-held errors (0.5-1 px, bled across edges) on 192 px bracketed pairs."""
+    return validation_set(DataConfig(crop=192), seed=4243, size=4, mode=FINETUNE)
+
+
+def test_pyramid_of_one_level_is_one_pass(hand_held_pairs):
+    net = _random_net(3)
+    reference, target, flow = (_images(hand_held_pairs, name) for name in ("reference", "target", "initial_flow"))
+    with torch.no_grad():
+        one_pass = flow + net(stack_input(reference, target, flow))
+        assert torch.equal(refine_flow_pyramid(net, reference, target, flow, levels=1), one_pass)
+
+
+def test_pyramid_brings_each_levels_correction_to_full_size_pixels():
+    """A 'network' that always answers (1, -0.5) px: level k's answer is 2^k full-size pixels."""
+
+    def constant(x):
+        residual = torch.zeros(x.shape[0], 2, *x.shape[2:])
+        residual[:, 0], residual[:, 1] = 1.0, -0.5
+        return residual
+
+    reference = torch.rand(2, 3, 64, 96)
+    flow = torch.full((2, 2, 64, 96), 0.25)
+    refined = refine_flow_pyramid(constant, reference, reference, flow, levels=3)
+    expected = 0.25 + (1 + 2 + 4) * torch.tensor([1.0, -0.5]).view(1, 2, 1, 1)
+    assert torch.allclose(refined, expected.expand_as(refined), atol=1e-5)
+
+
+def test_pyramid_levels_must_fit_the_image():
+    reference, flow = torch.rand(1, 3, 6, 6), torch.zeros(1, 2, 6, 6)
+    with pytest.raises(ValueError, match="at least 1 level"):
+        refine_flow_pyramid(_random_net(0), reference, reference, flow, levels=0)
+    with pytest.raises(ValueError, match="use fewer"):
+        refine_flow_pyramid(_random_net(0), reference, reference, flow, levels=4)  # 6 -> 3 -> 2 -> 1 px
+
+
+def test_shipped_weights_as_a_pyramid_beat_one_pass_on_hand_held_bracketed_pairs(hand_held_pairs):
+    predictor = load_default()
+    reference, target, flow = (_images(hand_held_pairs, name) for name in ("reference", "target", "initial_flow"))
+    levels = pyramid_levels(192, 192)
+
+    def epe(refined):
+        return np.linalg.norm(refined.permute(0, 2, 3, 1).numpy() - hand_held_pairs.flow, axis=-1).mean()
+
+    one_pass = epe(flow + predictor(stack_input(reference, target, flow)))
+    pyramid = epe(refine_flow_pyramid(predictor, reference, target, flow, levels))
+    assert levels == 3 and pyramid < 0.9 * one_pass
+
+
+def test_rotation_averaging_cancels_what_does_not_rotate_and_keeps_what_does():
+    """A 'network' answering a constant bias plus the flow channels: the bias cancels, the flow stays."""
+
+    def biased(x):
+        return x[:, 6:8] + torch.tensor([0.05, -0.02]).view(1, 2, 1, 1)
+
+    x = torch.rand(1, 8, 10, 14)
+    np.testing.assert_allclose(RotationAveraged(biased)(x).numpy(), x[:, 6:8].numpy(), atol=1e-6)
