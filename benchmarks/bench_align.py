@@ -18,37 +18,30 @@ reference frame's own PSNR. Times: alignment + exposure normalisation +
 denoising + fusion, wall seconds, frames in memory. Pictures of the real
 bracket and clip of ../shared/data: reference, denoised, fused.
 
-    python benchmarks/bench_align.py --install-hugin   # writes docs/align.md, docs/align_results.json, docs/align_*.png
+    python -m benchmarks.bench_align --install-hugin   # writes docs/align.md, docs/align_results.json, docs/align_*.png
 """
 
-import argparse
 import dataclasses
 import json
 import shutil
 import subprocess
 import tempfile
 import time
-from datetime import date
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from timing import machine_description
-
 from burstdepth.evaluation import psnr_db
 from burstdepth.io import load_burst
 from burstdepth.outputs import depth_from_inverse_depth
-from burstdepth.pipeline import PipelineConfig, estimate_depth, make_photographs
 from burstdepth.photo.align import align, valid_mean
-from burstdepth.synth import generate_burst
+from burstdepth.pipeline import PipelineConfig, estimate_depth, make_photographs
 
-ROOT = Path(__file__).resolve().parent.parent
-DOCS = ROOT / "docs"
-DATA = ROOT.parent / "shared" / "data"
-REAL = {"bracket-samsung": [DATA / "bracket-samsung"], "flower": [DATA / "flower" / "Flower.avi"]}
-BURSTS = [(0, 0.02, True), (1, 0.02, True), (9, 0.05, False), (10, 0.05, False)]
-TARGETS = {"aligned_db": 33.0, "gap_db": 5.0, "denoise_gain_db": 6.0}
+from . import report
+from .common import ALIGN_BURSTS, FLOWER, SAMSUNG_BRACKET, TARGETS, GeneratedBurst, argument_parser, run_info
+
+REAL = {"bracket-samsung": [SAMSUNG_BRACKET], "flower": [FLOWER]}
 
 
 def central(shape: tuple[int, int]) -> np.ndarray:
@@ -118,8 +111,8 @@ def hugin_align_and_fuse(images: np.ndarray, folder: Path) -> tuple[np.ndarray, 
     return np.stack(aligned), np.stack(masks), fused, {"align_image_stack_s": align_s, "enfuse_s": enfuse_s}
 
 
-def measure(seed: int, sigma: float, bracketed: bool) -> tuple[dict, dict]:
-    synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
+def measure(spec: GeneratedBurst) -> tuple[dict, dict]:
+    synthetic = spec.generate()
     burst = synthetic.to_burst()
     depth = estimate_depth(burst)
     start = time.perf_counter()
@@ -155,7 +148,7 @@ def measure(seed: int, sigma: float, bracketed: bool) -> tuple[dict, dict]:
                                                for i in range(1, burst.n_frames)]))
     clean = synthetic.reference_at_exposure[0]
     row = {
-        "seed": seed, "sigma": sigma, "bracketed": bracketed,
+        "seed": spec.seed, "sigma": spec.sigma, "bracketed": spec.bracketed,
         "aligned_db": median["ours"], "homography_db": median["baseline"],
         "aligned_noise_free_db": median["ours_clean"], "homography_noise_free_db": median["baseline_clean"],
         "true_geometry_db": median["bound"], "true_geometry_noise_free_db": median["bound_clean"],
@@ -176,78 +169,20 @@ def _tile(image: np.ndarray, width: int = 320) -> np.ndarray:
     return cv2.resize(bgr, (width, height), interpolation=cv2.INTER_AREA)
 
 
-def write_report(rows: list[dict], real: list[str], docs: Path, command: str) -> None:
-    stacker = hugin_available()
-    lines = [
-        "# Alignment, denoising and exposure fusion",
-        "",
-        f"{date.today().isoformat()}, {machine_description()}. Reproduce with `{command}`.",
-        "",
-        "PSNR (dB, peak 1) against the generator's noise-free render of the reference view at each frame's exposure, "
-        "central crop; clipped pixels, pixels our alignment marks invalid and pixels that the true depth shows "
-        "occluded in the frame are ignored; medians over the 27 aligned frames. *Homography*: one RANSAC "
-        "homography per frame on the pipeline's feature tracks (OpenCV), bicubic warp. "
-        + ("*align_image_stack*: Hugin's `align_image_stack -m -a` on the same frames (8-bit PNG), its output "
-           "masks applied too; *enfuse*: its default fusion. " if stacker else
-           "**align_image_stack (Hugin) is not installed here: its columns are skipped.** ")
-        + "Denoised: the merged reference against the noise-free reference; *reference*: the reference frame itself.",
-        "",
-        f"Targets: aligned ≥ {TARGETS['aligned_db']:.0f} dB and ≥ {TARGETS['gap_db']:.0f} dB above the homography; "
-        f"denoised ≥ reference + {TARGETS['denoise_gain_db']:.0f} dB.",
-        "",
-        "| burst | seed | aligned dB | homography dB | align_image_stack dB | gap dB (to the better) | noise-free frames: "
-        "aligned / homography dB | true geometry: noisy / noise-free dB | largest possible gap dB | reference dB | "
-        "denoised dB | gain dB | exposure error stops | align + merge + fuse s | align_image_stack + enfuse s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        kind = f"{'bracketed' if r['bracketed'] else 'constant'} σ={r['sigma']}"
-        h = r["hugin"]
-        best = max(r["homography_db"], h.get("aligned_db", -np.inf))
-        lines.append(
-            f"| {kind} | {r['seed']} | {r['aligned_db']:.2f} | {r['homography_db']:.2f} | "
-            f"{h['aligned_db']:.2f} | " if h else f"| {kind} | {r['seed']} | {r['aligned_db']:.2f} | "
-            f"{r['homography_db']:.2f} | – | ")
-        lines[-1] += (
-            f"{r['aligned_db'] - best:+.2f} | {r['aligned_noise_free_db']:.2f} / "
-            f"{r['homography_noise_free_db']:.2f} | {r['true_geometry_db']:.2f} / "
-            f"{r['true_geometry_noise_free_db']:.2f} | "
-            f"{r['true_geometry_db'] - best:+.2f} | {r['reference_db']:.2f} | {r['denoised_db']:.2f} | "
-            f"{r['denoised_db'] - r['reference_db']:+.2f} | {r['gain_error_stops']:.3f} | {r['seconds']:.2f} | "
-            + (f"{h['align_image_stack_s'] + h['enfuse_s']:.1f} |" if h else "– |"))
-    lines += [
-        "",
-        "Each aligned frame keeps its own noise, so its PSNR cannot exceed that of a noisy frame (about 40 dB at "
-        "σ = 0.02, 32 dB at σ = 0.05): the gap to the homography is what parallax costs the homography. The "
-        "*noise-free frames* column applies the same warps to the generator's noise-free frames: the alignment "
-        "error alone (our aligned frames are stored at the input's bit depth, here 8 bits, as aligned/NNN.png "
-        "is written; the homography's stay float).",
-        "",
-        "*True geometry*: the same warp (bicubic, same masks) with the generator's own depth and poses instead of the "
-        "estimated ones, on the noisy and on the noise-free frames. A warp cannot take out a frame's own noise, and "
-        "with the true geometry only the interpolation's error is left, so this is what a depth-based alignment of "
-        "these frames can reach. *Largest possible gap*: its noisy PSNR above the better baseline's. Where that is "
-        "below the 5 dB target, or the bound itself is below 33 dB, no alignment of these frames meets the target "
-        "as it is defined. Our aligned frames are within "
-        f"{max(r['true_geometry_db'] - r['aligned_db'] for r in rows):.2f} dB of that bound on every burst (noise-free "
-        f"frames: {max(r['true_geometry_noise_free_db'] - r['aligned_noise_free_db'] for r in rows):.2f} dB).",
-        "",
-        "![seed 0](align_seed0.png)",
-        "",
-        "Bracketed σ = 0.02, seed 0: mean of the raw frames, mean of the aligned frames (exposures differ, so both "
-        "means mix exposures), denoised reference, exposure fusion.",
-        "",
-    ]
-    for name in real:
-        lines += [f"![{name}](align_{name}.png)", "", f"{name} (real, ../shared/data): reference, our denoised, our "
-                  "fused" + (", mean of align_image_stack's frames, enfuse of them." if stacker else "."), ""]
-    (docs / "align.md").write_text("\n".join(lines))
+def summarise(rows: list[dict]) -> dict:
+    """Each burst's gap to the better baseline, and the largest distance of ours from the true-geometry bound."""
+    def better_baseline(row):
+        return max(row["homography_db"], row["hugin"].get("aligned_db", -np.inf))
+
+    return {"gap_db": [row["aligned_db"] - better_baseline(row) for row in rows],
+            "bound_gap_db": [row["true_geometry_db"] - better_baseline(row) for row in rows],
+            "below_bound_db": max(row["true_geometry_db"] - row["aligned_db"] for row in rows),
+            "below_bound_noise_free_db": max(row["true_geometry_noise_free_db"] - row["aligned_noise_free_db"]
+                                             for row in rows)}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--docs", type=Path, default=DOCS)
-    parser.add_argument("--quick", action="store_true", help="one burst, no real data (a smoke run)")
+    parser = argument_parser(__doc__, "one burst, no real data (a smoke run)")
     parser.add_argument("--install-hugin", action="store_true",
                         help="apt-get install hugin-tools and enfuse first (root), for the comparison columns")
     args = parser.parse_args()
@@ -255,10 +190,10 @@ def main() -> None:
         install_hugin()
     args.docs.mkdir(parents=True, exist_ok=True)
     rows = []
-    for seed, sigma, bracketed in BURSTS[:1] if args.quick else BURSTS:
-        row, pictures = measure(seed, sigma, bracketed)
+    for spec in ALIGN_BURSTS[:1] if args.quick else ALIGN_BURSTS:
+        row, pictures = measure(spec)
         rows.append(row)
-        if seed == 0:
+        if spec.seed == 0:
             tiles = [pictures[name] for name in ("raw_mean", "aligned_mean", "denoised", "fused")]
             cv2.imwrite(str(args.docs / "align_seed0.png"), np.hstack([_tile(t) for t in tiles]))
         print(json.dumps(row), flush=True)
@@ -275,8 +210,9 @@ def main() -> None:
             tiles += [valid_mean(h_aligned, h_masks), h_fused]
         cv2.imwrite(str(args.docs / f"align_{name}.png"), np.hstack([_tile(t) for t in tiles]))
         real.append(name)
-    (args.docs / "align_results.json").write_text(json.dumps(rows, indent=2))
-    write_report(rows, real, args.docs, "python benchmarks/bench_align.py" + (" --quick" if args.quick else ""))
+    results = {"run": run_info(__name__), "settings": {"hugin": hugin_available(), "real": real},
+               "targets": TARGETS["align"], "bursts": rows, "summary": summarise(rows)}
+    report.write("align", results, args.docs)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ Two measurements, both against exact flow:
   random direction per pair; the end-point error (EPE) after one pass of the
   network, and after a 3-level pyramid (the same network on the pair
   downsampled 4x and 2x, each residual upsampled and added, then full
-  resolution; not what the pipeline does). An offset of 0 shows what the
+  resolution; not what the pipeline does, nor the area-averaged pyramid of
+  benchmarks/experiments/flow_pyramid.py). An offset of 0 shows what the
   network adds to a perfect flow.
 - **Inside the pipeline** on generated bursts (28 frames, 640x480): the
   propagated depth of ``--method propagation`` predicts the flow into each of
@@ -24,29 +25,18 @@ measurement, beside the shipped ones.
 
 Pixels within 16 px of the border are left out (the network's zero padding).
 
-    python benchmarks/bench_capture.py    # writes docs/capture.md and docs/capture_results.json
-    python benchmarks/bench_capture.py --candidate out/propagated_train/residual_flow.pt --candidate-label ...
+    python -m benchmarks.bench_capture    # writes docs/capture.md and docs/capture_results.json
+    python -m benchmarks.bench_capture --candidate out/propagated_train/residual_flow.pt --candidate-label ...
 """
 
-import argparse
 import dataclasses
 import json
-import shlex
-import sys
-from datetime import date
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
-from bench_depth import error_row
-from bench_net import FINAL_WEIGHTS, PRETRAINED_WEIGHTS, VALIDATION_SEED, WEIGHTS_DIR, shown_path
-from timing import machine_description
-
-from burstdepth.geometry.flow_depth import flow_from_inverse_depth
-from burstdepth.nets import FINETUNE, PRETRAIN, DataConfig, load_weights, read_weights, validation_set
-from burstdepth.pipeline import PipelineConfig, estimate_depth
 from burstdepth.depth.derotate import derotate
 from burstdepth.depth.refine import (  # _residual_flow: the pipeline's network call
     RefineConfig,
@@ -55,17 +45,21 @@ from burstdepth.depth.refine import (  # _residual_flow: the pipeline's network 
     refine,
     visiting_order,
 )
-from burstdepth.synth import generate_burst
+from burstdepth.geometry.flow_depth import flow_from_inverse_depth
+from burstdepth.nets import FINETUNE, PRETRAIN, DataConfig, load_weights, read_weights, validation_set
+from burstdepth.nets.loading import SHIPPED_WEIGHTS
+from burstdepth.pipeline import PipelineConfig, estimate_depth
 
-ROOT = Path(__file__).resolve().parent.parent
-DOCS = ROOT / "docs"
-SHIPPED, PRETRAINED = "fine-tuned (shipped)", "pre-trained only"
-WEIGHTS = {SHIPPED: WEIGHTS_DIR / FINAL_WEIGHTS, PRETRAINED: WEIGHTS_DIR / PRETRAINED_WEIGHTS}
+from . import report
+from .bench_net import VALIDATION_SEED, shown_path
+from .common import CAPTURE_BURSTS, PRETRAINED, GeneratedBurst, argument_parser, error_row, run_info
+
+SHIPPED_LABEL, PRETRAINED_LABEL = "fine-tuned (shipped)", "pre-trained only"
+WEIGHTS = {SHIPPED_LABEL: SHIPPED_WEIGHTS, PRETRAINED_LABEL: PRETRAINED}
 CROP, PAIRS, QUICK_PAIRS = 320, 16, 4  # px side and number of the held-out pairs per set
 OFFSETS_PX = (0.0, 0.25, 0.5, 1.0, 2.0)
 PYRAMID_LEVELS = 2  # coarser levels before the full-resolution pass
 MARGIN_PX = 16  # border left out of every EPE
-BURSTS = ((0, 0.02, True), (3, 0.05, True), (6, 0.02, False))  # (seed, sigma, bracketed), as bench_depth.py
 ERROR_BINS_PX = (0.0, 0.1, 0.2, 0.4, 0.8, 1.6, np.inf)
 PRIORS_PX = (RefineConfig().prior_baseline_px, 0.0)  # the refinement's default prior, and none
 
@@ -75,7 +69,8 @@ def _halved(image: np.ndarray) -> np.ndarray:
 
 
 def refined(predictor, reference: np.ndarray, target: np.ndarray, flow: np.ndarray, levels: int) -> np.ndarray:
-    """The flow after ``levels`` coarser passes of the network (each 2x finer) and one at full resolution."""
+    """The (H, W, 2) flow px after ``levels`` coarser passes of the network (each 2x finer) and one at full
+    resolution, of the (H, W, 3) float32 images."""
     height, width = flow.shape[:2]
     for level in range(levels, 0, -1):
         ref, tgt = reference, target
@@ -83,9 +78,9 @@ def refined(predictor, reference: np.ndarray, target: np.ndarray, flow: np.ndarr
             ref, tgt = _halved(ref), _halved(tgt)
         factor = 2**level
         coarse = cv2.resize(flow, (ref.shape[1], ref.shape[0]), interpolation=cv2.INTER_AREA) / factor
-        step = _residual_flow(predictor, ref, tgt, np.ascontiguousarray(coarse, np.float32), rotation_average=False)
+        step = _residual_flow(predictor, ref, tgt, np.ascontiguousarray(coarse, np.float32))
         flow = flow + factor * cv2.resize(step, (width, height), interpolation=cv2.INTER_LINEAR)
-    return flow + _residual_flow(predictor, reference, target, flow, rotation_average=False)
+    return flow + _residual_flow(predictor, reference, target, flow)
 
 
 def _inner(shape: tuple[int, ...]) -> tuple[slice, slice]:
@@ -94,7 +89,7 @@ def _inner(shape: tuple[int, ...]) -> tuple[slice, slice]:
 
 def injected_offsets(predictors: dict, pairs: int) -> dict:
     """EPE (px) after the network against the length of a constant error of the initial flow, per set and weights."""
-    _, meta = read_weights(WEIGHTS[PRETRAINED])
+    _, meta = read_weights(WEIGHTS[PRETRAINED_LABEL])
     data = dataclasses.replace(DataConfig(**meta["config"]["data"]), crop=CROP)
     results = {}
     for set_name, mode in (("bracketed", FINETUNE), ("constant", PRETRAIN)):
@@ -130,9 +125,9 @@ def _bins(before: np.ndarray, after: np.ndarray, pyramid: np.ndarray) -> list[di
     return bins
 
 
-def pipeline_bins(seed: int, sigma: float, bracketed: bool, predictors: dict) -> dict:
+def pipeline_bins(spec: GeneratedBurst, predictors: dict) -> dict:
     """One burst: per weights, the flow EPE binned by the initial flow's error, and the refined depth's errors."""
-    synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
+    synthetic = spec.generate()
     burst = synthetic.to_burst()
     config = PipelineConfig()
     propagated = estimate_depth(burst, config, "propagation")
@@ -170,99 +165,27 @@ def pipeline_bins(seed: int, sigma: float, bracketed: bool, predictors: dict) ->
                  for prior in PRIORS_PX}
         weights[name] = {"after_px": float(a.mean()), "pyramid_px": float(p.mean()), "bins": _bins(before, a, p),
                          "depth": depth}
-    return {"name": f"{'bracketed' if bracketed else 'constant'} σ={sigma} seed {seed}", "frames": list(frames),
-            "before_px": float(before.mean()), "propagation": error_row(propagated.inverse_depth, synthetic.depth), "weights": weights}
+    return {"name": spec.name, "frames": list(frames), "before_px": float(before.mean()),
+            "propagation": error_row(propagated.inverse_depth, synthetic.depth), "weights": weights}
 
 
-def _fmt(value) -> str:
-    return "–" if value is None else f"{value:.3f}"
-
-
-def _bin_name(bin_: dict) -> str:
-    high = "∞" if bin_["high_px"] is None else f"{bin_['high_px']:g}"
-    return f"[{bin_['low_px']:g}, {high}) px"
-
-
-def write_report(results: dict, docs: Path, command: str) -> None:
-    lines = [
-        "# Capture range of the residual-flow network",
-        "",
-        f"{results['date']}, {results['machine']}. Reproduce with `` {command} ``.",
-        "",
-        "## Injected offsets on held-out pairs",
-        "",
-        f"{results['pairs']} held-out pairs per set ({CROP}² px, `validation_set(..., seed={VALIDATION_SEED})`), "
-        "initial flow = true flow + a constant offset of the given length in a random direction per pair. "
-        f"Mean EPE (px) over the visible pixels at least {MARGIN_PX} px from the border, after one pass of the "
-        f"network and after a {PYRAMID_LEVELS + 1}-level pyramid (the network at 1/4 and 1/2 resolution first).",
-        "",
-        "| set | weights | scheme | " + " | ".join(f"offset {o:g} px" for o in OFFSETS_PX) + " |",
-        "|---|---|---|" + "---|" * len(OFFSETS_PX),
-    ]
-    for key, row in results["offsets"].items():
-        lines.append("| " + " | ".join(key.split(" | ")) + " | " + " | ".join(_fmt(v) for v in row) + " |")
+def summarise(offsets: dict, bursts: list[dict]) -> dict:
+    """The shipped weights' EPE (px) left of no offset and of a 1 px one, per set and scheme; per weights, on how
+    many bursts one pass leaves a larger mean flow error than the propagated depth's."""
     one_px = OFFSETS_PX.index(1.0)
+    shipped = {}
     for set_name in ("bracketed", "constant"):
-        single = results["offsets"][f"{set_name} | {SHIPPED} | one pass"]
-        pyramid = results["offsets"][f"{set_name} | {SHIPPED} | pyramid {PYRAMID_LEVELS + 1} levels"]
-        lines += ["", f"{set_name.capitalize()}, shipped weights: one pass leaves {single[one_px]:.2f} px of a 1 px "
-                  f"offset ({single[0]:.3f} px of none); the pyramid {pyramid[one_px]:.2f} px "
-                  f"({pyramid[0]:.3f} px of none)."]
-    candidate = results.get("candidate")
-    if candidate is not None:
-        lines += ["", f"*{candidate['label']}*: `{candidate['path']}` ({candidate['stage']}, {candidate['steps']} "
-                  f"steps), {candidate['note']}"]
-    lines += [
-        "",
-        "## Inside the pipeline",
-        "",
-        "The propagated depth (`--method propagation`) predicts the flow into each of the refinement's "
-        f"{RefineConfig().max_frames} frames; "
-        "true poses for the de-rotation and the true depth give the exact flow. Pixels binned by the initial "
-        "flow's error; per bin its share of the pixels and the mean EPE (px) before → after one pass of the "
-        f"network / after the {PYRAMID_LEVELS + 1}-level pyramid.",
-        "",
-        "| burst | weights | all pixels | " + " | ".join(_bin_name(b) for b in
-                                                     next(iter(results["bursts"][0]["weights"].values()))["bins"]) + " |",
-        "|---|---|---|" + "---|" * (len(ERROR_BINS_PX) - 1),
-    ]
-    for burst in results["bursts"]:
-        for name, row in burst["weights"].items():
-            cells = [f"{b['share_pct']:.1f} %: {_fmt(b['before_px'])} → {_fmt(b['after_px'])} / "
-                     f"{_fmt(b['pyramid_px'])}" for b in row["bins"]]
-            lines.append(f"| {burst['name']} | {name} | {burst['before_px']:.3f} → {row['after_px']:.3f} / "
-                         f"{row['pyramid_px']:.3f} | " + " | ".join(cells) + " |")
-    for name in results["bursts"][0]["weights"]:
-        worse = sum(burst["weights"][name]["after_px"] > burst["before_px"] for burst in results["bursts"])
-        lines += ["", f"{name}: after one pass the mean flow error is larger than the propagated depth's on "
-                  f"{worse} of the {len(results['bursts'])} bursts."]
-    priors = list(results["bursts"][0]["weights"][SHIPPED]["depth"])
-    lines += [
-        "",
-        "## The depth",
-        "",
-        "The pipeline's own refinement of each burst (its cameras and initial depth, `RefineConfig()` but for "
-        "the prior): bad pixels (%, error above 10 % of the maximum depth after the median scale) and the RMSE "
-        "relative to the propagated depth's. *Prior 8 px* is the default, where the initial depth weighs like a "
-        "frame of 8 px baseline; *prior 0* leaves the depth to the frames' network flows alone.",
-        "",
-        "| burst | propagation | " + " | ".join(f"{name}, prior {prior} px" for name in results["bursts"][0]["weights"]
-                                                for prior in priors) + " |",
-        "|---|---|" + "---|" * (len(priors) * len(results["bursts"][0]["weights"])),
-    ]
-    for burst in results["bursts"]:
-        base = burst["propagation"]
-        cells = [f"{100 * row['depth'][prior]['bad_pixel_rate']:.2f} % ({row['depth'][prior]['rmse'] / base['rmse']:.3f})"
-                 for row in burst["weights"].values() for prior in priors]
-        lines.append(f"| {burst['name']} | {100 * base['bad_pixel_rate']:.2f} % | " + " | ".join(cells) + " |")
-    lines.append("")
-    (docs / "capture.md").write_text("\n".join(lines))
+        single = offsets[f"{set_name} | {SHIPPED_LABEL} | one pass"]
+        pyramid = offsets[f"{set_name} | {SHIPPED_LABEL} | pyramid {PYRAMID_LEVELS + 1} levels"]
+        shipped[set_name] = {"one_pass_0px": single[0], "one_pass_1px": single[one_px], "pyramid_0px": pyramid[0],
+                             "pyramid_1px": pyramid[one_px]}
+    worse = {name: sum(burst["weights"][name]["after_px"] > burst["before_px"] for burst in bursts)
+             for name in bursts[0]["weights"]}
+    return {"shipped": shipped, "worse_after_one_pass": worse}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--docs", type=Path, default=DOCS)
-    parser.add_argument("--quick", action="store_true", help=f"{QUICK_PAIRS} pairs and one burst (a smoke run)")
+    parser = argument_parser(__doc__, f"{QUICK_PAIRS} pairs and one burst (a smoke run)")
     parser.add_argument("--candidate", type=Path, help="other weights to measure beside the shipped ones")
     parser.add_argument("--candidate-label", default="candidate", help="their name in the tables")
     parser.add_argument("--candidate-note", default="", help="where they come from, as reported")
@@ -275,19 +198,23 @@ def main() -> None:
         metadata = read_weights(args.candidate)[1]
         candidate = {"label": args.candidate_label, "path": shown_path(args.candidate), "note": args.candidate_note,
                      "stage": metadata["stage"], "steps": metadata["steps"], "config": metadata["config"]}
-    in_pipeline = {name: predictor for name, predictor in predictors.items() if name != PRETRAINED}
+    in_pipeline = {name: predictor for name, predictor in predictors.items() if name != PRETRAINED_LABEL}
     pairs = QUICK_PAIRS if args.quick else PAIRS
     offsets = injected_offsets(predictors, pairs)
     bursts = []
-    for seed, sigma, bracketed in BURSTS[:1] if args.quick else BURSTS:
-        bursts.append(pipeline_bins(seed, sigma, bracketed, in_pipeline))
+    for spec in CAPTURE_BURSTS[:1] if args.quick else CAPTURE_BURSTS:
+        bursts.append(pipeline_bins(spec, in_pipeline))
         print(json.dumps(bursts[-1]), flush=True)
-    results = {"date": date.today().isoformat(), "machine": machine_description(), "pairs": pairs,
-               "offsets_px": list(OFFSETS_PX), "offsets": offsets, "bursts": bursts, "candidate": candidate}
-    args.docs.mkdir(parents=True, exist_ok=True)
-    (args.docs / "capture_results.json").write_text(json.dumps(results, indent=2) + "\n")
-    write_report(results, args.docs, "python benchmarks/bench_capture.py" + ("" if len(sys.argv) == 1 else
-                                                                            " " + shlex.join(sys.argv[1:])))
+    results = {
+        "run": run_info(__name__),
+        "settings": {"crop": CROP, "validation_seed": VALIDATION_SEED, "margin_px": MARGIN_PX,
+                     "coarser_levels": PYRAMID_LEVELS, "refine_frames": RefineConfig().max_frames,
+                     "prior_baseline_px": RefineConfig().prior_baseline_px},
+        "targets": None,  # none set for the capture range: it is measured, not required
+        "pairs": pairs, "offsets_px": list(OFFSETS_PX), "offsets": offsets, "bursts": bursts, "candidate": candidate,
+        "summary": summarise(offsets, bursts),
+    }
+    report.write("capture", results, args.docs)
 
 
 if __name__ == "__main__":

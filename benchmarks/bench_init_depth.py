@@ -1,6 +1,6 @@
 """Dense initial depth on generated bursts: the flow-depth transform, de-rotation and propagation.
 
-For each generated burst (28 frames, 640x480; the bursts of bench_sfsm.py):
+For each generated burst (28 frames, 640x480; the bursts of bench_sfsm):
 structure from small motion once, then the propagated depth nine ways
 
 - ``samples``: tracks + triangulated grid samples, the default constants and weighted median
@@ -29,56 +29,55 @@ The flow-depth transform is checked against the generator's exact
 correspondences with the true depth and poses: the exact form and the paper's
 constant-vector form. Times are wall-clock medians of ``--repeats`` runs.
 
-    python benchmarks/bench_init_depth.py      # writes docs/init_depth.md, docs/init_depth_results.json, docs/init_depth.png
+    python -m benchmarks.bench_init_depth      # writes docs/init_depth.md, docs/init_depth_results.json, docs/init_depth.png
 """
 
-import argparse
 import json
-from datetime import date
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from timing import machine_description, median_time
-
+from burstdepth.depth.derotate import derotate
+from burstdepth.depth.initial import InitialDepthConfig, sparse_points
+from burstdepth.depth.median_filter import RADIUS_SHARE, MedianConfig, weighted_median
+from burstdepth.depth.propagation import PropagationConfig, propagate
+from burstdepth.depth.refine import (
+    BORDER_PX,
+    PHOTOMETRIC_WINDOW_PX,
+    RefineConfig,
+    _photometric_residual,
+    frame_baselines,
+    visiting_order,
+)
+from burstdepth.depth.samples import _EDGE_STEP, KLT_WINDOW_PX, SAMPLE_SPACING_PX, SampleConfig
 from burstdepth.evaluation import bad_pixel_mask, depth_errors
 from burstdepth.geometry.camera import pixel_rays, project
 from burstdepth.geometry.flow_depth import derotated_translation, flow_from_inverse_depth
 from burstdepth.outputs import depth_from_inverse_depth, inverse_depth_preview
 from burstdepth.pipeline import structure_from_small_motion
-from burstdepth.depth.derotate import derotate
-from burstdepth.depth.initial import (InitialDepthConfig, PropagationConfig, SampleConfig, dense_inverse_depth,
-                                          propagate, sparse_points)
-from burstdepth.depth.median_filter import MedianConfig, weighted_median
-from burstdepth.depth.refine import RefineConfig, _photometric_residual, frame_baselines, visiting_order
-from burstdepth.synth import generate_burst, project_reference_points
+from burstdepth.synth import project_reference_points
 
-ROOT = Path(__file__).resolve().parent.parent
-DOCS = ROOT / "docs"
-BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for seed in (3, 4, 5)] + [
-    (seed, 0.02, False) for seed in (6, 7, 8)
-]
-VARIANTS = {
-    "samples": InitialDepthConfig(),
-    "no median": InitialDepthConfig(median=MedianConfig(iterations=0)),
-    "all points kept": InitialDepthConfig(max_disagreement=0.0),
-    "centred windows": InitialDepthConfig(samples=SampleConfig(shifted_windows=False)),
-    "no offset": InitialDepthConfig(samples=SampleConfig(reference_offset=False)),
-    "isotropic fit": InitialDepthConfig(samples=SampleConfig(structure_weighting=False, max_relative_error=0.0)),
-    "edge samples kept": InitialDepthConfig(samples=SampleConfig(edge_radius_px=0.0)),
-    "tracks": InitialDepthConfig(use_samples=False),
-    "paper": InitialDepthConfig(use_samples=False, propagation=PropagationConfig.paper(),
-                                median=MedianConfig(iterations=0)),
+from . import report
+from .common import SFSM_BURSTS, TARGETS, GeneratedBurst, argument_parser, median_time, propagated_depth, run_info
+
+VARIANTS = {  # name: the initial depth's settings, and the page's column title
+    "samples": (InitialDepthConfig(), "samples"),
+    "no median": (InitialDepthConfig(median=MedianConfig(iterations=0)), "no median"),
+    "all points kept": (InitialDepthConfig(max_disagreement=0.0), "all points kept"),
+    "centred windows": (InitialDepthConfig(samples=SampleConfig(shifted_windows=False)), "centred windows"),
+    "no offset": (InitialDepthConfig(samples=SampleConfig(reference_offset=False)), "no reference offset"),
+    "isotropic fit": (InitialDepthConfig(samples=SampleConfig(structure_weighting=False, max_relative_error=0.0)),
+                      "isotropic fit"),
+    "edge samples kept": (InitialDepthConfig(samples=SampleConfig(edge_radius_px=0.0)), "edge samples kept"),
+    "tracks": (InitialDepthConfig(use_samples=False), "tracks only"),
+    "paper": (InitialDepthConfig(use_samples=False, propagation=PropagationConfig.paper(),
+                                 median=MedianConfig(iterations=0)), "paper constants"),
 }
-DEFAULT = PropagationConfig()
-MEDIAN = MedianConfig()
-TARGETS = {"bad_pixel_median": 0.10, "propagate_s": 0.5, "derotate_s": 0.2}
 WRONG_SAMPLE = 0.1  # a sample is wrong when its inverse depth is off by more than this share (after the median scale)
 DEPTH_EDGE = 0.05  # neighbouring pixels whose true inverse depths differ by more than this share straddle an edge
 CLEARLY_BETTER = 0.9  # the true depth matches clearly better where its residual is below this share of ours
 STEP_DISTANCE_PX = 8.0  # bad pixels this close to a true depth edge count as beside a step
-
 
 
 def transform_errors_px(synthetic) -> dict[str, float]:
@@ -126,12 +125,12 @@ def sample_diagnosis(synthetic, burst, points, n_tracks: int, config: InitialDep
     truth = 1.0 / true_points[:, 2]
     truth *= np.median(estimate / truth)  # into the reconstruction's gauge
     wrong = np.abs(estimate / truth - 1.0) > WRONG_SAMPLE
-    near_edge = near_depth_edges(synthetic.depth, xy, config.samples.window_px / 2 + 1)
+    near_edge = near_depth_edges(synthetic.depth, xy, KLT_WINDOW_PX / 2 + 1)
 
     def bad_pixels_with_truth_at(replaced: np.ndarray) -> float:
         inverse_depth = points.inverse_depth.copy()
         inverse_depth[samples] = np.where(replaced, truth, estimate)
-        dense = dense_inverse_depth(burst.images[burst.reference], points.xy, inverse_depth, config)
+        dense = propagated_depth(burst.images[burst.reference], points.xy, inverse_depth, config)
         return depth_errors(depth_from_inverse_depth(dense), synthetic.depth).bad_pixel_rate
 
     return {"samples": int(len(xy)), "wrong_share": float(wrong.mean()),
@@ -145,10 +144,10 @@ def sample_diagnosis(synthetic, burst, points, n_tracks: int, config: InitialDep
 def photometric_evidence(burst, derotated, K: np.ndarray, dense: np.ndarray, true_depth: np.ndarray) -> dict:
     """How often the frames favour the true depth over the propagated one at its bad pixels (an oracle).
 
-    The refinement's frames (depth.refine.visiting_order: the RefineConfig.max_frames of largest baseline) are warped onto the reference by the
-    flow of each depth; per frame the box-averaged colour residual after the exposure gain (the photometric
-    term of the refinement's confidence) over its median, then the median over the frames. Pixels within the refinement's
-    border are left out.
+    The refinement's frames (depth.refine.visiting_order: the RefineConfig.max_frames of largest baseline) are
+    warped onto the reference by the flow of each depth; per frame the box-averaged colour residual after the
+    exposure gain (the photometric term of the refinement's confidence) over its median, then the median over
+    the frames. Pixels within the refinement's border are left out.
     """
     refine_config = RefineConfig()
     truth = 1.0 / true_depth
@@ -165,12 +164,12 @@ def photometric_evidence(burst, derotated, K: np.ndarray, dense: np.ndarray, tru
             warped = cv2.remap(derotated.images[frame], xs + flow[..., 0], ys + flow[..., 1], cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_REPLICATE)
             measurable = derotated.valid[frame]
-            value = _photometric_residual(reference, warped, measurable, refine_config.photometric_window_px)
+            value = _photometric_residual(reference, warped, measurable, PHOTOMETRIC_WINDOW_PX)
             per_frame.append(value / max(float(np.median(value[measurable])), 1e-6))
         return np.median(per_frame, axis=0)
 
     ours, true = residual(dense), residual(truth)
-    border = refine_config.border_px
+    border = BORDER_PX
     inner = np.zeros((height, width), bool)
     inner[border:height - border, border:width - border] = True
     bad = inner & bad_pixel_mask(depth_from_inverse_depth(dense), true_depth)
@@ -184,15 +183,15 @@ def photometric_evidence(burst, derotated, K: np.ndarray, dense: np.ndarray, tru
             "residual_good": float(ours[inner & ~bad].mean())}
 
 
-def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> tuple[dict, dict]:
-    synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
+def measure(spec: GeneratedBurst, repeats: int) -> tuple[dict, dict]:
+    synthetic = spec.generate()
     burst = synthetic.to_burst()
     reconstruction = structure_from_small_motion(burst).reconstruction
-    row = {"seed": seed, "sigma": sigma, "bracketed": bracketed, "n_tracks": reconstruction.n_points}
+    row = {"seed": spec.seed, "sigma": spec.sigma, "bracketed": spec.bracketed, "n_tracks": reconstruction.n_points}
     row.update(transform_errors_px(synthetic))
     derotated, row["derotate_s"] = median_time(lambda: derotate(burst, reconstruction), repeats)
     maps = {}
-    for name, config in VARIANTS.items():
+    for name, (config, _) in VARIANTS.items():
         (points, n_tracks), sample_s = median_time(lambda: sparse_points(burst, reconstruction, config), repeats)
         propagated, propagate_s = median_time(
             lambda: propagate(burst.images[burst.reference], points.xy, points.inverse_depth, config.propagation), repeats
@@ -224,186 +223,63 @@ def picture(maps: dict, path: Path) -> None:
     cv2.imwrite(str(path), row)
 
 
-_SAMPLE_COLUMNS = {"samples": "samples", "no median": "no median", "all points kept": "all points kept",
-                   "centred windows": "centred windows", "no offset": "no reference offset",
-                   "isotropic fit": "isotropic fit", "edge samples kept": "edge samples kept"}
-_TRACK_COLUMNS = {"tracks": "tracks only", "paper": "paper constants"}
+def settings() -> dict:
+    """The defaults and thresholds the page states."""
+    default = InitialDepthConfig()
+    return {
+        "variants": {name: title for name, (_, title) in VARIANTS.items()},
+        "track_variants": ["tracks", "paper"],
+        "propagation": {"data_weight": default.propagation.data_weight,
+                        "smoothness_weight": default.propagation.smoothness_weight,
+                        "colour_sigma": default.propagation.colour_sigma},
+        "sample_spacing_px": SAMPLE_SPACING_PX, "max_disagreement": default.max_disagreement,
+        "median_iterations": default.median.iterations, "median_radius_share": RADIUS_SHARE,
+        "median_radius_px": round(RADIUS_SHARE * 640), "edge_radius_px": default.samples.edge_radius_px,
+        "edge_step": _EDGE_STEP, "klt_window_px": KLT_WINDOW_PX, "wrong_sample": WRONG_SAMPLE,
+        "depth_edge": DEPTH_EDGE, "refine_frames": RefineConfig().max_frames,
+        "photometric_window_px": PHOTOMETRIC_WINDOW_PX, "border_px": BORDER_PX, "clearly_better": CLEARLY_BETTER,
+        "step_distance_px": STEP_DISTANCE_PX,
+    }
 
 
-def _table(rows: list[dict]) -> list[str]:
-    header = ([f"{title}: points / bad % / RMSE" for title in _SAMPLE_COLUMNS.values()]
-              + [f"{title}: bad % / RMSE" for title in _TRACK_COLUMNS.values()])
-    lines = ["| burst | seed | tracks | " + " | ".join(header) + " | sample s | propagate s | median s |",
-             "|---" * (len(header) + 6) + "|"]
-    for row in rows:
-        kind = f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
-        cells = [f"{row[name]['points']} / {100 * row[name]['bad_pixel_rate']:.1f} / {row[name]['rmse']:.3f}"
-                 for name in _SAMPLE_COLUMNS]
-        cells += [f"{100 * row[name]['bad_pixel_rate']:.1f} / {row[name]['rmse']:.3f}" for name in _TRACK_COLUMNS]
-        lines.append(f"| {kind} | {row['seed']} | {row['n_tracks']} | " + " | ".join(cells)
-                     + f" | {row['samples']['sample_s']:.3f} | {row['samples']['propagate_s']:.3f}"
-                     + f" | {row['samples']['median_s']:.3f} |")
-    return lines
+def summarise(rows: list[dict]) -> dict:
+    """The medians, means and extremes the page states."""
+    group = [row for row in rows if row["bracketed"] and row["sigma"] == 0.02]
 
+    def mean(key, part="diagnosis"):
+        return float(np.mean([row[part][key] for row in rows]))
 
-def write_report(rows: list[dict], docs: Path, command: str) -> None:
-    group = [r for r in rows if r["bracketed"] and r["sigma"] == 0.02]
-    median_bad = {name: float(np.median([r[name]["bad_pixel_rate"] for r in group])) for name in VARIANTS}
-    propagate_s = max(r["samples"]["propagate_s"] for r in rows)
-    derotate_s = max(r["derotate_s"] for r in rows)
-    lines = [
-        "# Dense initial depth: flow-depth transform, de-rotation, propagation",
-        "",
-        f"Generated bursts of 28 frames at 640x480 (`burstdepth.synth`), {date.today().isoformat()}, "
-        f"{machine_description()}. Reproduce with `{command}`.",
-        "",
-        "Depth errors as in the paper: a pixel is bad when |s z - z_true| exceeds 10 % of the maximum true depth, "
-        "with s the median ratio z_true / z (the depth is known up to scale); RMSE in the truth's units "
-        "(true depths about 1.1 to 3.9). Cameras from our structure from small motion (docs/sfsm.md).",
-        "",
-        "- **samples** (the default, `burstdepth run --method propagation`): the bundle-adjusted tracks plus a 6 px grid "
-        "of reference pixels followed by KLT into every frame and triangulated with the bundle-adjusted poses "
-        f"(beyond the paper); constants c1 = {DEFAULT.data_weight:g}, c2 = {DEFAULT.smoothness_weight:g}, "
-        f"σc = {DEFAULT.colour_sigma:g}. Each sample's fit includes its reference offset (the shift that the "
-        "reference's noise gives its KLT match in every frame alike; `SampleConfig.reference_offset`), and the "
-        "samples beside depth steps are followed again with KLT windows shifted by half a window, the best-matching "
-        "window giving the sample its depth (`SampleConfig.shifted_windows`). Then every point (track or sample) "
-        "whose inverse depth differs by more than "
-        f"{100 * VARIANTS['samples'].max_disagreement:.0f} % from what the propagation of the others gives at its "
-        "pixel is dropped (four folds; `InitialDepthConfig.max_disagreement`, "
-        "`burstdepth.depth.initial.agree_with_neighbours`). Last, the propagated depth's colour-guided weighted "
-        f"median ({MEDIAN.iterations} passes, window radius {MEDIAN.radius_share:g} of the long side, "
-        f"{round(MEDIAN.radius_share * 640)} px here; `burstdepth.depth.median_filter`) moves "
-        "its steps onto the reference's colour edges.",
-        "- **no median**: the same points, propagated without the weighted median (the default before the median "
-        "was added).",
-        "- **all points kept**: the same points without that cross-check (the default before 2026-12-18).",
-        "- **centred windows**: the same samples without the shifted windows (the default before 2026-12-17).",
-        "- **no reference offset**: the same samples fitted with the inverse depth alone (the default before 2026-12-12).",
-        "- **isotropic fit**: the same samples fitted in plain pixels, without weighting the residuals by the patch's structure tensor and without its tests (edges along the epipolar lines, the standard error of w); the default before 2026-12-17 (`SampleConfig.structure_weighting`, `max_relative_error`).",
-        f"- **edge samples kept**: the same samples without dropping the nearer ones beside depth edges (a sample is "
-        f"dropped when one within {VARIANTS['samples'].samples.edge_radius_px:g} px is farther by more than "
-        f"{100 * VARIANTS['samples'].samples.edge_step:.0f} % in inverse depth; the default since 2026-12-16; "
-        "`SampleConfig.edge_radius_px`).",
-        "- **tracks only**: the bundle-adjusted tracks alone, same constants (no cross-check: the tracks are too "
-        "sparse to predict one another).",
-        "- **paper constants**: the tracks alone with the paper's c1 = 1, c2 = 10, σc = 0.2 (the Im et al. 2015 setting), no median.",
-        "",
-        f"Targets: bad pixels ≤ {100 * TARGETS['bad_pixel_median']:.0f} % median over the bracketed σ = 0.02 bursts; "
-        f"propagation ≤ {TARGETS['propagate_s']} s at 640x480; de-rotation of 27 frames ≤ {TARGETS['derotate_s']} s.",
-        "",
-        "## Propagated depth",
-        "",
-        *_table(rows),
-        "",
-        "Median bad-pixel rate over the bracketed σ = 0.02 bursts: "
-        + ", ".join(f"{name} {100 * value:.1f} %" for name, value in median_bad.items())
-        + f" (target ≤ {100 * TARGETS['bad_pixel_median']:.0f} %: "
-        + ("met" if median_bad["samples"] <= TARGETS["bad_pixel_median"] else "**not met**") + ").",
-        "",
-        f"Over all {len(rows)} bursts, mean bad-pixel rate: "
-        + ", ".join(f"{name} {100 * np.mean([r[name]['bad_pixel_rate'] for r in rows]):.1f} %" for name in VARIANTS) + ".",
-        "",
-        f"Slowest propagation {propagate_s:.3f} s (target ≤ {TARGETS['propagate_s']} s); "
-        f"grid sampling (KLT of the grid into 27 frames and the fits) {max(r['samples']['sample_s'] for r in rows):.3f} s at most; "
-        f"weighted median {max(r['samples']['median_s'] for r in rows):.3f} s at most.",
-        "",
-        "![seed 0: reference, true inverse depth, "
-        + ", ".join([*_SAMPLE_COLUMNS.values(), *_TRACK_COLUMNS.values()]) + "](init_depth.png)",
-        "",
-        f"Bracketed σ = 0.02, seed 0: reference, true inverse depth, then the {len(VARIANTS)} variants "
-        "(same colour scale).",
-        "",
-        "## Where the samples' errors come from",
-        "",
-        f"The default samples against the truth (an oracle, not a method): *wrong*: off by more than "
-        f"{100 * WRONG_SAMPLE:.0f} % in inverse depth after the median scale; *near edges*: within half a KLT "
-        f"window and a pixel (the window is {VARIANTS['samples'].samples.window_px} px) of a pixel whose neighbour's true inverse depth "
-        f"differs by more than {100 * DEPTH_EDGE:.0f} %. Then the propagated depth's bad pixels with the wrong "
-        "samples replaced by their true inverse depths: only those near edges, only the others, all of them.",
-        "",
-        "| burst | seed | samples | wrong % | of them near edges % | of those too near % | bad %: as estimated "
-        "| near-edge ones true | others true | all true |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-        *[f"| {'bracketed' if r['bracketed'] else 'constant'} σ={r['sigma']} | {r['seed']} | "
-          f"{r['diagnosis']['samples']} | {100 * r['diagnosis']['wrong_share']:.1f} | "
-          f"{100 * r['diagnosis']['wrong_near_edges_share']:.0f} | {100 * r['diagnosis']['too_near_share']:.0f} | "
-          f"{100 * r['samples']['bad_pixel_rate']:.1f} | "
-          f"{100 * r['diagnosis']['bad_pixel_rate_near_edge_fixed']:.1f} | "
-          f"{100 * r['diagnosis']['bad_pixel_rate_elsewhere_fixed']:.1f} | "
-          f"{100 * r['diagnosis']['bad_pixel_rate_all_fixed']:.1f} |" for r in rows],
-        "",
-        "Mean over the bursts, bad pixels: as estimated "
-        f"{100 * np.mean([r['samples']['bad_pixel_rate'] for r in rows]):.1f} %, near-edge wrong samples true "
-        f"{100 * np.mean([r['diagnosis']['bad_pixel_rate_near_edge_fixed'] for r in rows]):.1f} %, the other wrong "
-        f"samples true {100 * np.mean([r['diagnosis']['bad_pixel_rate_elsewhere_fixed'] for r in rows]):.1f} %, all "
-        f"true {100 * np.mean([r['diagnosis']['bad_pixel_rate_all_fixed'] for r in rows]):.1f} %. The wrong samples "
-        f"near edges mostly come out too near ({100 * min(r['diagnosis']['too_near_share'] for r in rows):.0f} to "
-        f"{100 * max(r['diagnosis']['too_near_share'] for r in rows):.0f} % of them): a KLT window that straddles "
-        "a depth edge follows the nearer surface's occluding outline, so samples on the farther side take the "
-        "nearer surface's depth, and "
-        "propagation spreads them over the farther surface.",
-        "",
-        "## What the frames say at the bad pixels",
-        "",
-        f"The refinement's {RefineConfig().max_frames} frames of largest baseline, warped onto the reference by the "
-        "flow of the propagated depth (*ours*) and by the flow of the true depth (*true*, in the same gauge); per "
-        f"frame its photometric term (the colour residual after the exposure gain, averaged over a "
-        f"{RefineConfig().photometric_window_px} px box, over the frame's median), the median over the frames. "
-        f"At the propagated depth's bad pixels (away from the {RefineConfig().border_px} px border): the share "
-        f"where the true depth's residual is below {CLEARLY_BETTER:g} times ours (*favour the truth*), beside a "
-        f"step (within {STEP_DISTANCE_PX:g} px of a true depth edge) and elsewhere, and the mean residuals.",
-        "",
-        "| burst | seed | bad pixels | beside a step % | favour the truth % | beside a step | elsewhere | "
-        "residual at bad pixels: ours / true | at good pixels: ours |",
-        "|---|---|---|---|---|---|---|---|---|",
-        *[f"| {'bracketed' if r['bracketed'] else 'constant'} σ={r['sigma']} | {r['seed']} | "
-          f"{r['evidence']['bad_pixels']} | {100 * r['evidence']['beside_step_share']:.0f} | "
-          f"{100 * r['evidence']['favoured_share']:.0f} | {100 * r['evidence']['favoured_beside_step_share']:.0f} | "
-          f"{100 * r['evidence']['favoured_elsewhere_share']:.0f} | {r['evidence']['residual_ours']:.2f} / "
-          f"{r['evidence']['residual_true']:.2f} | {r['evidence']['residual_good']:.2f} |" for r in rows],
-        "",
-        f"Over the bursts, the frames favour the truth at {100 * min(r['evidence']['favoured_share'] for r in rows):.0f}"
-        f"-{100 * max(r['evidence']['favoured_share'] for r in rows):.0f} % of the bad pixels: at the rest, the "
-        "true depth matches the reference no better than ours (in the colour residual that the refinement's "
-        "confidence measures, over the frames its network reads): at that scale the frames hold nothing that would "
-        "pull those pixels back to the truth.",
-        "",
-        "## De-rotation and the flow-depth transform",
-        "",
-        "Flow predicted from the true depth and poses against the generator's exact correspondences "
-        "(all pixels, all 27 frames), and the time to de-rotate 27 frames (bicubic, with validity masks).",
-        "",
-        "| burst | seed | exact: max / median px | paper form: max / median px | de-rotate 27 frames s |",
-        "|---|---|---|---|---|",
-    ]
-    for row in rows:
-        kind = f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
-        lines.append(f"| {kind} | {row['seed']} | {row['exact_max_px']:.1e} / {row['exact_median_px']:.1e} "
-                     f"| {row['paper_max_px']:.3f} / {row['paper_median_px']:.4f} | {row['derotate_s']:.3f} |")
-    lines += ["", f"Slowest de-rotation {derotate_s:.3f} s (target ≤ {TARGETS['derotate_s']} s). The exact transform "
-              "reproduces the true flow to float32 rounding; the paper's constant-vector form is off by up to "
-              f"{max(r['paper_max_px'] for r in rows):.2f} px (it drops the t'z terms).", ""]
-    (docs / "init_depth.md").write_text("\n".join(lines))
+    return {
+        "median_bad_bracketed_002": {name: float(np.median([row[name]["bad_pixel_rate"] for row in group]))
+                                     for name in VARIANTS},
+        "mean_bad": {name: float(np.mean([row[name]["bad_pixel_rate"] for row in rows])) for name in VARIANTS},
+        "slowest": {key: max(row["samples"][key] for row in rows) for key in ("propagate_s", "sample_s", "median_s")},
+        "slowest_derotate_s": max(row["derotate_s"] for row in rows),
+        "mean_bad_as_estimated": mean("bad_pixel_rate", "samples"),
+        "mean_bad_fixed": {key: mean(f"bad_pixel_rate_{key}_fixed") for key in ("near_edge", "elsewhere", "all")},
+        "too_near": [min(row["diagnosis"]["too_near_share"] for row in rows),
+                     max(row["diagnosis"]["too_near_share"] for row in rows)],
+        "favoured": [min(row["evidence"]["favoured_share"] for row in rows),
+                     max(row["evidence"]["favoured_share"] for row in rows)],
+        "paper_max_px": max(row["paper_max_px"] for row in rows),
+    }
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--docs", type=Path, default=DOCS)
+    parser = argument_parser(__doc__, "two bursts, one repeat (a smoke run)")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--quick", action="store_true", help="two bursts, one repeat (a smoke run)")
     args = parser.parse_args()
-    bursts = BURSTS[:2] if args.quick else BURSTS
+    args.docs.mkdir(parents=True, exist_ok=True)
     rows = []
-    for seed, sigma, bracketed in bursts:
-        row, maps = measure(seed, sigma, bracketed, 1 if args.quick else args.repeats)
+    for spec in SFSM_BURSTS[:2] if args.quick else SFSM_BURSTS:
+        row, maps = measure(spec, 1 if args.quick else args.repeats)
         rows.append(row)
-        if seed == 0:
+        if spec.seed == 0:
             picture(maps, args.docs / "init_depth.png")
         print(json.dumps(row), flush=True)
-    args.docs.mkdir(parents=True, exist_ok=True)
-    (args.docs / "init_depth_results.json").write_text(json.dumps(rows, indent=2))
-    write_report(rows, args.docs, "python benchmarks/bench_init_depth.py" + (" --quick" if args.quick else ""))
+    results = {"run": run_info(__name__), "settings": settings(), "targets": TARGETS["init_depth"], "bursts": rows,
+               "summary": summarise(rows)}
+    report.write("init_depth", results, args.docs)
 
 
 if __name__ == "__main__":

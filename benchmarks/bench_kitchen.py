@@ -24,30 +24,27 @@ point, docs/depth.md):
 - the poses: the dataset's own (KinectFusion's, moved to the colour camera)
   in place of the bundle adjustment's.
 
-    python benchmarks/bench_kitchen.py     # writes docs/kitchen.md and docs/kitchen_results.json
+    python -m benchmarks.bench_kitchen     # writes docs/kitchen.md and docs/kitchen_results.json
 """
 
-import argparse
 import dataclasses
 import json
-from datetime import date
-from pathlib import Path
 
 import cv2
 import numpy as np
 
-import kinect
-from bench_depth import DOCS, KITCHEN, kitchen_burst, kitchen_registration
-from timing import machine_description
-
+from burstdepth.depth.initial import sparse_points
 from burstdepth.evaluation import depth_errors
 from burstdepth.geometry.camera import intrinsics_matrix, pixel_rays, project
 from burstdepth.geometry.distortion import distort_pixels, undistort_frames
-from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.geometry.rotation import rotation_angle
+from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.pipeline import DepthResult, PipelineConfig, estimate_depth
-from burstdepth.depth.initial import SparseDepth, dense_inverse_depth, sparse_points
-from burstdepth.types import Burst
+from burstdepth.types import Burst, SparseDepth
+
+from . import kinect, report
+from .common import KITCHEN, argument_parser, propagated_depth, run_info
+from .kinect import colour_files, kitchen_burst, kitchen_registration, pose_files
 
 SMOOTH_WINDOW_PX = 9  # tracks whose Kinect depth varies by more than SMOOTH_STEP in this window are left out
 SMOOTH_STEP = 0.05  # relative
@@ -163,9 +160,9 @@ def consistency_and_oracle(result: DepthResult, truth: np.ndarray, valid: np.nda
     low-order corrections."""
     reconstruction = result.motion.reconstruction
     w = reconstruction.inverse_depth
-    kinect, usable = _smooth_truth(truth, valid, reconstruction.reference_xy)
+    kinect_z, usable = _smooth_truth(truth, valid, reconstruction.reference_xy)
     usable &= w > 0
-    kinect_w = np.where(usable, 1.0 / np.where(kinect > 0, kinect, 1.0), 1.0)
+    kinect_w = np.where(usable, 1.0 / np.where(kinect_z > 0, kinect_z, 1.0), 1.0)
     out = {"tracks_used": int(usable.sum()), "tracks": int(len(w)),
            "pose_fit_rms_px": {"ours": _pose_fit_rms_px(result.motion, w, usable),
                                "kinect": _pose_fit_rms_px(result.motion, kinect_w, usable)},
@@ -222,11 +219,11 @@ def point_oracles(burst: Burst, given: DepthResult, truth: np.ndarray, valid: np
     xy = given.initial.points.xy
     cols, rows = np.clip(np.round(xy).astype(int), 0, [width - 1, height - 1]).T
     known = valid[rows, cols] & (truth[rows, cols] > 0)
-    at_points = dense_inverse_depth(reference, xy[known], 1.0 / truth[rows[known], cols[known]].astype(np.float64), config)
+    at_points = propagated_depth(reference, xy[known], 1.0 / truth[rows[known], cols[known]].astype(np.float64), config)
     grid_rows, grid_cols = np.mgrid[ORACLE_GRID_PX // 2:height:ORACLE_GRID_PX, ORACLE_GRID_PX // 2:width:ORACLE_GRID_PX]
     known = valid[grid_rows, grid_cols] & (truth[grid_rows, grid_cols] > 0)
     grid_xy = np.stack([grid_cols[known], grid_rows[known]], axis=1).astype(np.float64)
-    on_grid = dense_inverse_depth(reference, grid_xy, 1.0 / truth[grid_rows, grid_cols][known].astype(np.float64), config)
+    on_grid = propagated_depth(reference, grid_xy, 1.0 / truth[grid_rows, grid_cols][known].astype(np.float64), config)
     return {"ours_bad_pct": _bad_pct(given.inverse_depth, truth, valid),
             "kinect_at_our_points_bad_pct": _bad_pct(at_points, truth, valid),
             "kinect_grid_bad_pct": _bad_pct(on_grid, truth, valid), "grid_points": int(len(grid_xy))}
@@ -260,9 +257,8 @@ def _triangulated(motion, rotations: np.ndarray, translations: np.ndarray) -> tu
 def dataset_poses(burst: Burst, given: DepthResult, truth: np.ndarray, valid: np.ndarray) -> dict:
     """The propagated depth with 7-Scenes' poses (moved to the colour camera) in place of the bundle
     adjustment's: the tracks triangulated with them, then the grid samples and the propagation as usual."""
-    files = sorted(KITCHEN.glob("frame-*.color.jpg"))
-    rotations, translations = kinect.colour_cam_from_reference(
-        [str(f).replace(".color.jpg", ".pose.txt") for f in files], burst.reference, kitchen_registration())
+    rotations, translations = kinect.colour_cam_from_reference(pose_files(colour_files()), burst.reference,
+                                                               kitchen_registration())
     ours = given.motion.reconstruction
     inverse_depth, rms_px = _triangulated(given.motion, rotations, translations)
     scale = float(np.median(1.0 / inverse_depth[inverse_depth > 0]))  # the gauge: median sparse depth 1
@@ -271,7 +267,7 @@ def dataset_poses(burst: Burst, given: DepthResult, truth: np.ndarray, valid: np
     config = PipelineConfig()
     floats = burst.as_float()
     points, _ = sparse_points(floats, reconstruction, config.initial_depth, config.track.equalization)
-    dense = dense_inverse_depth(floats.images[burst.reference], points.xy, points.inverse_depth, config.initial_depth)
+    dense = propagated_depth(floats.images[burst.reference], points.xy, points.inverse_depth, config.initial_depth)
     others = [f for f in range(burst.n_frames) if f != burst.reference]
     disagreement = rotation_angle(np.einsum("fji,fjk->fik", rotations[others], ours.cam_from_world_R[others]))
     our_points = point_accuracy(given.initial.points, truth, valid)
@@ -283,162 +279,45 @@ def dataset_poses(burst: Burst, given: DepthResult, truth: np.ndarray, valid: np
                         "bad_pct": _bad_pct(dense, truth, valid)}}
 
 
-def write_report(results: dict, docs: Path) -> None:
-    c, r = results["consistency"], results["registration"]
-    o, p = results["point_oracles"], results["poses"]
-    o_points = p["ours"]["points"]["points"]
-    recorded, registered = results["protocols"]
-    lines = [
-        "# The kitchen frames: where the depth error comes from",
-        "",
-        f"{date.today().isoformat()}, {machine_description()}. Reproduce with `python benchmarks/bench_kitchen.py`.",
-        "",
-        "The 14 real 7-Scenes frames of docs/depth.md, against the Kinect depth; bad pixels of the *propagated* "
-        "depth (the paper's metric; the dmvs refinement moves them by about a point, docs/depth.md). One thing "
-        "changes per row.",
-        "",
-        "## The truth: the Kinect depth registered to the colour camera",
-        "",
-        "7-Scenes records the colour and depth images raw, neither calibrated nor registered; its default "
-        f"intrinsics ({kinect.DEPTH_FOCAL_PX:.0f} px, the Kinect v1 depth camera's usual focal length) are taken as "
-        "the depth camera's. `benchmarks/kinect.py` fits the colour "
-        "camera's focal length and the baseline between the cameras so that the depth map's edges fall on the "
-        "colour image's gradients (first, middle and last frame; no depth estimate involved), and warps the depth "
-        f"into the colour camera. Fitted: focal {r['colour_focal_px']:.0f} px, baseline "
-        f"({100 * r['baseline_m'][0]:+.2f}, {100 * r['baseline_m'][1]:+.2f}) cm; mean colour gradient on the depth "
-        f"edges {r['edge_score']:.1f} registered against {r['unregistered_score']:.1f} as recorded. The depth map as "
-        f"recorded is thus magnified by {kinect.DEPTH_FOCAL_PX / r['colour_focal_px']:.2f} against the colour "
-        "image: a point at the image's corners is "
-        f"{400 * (1 - r['colour_focal_px'] / kinect.DEPTH_FOCAL_PX):.0f} px off (before the baseline's shift), "
-        "not the few pixels ../shared/data/README.md expects.",
-        "",
-        "| truth | focal given to the pipeline px | truth's share of pixels % | bad % | RMSE m |",
-        "|---|---|---|---|---|",
-        *[f"| {'registered' if row['registered'] else 'as recorded'} | {row['focal_px']:.0f} | "
-          f"{100 * row['valid_share']:.0f} | {row['bad_pct']:.1f} | {row['rmse_m']:.3f} |" for row in results["protocols"]],
-        "",
-        f"Registered: {registered['bad_pct']:.1f} % bad against {recorded['bad_pct']:.1f} % with the depth map as "
-        "recorded and 585 px. Every row below uses the registered truth and the fitted focal length.",
-        "",
-        "## Capture",
-        "",
-        "| noise σ | bracketed | bad % | tracks' reprojection RMS px |",
-        "|---|---|---|---|",
-        *[f"| {r['sigma']} | {'yes' if r['bracketed'] else 'no'} | {r['bad_pct']:.1f} | {r['reprojection_rms_px']:.3f} |"
-          for r in results["captures"]],
-        "",
-        f"The frames as recorded: {results['captures'][0]['bad_pct']:.1f} % bad; with the simulated noise and "
-        f"bracketing of docs/depth.md: {results['captures'][-1]['bad_pct']:.1f} %.",
-        "",
-        "## Intrinsics (bracketed σ 0.02)",
-        "",
-        "| lens | bad % |",
-        "|---|---|",
-        *[f"| {r['lens']} | {r['bad_pct']:.1f} |" for r in results["intrinsics"]],
-        "",
-        f"Radial distortion taken out of the frames first (k1, focal {r['colour_focal_px']:.0f} px; the truth "
-        "resampled alike):",
-        "",
-        "| k1 | bad % |",
-        "|---|---|",
-        *[f"| {r['k1']:+.1f} | {r['bad_pct']:.1f} |" for r in results["distortions"]],
-        "",
-        "## Does the Kinect depth explain the colour frames?",
-        "",
-        f"{c['tracks_used']} of the {c['tracks']} bundle-adjusted tracks, where the Kinect depth is valid and "
-        f"smooth (within {100 * SMOOTH_STEP:.0f} % over {SMOOTH_WINDOW_PX}x{SMOOTH_WINDOW_PX} px): per frame, the "
-        "pose that best projects their 3-D points onto the tracked positions (cv2.solvePnP), RMS over all frames:",
-        "",
-        f"- points from our inverse depths: {c['pose_fit_rms_px']['ours']:.3f} px;",
-        f"- points from the Kinect depth at the same pixels: {c['pose_fit_rms_px']['kinect']:.3f} px.",
-        "",
-        f"The best poses found leave the Kinect depth {c['pose_fit_rms_px']['kinect']:.2f} px from the colour "
-        f"tracks, {c['pose_fit_rms_px']['kinect'] / c['pose_fit_rms_px']['ours']:.1f} times our own depth's RMS: "
-        "where the registered Kinect depth is off for the colour camera by more than the tracks' noise, or the "
-        "colour camera is not the pinhole of these intrinsics and our depth bends to absorb the difference.",
-        "",
-        "## Oracle: a low-order correction of our depth",
-        "",
-        "Our propagated inverse depth corrected by the map that best fits the Kinect depth at those tracks "
-        f"(robust least squares), against {c['propagated_bad_pct']:.1f} % without:",
-        "",
-        *[f"- {name}: {value:.1f} % bad" for name, value in c["oracle_bad_pct"].items()],
-        "",
-        "A global distortion of the depth (an inverse-depth offset, which small motion barely tells from a "
-        f"rotation, or a tilt) explains at most {c['propagated_bad_pct'] - min(c['oracle_bad_pct'].values()):.1f} "
-        f"points: even corrected with the truth's help, {min(c['oracle_bad_pct'].values()):.1f} % of the pixels "
-        "stay bad.",
-        "",
-        "## The sparse points, not the propagation",
-        "",
-        f"The propagation given the Kinect depth's own values at our {o_points} sparse points (where the Kinect depth "
-        f"is valid; same pixels, same propagation and median): {o['kinect_at_our_points_bad_pct']:.1f} % bad, against "
-        f"{o['ours_bad_pct']:.1f} % with our values; given it on a {ORACLE_GRID_PX} px grid ({o['grid_points']} "
-        f"points): {o['kinect_grid_bad_pct']:.1f} %. The propagation carries correct points to nearly every "
-        "pixel: the kitchen's error is in the points' inverse depths.",
-        "",
-        "## The dataset's poses in place of ours",
-        "",
-        "7-Scenes' poses (KinectFusion's, of the depth camera, moved to the colour camera by the registration's "
-        "baseline) replace the bundle adjustment's: the tracks are triangulated with them, then the grid samples "
-        "and the propagation run as usual. They differ from ours by "
-        f"{min(p['rotation_disagreement_deg']):.2f}-{max(p['rotation_disagreement_deg']):.2f}° in rotation. The "
-        "points are compared with the Kinect depth where it is valid and smooth; *ratio*: our inverse depth over "
-        "the Kinect's, divided by its median.",
-        "",
-        "| poses | tracks' reprojection RMS px | points | compared | median error % | share > 10 % off | bad % |",
-        "|---|---|---|---|---|---|---|",
-        *[f"| {label} | {run['reprojection_rms_px']:.3f} | {run['points']['points']} | {run['points']['compared']} | "
-          f"{run['points']['median_error_pct']:.1f} | {100 * run['points']['over_10pct_share']:.0f} % | "
-          f"{run['bad_pct']:.1f} |" for label, run in (("ours (bundle adjustment)", p["ours"]),
-                                                       ("7-Scenes", p["dataset"]))],
-        "",
-        "The points' ratio by Kinect depth (median, interquartile range in brackets; the bins hold a fifth of our "
-        "points each, the dataset poses' points are binned alike):",
-        "",
-        "| poses | " + " | ".join(f"{b['near_m']:.2f}-{b['far_m']:.2f} m" for b in p["ours"]["points"]["by_depth"])
-        + " |",
-        "|---|" + "---|" * DEPTH_BINS,
-        *[f"| {label} | " + " | ".join(f"{b['median_ratio']:.3f} ({b['iqr']:.3f})" for b in run["points"]["by_depth"])
-          + " |" for label, run in (("ours", p["ours"]), ("7-Scenes", p["dataset"]))],
-        "",
-        f"With the dataset's poses the depth has {p['dataset']['bad_pct']:.1f} % bad pixels against "
-        f"{p['ours']['bad_pct']:.1f} % with ours. They leave the tracks {p['dataset']['reprojection_rms_px']:.2f} px "
-        f"from their triangulated points, against {p['ours']['reprojection_rms_px']:.2f} px for the bundle "
-        "adjustment (the grid samples' tests scale with this RMS, so more samples pass), and their points are "
-        "further from the Kinect depth. The two sets of poses bend the points' depth in opposite directions: "
-        "with ours the far points come out too near against the near ones, with the dataset's too far. The "
-        "dataset's poses do not fit the colour frames; the poses that best fit the Kinect depth at the tracks "
-        f"leave {c['pose_fit_rms_px']['kinect']:.2f} px (above) against our {c['pose_fit_rms_px']['ours']:.2f} px. "
-        "The tracks thus favour our bent depth over the Kinect's, but by "
-        f"{c['pose_fit_rms_px']['kinect'] - c['pose_fit_rms_px']['ours']:.2f} px RMS: small motion barely tells a "
-        "small rotation from a depth that varies across the image, and our bend (a median ratio of "
-        f"{p['ours']['points']['by_depth'][0]['median_ratio']:.2f} in the nearest bin, "
-        f"{p['ours']['points']['by_depth'][-1]['median_ratio']:.2f} in the farthest) is more than the kitchen's "
-        "far pixels can afford.",
-        "",
-    ]
-    (docs / "kitchen.md").write_text("\n".join(lines))
+def summarise(results: dict) -> dict:
+    """The figures the report derives from the measurements: the registration's magnification and corner offset,
+    the pose fits' ratio and difference, the oracle's best, the rotation disagreement's range."""
+    focal = results["registration"]["colour_focal_px"]
+    fits = results["consistency"]["pose_fit_rms_px"]
+    oracle_best = min(results["consistency"]["oracle_bad_pct"].values())
+    disagreement = results["poses"]["rotation_disagreement_deg"]
+    return {"magnification": kinect.DEPTH_FOCAL_PX / focal,
+            # a corner's distance from the principal point (400 px), times the focal lengths' relative difference
+            "corner_offset_px": float(np.hypot(*kinect.PRINCIPAL_POINT)) * (1 - focal / kinect.DEPTH_FOCAL_PX),
+            "pose_fit_ratio": fits["kinect"] / fits["ours"], "pose_fit_difference_px": fits["kinect"] - fits["ours"],
+            "oracle_best_bad_pct": oracle_best,
+            "oracle_gain_points": results["consistency"]["propagated_bad_pct"] - oracle_best,
+            "rotation_disagreement_min_deg": min(disagreement), "rotation_disagreement_max_deg": max(disagreement)}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--docs", type=Path, default=DOCS)
-    args = parser.parse_args()
+    args = argument_parser(__doc__).parse_args()  # no --quick: a full run takes minutes
     if not KITCHEN.is_dir():
         raise SystemExit(f"bench_kitchen: {KITCHEN} not found")
     burst, truth, valid = kitchen_burst(0.02, bracketed=True)
     given = _propagated(burst)
-    results = {"registration": dataclasses.asdict(kitchen_registration()),
-               "protocols": protocols(burst, truth, valid, given), "captures": captures(given),
-               "intrinsics": intrinsics(burst, truth, valid, given),
-               "distortions": distortions(burst, truth, valid),
-               "consistency": consistency_and_oracle(given, truth, valid),
-               "point_oracles": point_oracles(burst, given, truth, valid),
-               "poses": dataset_poses(burst, given, truth, valid)}
-    (args.docs / "kitchen_results.json").write_text(json.dumps(results, indent=2))
-    write_report(results, args.docs)
-    print(json.dumps(results, indent=2))
+    measured = {"registration": dataclasses.asdict(kitchen_registration()),
+                "protocols": protocols(burst, truth, valid, given), "captures": captures(given),
+                "intrinsics": intrinsics(burst, truth, valid, given),
+                "distortions": distortions(burst, truth, valid),
+                "consistency": consistency_and_oracle(given, truth, valid),
+                "point_oracles": point_oracles(burst, given, truth, valid),
+                "poses": dataset_poses(burst, given, truth, valid)}
+    print(json.dumps(measured, indent=2), flush=True)
+    results = {
+        "run": run_info(__name__),
+        "settings": {"kitchen": str(KITCHEN), "depth_focal_px": kinect.DEPTH_FOCAL_PX, "smooth_step": SMOOTH_STEP,
+                     "smooth_window_px": SMOOTH_WINDOW_PX, "oracle_grid_px": ORACLE_GRID_PX, "depth_bins": DEPTH_BINS},
+        "targets": {},  # a diagnosis: docs/depth.md states the kitchen's target
+        **measured,
+        "summary": summarise(measured),
+    }
+    report.write("kitchen", results, args.docs)
 
 
 if __name__ == "__main__":

@@ -13,36 +13,47 @@ On bracketed bursts both baselines get histogram-equalised frames
 (``--equalize-input``), as the paper fed them (Sec. 3.2); ours gets the frames
 as they are. Bursts: 10 generated scenes of 28 frames at 640x480 and the 14
 real kitchen frames of ../shared/data/kitchen-7scenes (re-exposed with
-``burstdepth.synth.simulate_capture``, the Kinect depth as the truth), each at
-signal-dependent noise sigma 0, 0.02, 0.05, with constant and bracketed
-exposure. The ablations change one thing of ours: the paper's constant-vector
-transform, the paper's capture order, the weights without fine-tuning.
+``burstdepth.synth.simulate_capture``, the Kinect depth registered to the colour
+camera as the truth: benchmarks/kinect.py), each at signal-dependent noise
+sigma 0, 0.02, 0.05, with constant and bracketed exposure. The ablations change
+one thing of ours: the paper's constant-vector transform, the paper's capture
+order, the weights without fine-tuning.
 
 Each burst runs in its own worker, two at once, one thread each: the seconds
-are single-threaded. Rows are cached in out/bench_paper_rows.jsonl, so an
-interrupted run resumes (``--fresh`` starts over).
+are single-threaded. Rows are cached in out/bench_paper_rows.jsonl (``--cache``),
+so an interrupted run resumes (``--fresh`` starts over).
 
-    python benchmarks/bench_paper.py     # writes docs/results.md, docs/results.png, docs/results.json
+    python -m benchmarks.bench_paper     # writes docs/paper.md, docs/paper_results.json, docs/paper*.png
 """
 
 import os
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")  # before NumPy loads its BLAS: one thread per worker
+# before anything imports NumPy (and its BLAS) or torch, which read it once: one thread per worker process
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import argparse
 import json
-import platform
 import time
 from concurrent.futures import ProcessPoolExecutor
-from datetime import date
 from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
-ROOT = Path(__file__).resolve().parent.parent
-DOCS = ROOT / "docs"
-CACHE = ROOT / "out" / "bench_paper_rows.jsonl"
+from burstdepth.depth.baselines.plane_sweep import PlaneSweepConfig
+from burstdepth.depth.derotate import derotate
+from burstdepth.depth.refine import RefineConfig, refine
+from burstdepth.nets import load_weights
+from burstdepth.nets.loading import SHIPPED_WEIGHTS
+from burstdepth.outputs import inverse_depth_preview
+from burstdepth.pipeline import PipelineConfig, estimate_depth
+
+from . import report
+from .common import OUT, PRETRAINED, GeneratedBurst, argument_parser, error_row, run_info
+from .kinect import kitchen_burst
+from .plotting import nice_ticks
+
+CACHE = OUT / "bench_paper_rows.jsonl"
 SCENES = tuple(range(100, 110))  # seeds of the generated scenes (not used by any other benchmark or for tuning)
 SIGMAS = (0.0, 0.02, 0.05)
 METHODS = {  # name: (pipeline method, plane-sweep labels, scale)
@@ -53,6 +64,7 @@ METHODS = {  # name: (pipeline method, plane-sweep labels, scale)
 }
 PICTURE_CASE = ("generated", SCENES[0], 0.02, True)
 ABLATIONS = ("paper transform", "capture order", "no fine-tuning")
+METRICS = {"bad_pixel_rate": 100.0, "rmse": 1.0}  # metric: the scale its table shows it in (% or the truth's units)
 COLOURS = {"ours": (40, 40, 220), "propagation": (200, 120, 30), "plane sweep 64 @ 0.5": (60, 160, 60),
            "plane sweep 256 @ 1": (150, 60, 150)}  # BGR
 
@@ -73,42 +85,26 @@ def _case_name(case) -> str:
 
 def _worker_init() -> None:
     cv2.setNumThreads(1)
-    import torch
-
     torch.set_num_threads(1)
 
 
-def method_config(method: str, labels: int | None, scale: float | None, bracketed: bool):
+def method_config(method: str, labels: int | None, scale: float | None, bracketed: bool) -> PipelineConfig:
     """The PipelineConfig of one METHODS entry: equalised input for the baselines on brackets, the sweep's setting."""
-    from burstdepth.pipeline import PipelineConfig
-    from burstdepth.depth.baselines.plane_sweep import PlaneSweepConfig
-
     sweep = PlaneSweepConfig() if labels is None else PlaneSweepConfig(labels=labels, scale=scale)
     return PipelineConfig(equalize_input=bracketed and method != "dmvs", plane_sweep=sweep)
 
 
 def run_case(case) -> dict:
-    """Errors and seconds of every method and ablation on one burst."""
-    from bench_depth import PRETRAINED, kitchen_burst
-    from burstdepth.evaluation import depth_errors
-    from burstdepth.nets import load_weights
-    from burstdepth.nets.loading import SHIPPED_WEIGHTS
-    from burstdepth.outputs import depth_from_inverse_depth
-    from burstdepth.pipeline import estimate_depth
-    from burstdepth.depth.derotate import derotate
-    from burstdepth.depth.refine import RefineConfig, refine
-    from burstdepth.synth import generate_burst
-
+    """Errors and seconds of every method and ablation on one burst (runs in a worker process)."""
     source, seed, sigma, bracketed = case
     if source == "generated":
-        synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
+        synthetic = GeneratedBurst(seed, sigma, bracketed).generate()
         burst, truth, valid = synthetic.to_burst(), synthetic.depth, None
     else:
         burst, truth, valid = kitchen_burst(sigma, bracketed)
 
     def errors(inverse_depth: np.ndarray) -> dict:
-        measured = depth_errors(depth_from_inverse_depth(np.where(inverse_depth > 0, inverse_depth, 0.0)), truth, valid)
-        return {"bad_pixel_rate": measured.bad_pixel_rate, "rmse": measured.rmse}
+        return error_row(np.where(inverse_depth > 0, inverse_depth, 0.0), truth, valid)
 
     row = {"name": _case_name(case), "source": source, "seed": seed, "sigma": sigma, "bracketed": bracketed}
     shipped = load_weights(SHIPPED_WEIGHTS)
@@ -134,12 +130,8 @@ def run_case(case) -> dict:
 
 def picture(case, path: Path) -> None:
     """One row of tiles for one generated burst: reference, true inverse depth, then every method's (one colour scale)."""
-    from burstdepth.outputs import inverse_depth_preview
-    from burstdepth.pipeline import estimate_depth
-    from burstdepth.synth import generate_burst
-
     _, seed, sigma, bracketed = case
-    synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
+    synthetic = GeneratedBurst(seed, sigma, bracketed).generate()
     burst, true_w = synthetic.to_burst(), 1.0 / synthetic.depth
     low, high = np.percentile(true_w, [2, 98])
 
@@ -163,34 +155,13 @@ def _cell_rows(rows, source, sigma, bracketed):
 
 
 def _conditions(rows):
-    """(source, sigma, bracketed) of the table's cells, in order."""
+    """(source, sigma, bracketed) of the tables' cells, in order."""
     return [(source, sigma, bracketed) for source in ("generated", "kitchen") for bracketed in (False, True)
             for sigma in SIGMAS if _cell_rows(rows, source, sigma, bracketed)]
 
 
-def _results_table(rows: list[dict], metric: str, scale: float, digits: int) -> tuple[list[str], list[str]]:
-    """Markdown table of the mean ``metric`` per condition and method (best in bold); the cells ours does not win."""
-    lines = ["| burst set | exposure | σ | n | " + " | ".join(METHODS) + " |",
-             "|---|---|---|---|" + "---|" * len(METHODS)]
-    lost = []
-    for source, sigma, bracketed in _conditions(rows):
-        cell = _cell_rows(rows, source, sigma, bracketed)
-        means = {method: scale * _mean(cell, method, metric) for method in METHODS}
-        best = min(means.values())
-        values = [f"**{v:.{digits}f}**" if v == best else f"{v:.{digits}f}" for v in means.values()]
-        exposure = "bracketed" if bracketed else "constant"
-        lines.append(f"| {source} | {exposure} | {sigma} | {len(cell)} | " + " | ".join(values) + " |")
-        if means["ours"] > best:
-            winner = min(means, key=means.get)
-            lost.append(f"{source}, {exposure}, σ={sigma}: ours {means['ours']:.{digits}f}, "
-                        f"{winner} {best:.{digits}f}")
-    return lines, lost
-
-
 def plot(rows: list[dict], path: Path) -> None:
     """Bad-pixel rate and RMSE against sigma, one line per method, constant and bracketed (generated bursts)."""
-    from plotting import nice_ticks
-
     sigmas = sorted({row["sigma"] for row in rows})
     sigma_high = max(sigmas[-1], 1e-9)
     panel_w, panel_h, margin = 460, 300, 70
@@ -229,117 +200,51 @@ def plot(rows: list[dict], path: Path) -> None:
     cv2.imwrite(str(path), image)
 
 
-def write_report(rows: list[dict], docs: Path, command: str) -> list[str]:
-    """docs/results.md; returns the cells ours does not win (both metrics)."""
-    bad_lines, bad_lost = _results_table(rows, "bad_pixel_rate", 100.0, 1)
-    rmse_lines, rmse_lost = _results_table(rows, "rmse", 1.0, 3)
-    won = {m: sum(all(r["ours"][k] <= r[m][k] for k in ("bad_pixel_rate", "rmse")) for r in rows)
-           for m in METHODS if m != "ours"}
-    ablation_lines = ["| burst set | exposure | σ | ours | " + " | ".join(ABLATIONS) + " |",
-                      "|---|---|---|---|" + "---|" * len(ABLATIONS)]
+def summarise(rows: list[dict]) -> dict:
+    """The tables' figures: per cell (burst set, exposure, sigma) the methods' and ablations' means, the best
+    method of each metric; the cells ours does not win; per-burst wins; the methods' mean seconds."""
+    cells, lost = [], []
     for source, sigma, bracketed in _conditions(rows):
         cell = _cell_rows(rows, source, sigma, bracketed)
-        values = [f"{100 * _mean(cell, m, 'bad_pixel_rate'):.1f}" for m in ("ours", *ABLATIONS)]
-        ablation_lines.append(f"| {source} | {'bracketed' if bracketed else 'constant'} | {sigma} | "
-                              + " | ".join(values) + " |")
-    time_lines = ["| method | mean s per burst (generated) | slowest stage (mean s) |", "|---|---|---|"]
+        entry = {"source": source, "exposure": "bracketed" if bracketed else "constant", "sigma": sigma,
+                 "n": len(cell), "ablations": {m: _mean(cell, m, "bad_pixel_rate") for m in ("ours", *ABLATIONS)}}
+        for metric, scale in METRICS.items():
+            means = {method: _mean(cell, method, metric) for method in METHODS}
+            shown = {method: scale * value for method, value in means.items()}  # compared as the table shows them
+            best = min(shown.values())
+            entry[metric] = {"means": means, "best": [method for method, value in shown.items() if value == best]}
+            if shown["ours"] > best:
+                winner = min(shown, key=shown.get)
+                lost.append({"metric": metric, "source": source, "exposure": entry["exposure"], "sigma": sigma,
+                             "ours": means["ours"], "winner": winner, "winner_mean": means[winner]})
+        cells.append(entry)
+    lost.sort(key=lambda cell: list(METRICS).index(cell["metric"]))  # bad pixels first, then RMSE
+    won = {m: sum(all(r["ours"][k] <= r[m][k] for k in METRICS) for r in rows) for m in METHODS if m != "ours"}
     generated = [r for r in rows if r["source"] == "generated"]
+    times = {}
     for method in METHODS:
-        stages = {k: np.mean([r[method]["stages_s"].get(k, 0.0) for r in generated])
+        stages = {k: float(np.mean([r[method]["stages_s"].get(k, 0.0) for r in generated]))
                   for k in generated[0][method]["stages_s"]}
         slowest = max(stages, key=stages.get)
-        time_lines.append(f"| {method} | {_mean(generated, method, 'seconds'):.1f} | {slowest} {stages[slowest]:.1f} |")
-    lost = [f"bad pixels, {c}" for c in bad_lost] + [f"RMSE, {c}" for c in rmse_lost]
-    lines = [
-        "# Results: the paper's evaluation, reproduced",
-        "",
-        f"{date.today().isoformat()}, {platform.machine()}, {os.cpu_count()} cores, {platform.python_version()}. "
-        f"Reproduce with `{command}`; the methods' seconds summed over all bursts come to "
-        f"{sum(r[m]['seconds'] for r in rows for m in METHODS) / 60:.0f} min here (the ablations add to that; two "
-        "bursts run at a time).",
-        "",
-        "Protocol (paper Sec. 3.1): 28-frame 640x480 generated bursts (10 scenes, `burstdepth.synth`, seeds "
-        f"{SCENES[0]}–{SCENES[-1]}) and the 14 real 7-Scenes kitchen frames re-exposed with simulated noise and "
-        "bracketing (Kinect depth as the truth; pixels without Kinect depth are left out), at signal-dependent noise "
-        "σ ∈ {0, 0.02, 0.05}, constant exposure and bracketed (7 levels, ±1.5 EV). Bad pixels: |s z − z_true| above "
-        "10 % of the maximum true depth after the median scale s; RMSE in the truth's units (generated depths 1–4, "
-        "kitchen metres). Means over the bursts of each cell; the best of each row in bold.",
-        "",
-        "Methods: **ours** = `burstdepth run --method dmvs` (shipped weights); **propagation** = `--method "
-        "propagation` (the Im et al. 2015 baseline, here with this project's triangulated grid samples and "
-        "constants, i.e. stronger than the paper's version); **plane sweep** = `--method planesweep` (the Ha et al. "
-        "2016 baseline, `burstdepth/depth/baselines/plane_sweep.py`) with its code's default 64 labels at scale 0.5 and its "
-        "paper's 256 labels at full scale. **On bracketed bursts both baselines get histogram-equalised frames** "
-        "(`--equalize-input`), as the paper fed them; ours gets the frames as captured.",
-        "",
-        "The plane sweep follows the DfUSMC code (cost = RGB variance over all frames + 3 × gradient variance, 3×3 "
-        "box filter, winner takes all, the 10 % least confident pixels by its `1 − Σ Var/Mean` confidence "
-        "removed, an edge-aware refinement). Where it differs, it is to keep it as good as its description allows: "
-        "the planes span the tracks' inverse-depth range (±10 %) instead of infinity to 1.1 × the nearest track, "
-        "samples outside a frame take its border's value instead of black, and the refinement is this project's "
-        "colour-guided solve in a smoothing setting (data weight 0.1, smoothness 10, colour scale 0.1; the best of "
-        "five settings on a burst outside this benchmark) in place of Yang's tree filter.",
-        "",
-        "## Bad-pixel rate (%)",
-        "",
-        *bad_lines,
-        "",
-        "## RMSE",
-        "",
-        *rmse_lines,
-        "",
-        "![bad pixels and RMSE against the noise level](results.png)",
-        "",
-        "Generated bursts: mean bad-pixel rate and RMSE against σ (the paper's Fig. 6), constant exposure (left) "
-        "and bracketed (right).",
-        "",
-        "![depth maps of one burst](results_depths.png)",
-        "",
-        f"{_case_name(PICTURE_CASE)}: reference, true inverse depth, then " + ", ".join(METHODS)
-        + " (each scale-aligned to the truth by its median ratio; one colour scale).",
-        "",
-        "## Where ours is not best",
-        "",
-        *([f"- {c}" for c in lost] or ["- nowhere: ours has the lowest mean bad-pixel rate and RMSE in every cell."]),
-        "",
-        f"Per burst ({len(rows)} bursts), ours is at least as good on both metrics as "
-        + ", ".join(f"{m} on {n}" for m, n in won.items()) + ".",
-        "",
-        "## Ablations of ours (bad-pixel rate %, mean)",
-        "",
-        "Each column changes one thing of ours on the same cameras and initial depth: the paper's constant-vector "
-        "flow–depth transform, the paper's capture order (pass the flow on, keep the last frame), the weights "
-        "before any fine-tuning.",
-        "",
-        *ablation_lines,
-        "",
-        "## Wall time",
-        "",
-        "Seconds per 28-frame VGA burst including structure from small motion, one thread per burst (two bursts ran "
-        "at once on the two cores, and other work shared the machine at times: indicative, not a timing benchmark; "
-        "`burstdepth run` itself uses both cores, see docs/depth.md).",
-        "",
-        *time_lines,
-        "",
-    ]
-    (docs / "results.md").write_text("\n".join(lines))
-    return lost
+        times[method] = {"seconds": _mean(generated, method, "seconds"), "slowest_stage": slowest,
+                         "slowest_stage_s": stages[slowest]}
+    return {"cells": cells, "lost": lost, "won": won, "times": times,
+            "methods_minutes": sum(r[m]["seconds"] for r in rows for m in METHODS) / 60}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--docs", type=Path, default=DOCS)
-    parser.add_argument("--quick", action="store_true", help="one scene at sigma 0.02 and the kitchen (a smoke run)")
-    parser.add_argument("--fresh", action="store_true", help=f"ignore the rows cached in {CACHE}")
-    parser.add_argument("--workers", type=int, default=2)
+    parser = argument_parser(__doc__, "one scene at sigma 0.02 and the kitchen (a smoke run)")
+    parser.add_argument("--cache", type=Path, default=CACHE, help=f"rows cache, JSON lines (default {CACHE})")
+    parser.add_argument("--fresh", action="store_true", help="ignore the rows cached in --cache")
+    parser.add_argument("--workers", type=int, default=2, help="bursts run at once, one thread each")
     args = parser.parse_args()
     cases = _cases(args.quick)
     cache = {}
-    if CACHE.is_file() and not args.fresh:
-        cache = {row["name"]: row for row in map(json.loads, CACHE.read_text().splitlines())}
-    CACHE.parent.mkdir(parents=True, exist_ok=True)
+    if args.cache.is_file() and not args.fresh:
+        cache = {row["name"]: row for row in map(json.loads, args.cache.read_text().splitlines())}
+    args.cache.parent.mkdir(parents=True, exist_ok=True)
     todo = [case for case in cases if _case_name(case) not in cache]
-    with ProcessPoolExecutor(args.workers, initializer=_worker_init) as pool, CACHE.open("a") as log:
+    with ProcessPoolExecutor(args.workers, initializer=_worker_init) as pool, args.cache.open("a") as log:
         for row in pool.map(run_case, todo):
             cache[row["name"]] = row
             log.write(json.dumps(row) + "\n")
@@ -348,11 +253,20 @@ def main() -> None:
                   flush=True)
     rows = [cache[_case_name(case)] for case in cases]
     args.docs.mkdir(parents=True, exist_ok=True)
-    (args.docs / "results.json").write_text(json.dumps(rows, indent=1))
-    plot(rows, args.docs / "results.png")
-    picture(PICTURE_CASE, args.docs / "results_depths.png")
-    command = "python benchmarks/bench_paper.py" + (" --quick" if args.quick else "")
-    lost = write_report(rows, args.docs, command)
+    plot(rows, args.docs / "paper.png")
+    picture(PICTURE_CASE, args.docs / "paper_depths.png")
+    results = {
+        "run": run_info(__name__),
+        "settings": {"scenes": sorted({r["seed"] for r in rows if r["source"] == "generated"}),
+                     "sigmas": sorted({r["sigma"] for r in rows}), "methods": list(METHODS),
+                     "ablations": list(ABLATIONS), "picture": _case_name(PICTURE_CASE), "workers": args.workers},
+        "targets": {},  # the paper's comparison, no targets of its own
+        "bursts": rows,
+        "summary": summarise(rows),
+    }
+    report.write("paper", results, args.docs)
+    lost = [f"{cell['metric']}, {cell['source']}, {cell['exposure']}, σ={cell['sigma']}"
+            for cell in results["summary"]["lost"]]
     print("cells where ours is not best:", lost or "none")
 
 

@@ -24,36 +24,31 @@ true-depth flow, at the propagated depth's good and bad pixels), and whether
 the frames' colours fit the true depth better than the propagated one at the
 bad pixels (what a real network has to go by).
 
-    python benchmarks/bench_refine_oracle.py    # writes docs/refine_oracle.md and docs/refine_oracle_results.json
+    python -m benchmarks.bench_refine_oracle    # writes docs/refine_oracle.md and docs/refine_oracle_results.json
 """
 
-import argparse
 import json
 from dataclasses import replace
-from datetime import date
-from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
-from bench_depth import BURSTS, TARGETS, error_row
-from timing import machine_description
-
+from burstdepth.depth.derotate import derotate
+from burstdepth.depth.refine import BORDER_PX, RefineConfig, frame_baselines, refine, visiting_order
 from burstdepth.evaluation import bad_pixel_mask
 from burstdepth.geometry.flow_depth import flow_basis, flow_from_inverse_depth
 from burstdepth.nets import input_from_numpy, load_default
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.pipeline import PipelineConfig, estimate_depth
-from burstdepth.depth.derotate import derotate
-from burstdepth.depth.refine import RefineConfig, frame_baselines, refine, visiting_order
-from burstdepth.synth import generate_burst
 
-ROOT = Path(__file__).resolve().parent.parent
-DOCS = ROOT / "docs"
+from . import report
+from .common import DEPTH_BURSTS, TARGETS, GeneratedBurst, argument_parser, error_row, run_info
+
 NOISE_BLUR_PX = 3.0  # standard deviation of the Gaussian that makes the emulated error smooth, px
 ERRORS_PX = (0.05, 0.1, 0.2)
 KEPT_SHARES = (0.5, 0.75)
+EVIDENCE_BOX_PX = 5  # box side of the colour residual in frames_evidence
 EVIDENCE_BOXES_PX = (1, 5, 15)  # box sides of the colour residual in the robustness check of frames_evidence
 SETTINGS = {  # name: the refinement's settings besides the network
     "4 frames, prior 8 px": RefineConfig(),
@@ -146,7 +141,8 @@ def frames_evidence(derotated, K, initial, true_inverse_depth, mask, four: tuple
     """Whether the frames' colours fit the true depth better than the propagated one at the pixels of ``mask``
     (H, W) bool: the propagated depth's bad pixels away from the border.
 
-    For the frames ``four`` and for all the frames, with colour_residuals over a 5 px box summed over the frames:
+    For the frames ``four`` and for all the frames, with colour_residuals over an EVIDENCE_BOX_PX box summed over the
+    frames:
     the share of those pixels where the truth's sum is lower, and lower by 5 % ((ours - true) / (ours + true) >
     0.025); and the share of all the image's pixels that are such pixels where it is not lower
     (``not_better_share``). For all the frames, ``least_not_better_share``: the least such share over the costs of
@@ -159,8 +155,8 @@ def frames_evidence(derotated, K, initial, true_inverse_depth, mask, four: tuple
     rows = {"4 frames": [others.index(frame) for frame in four], "all frames": slice(None)}
     evidence = {}
     for name, selected in rows.items():
-        fit_ours = _boxed(ours[selected], 5, mask).sum(axis=0)
-        fit_true = _boxed(true[selected], 5, mask).sum(axis=0)
+        fit_ours = _boxed(ours[selected], EVIDENCE_BOX_PX, mask).sum(axis=0)
+        fit_true = _boxed(true[selected], EVIDENCE_BOX_PX, mask).sum(axis=0)
         relative = (fit_ours - fit_true) / np.maximum(fit_ours + fit_true, 1e-12)
         evidence[name] = {"better": float(np.mean(relative > 0)), "better_by_5": float(np.mean(relative > 0.025)),
                           "not_better_share": float(np.sum(relative <= 0) / mask.size)}
@@ -177,9 +173,9 @@ def frames_evidence(derotated, K, initial, true_inverse_depth, mask, four: tuple
     return evidence
 
 
-def evaluate_burst(seed: int, sigma: float, bracketed: bool, network) -> dict:
+def evaluate_burst(spec: GeneratedBurst, network) -> dict:
     """Every measurement of this benchmark on one generated burst: a row of the report."""
-    synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
+    synthetic = spec.generate()
     burst, truth = synthetic.to_burst(), synthetic.depth
     result = estimate_depth(burst, PipelineConfig(), "dmvs", predictor=network)
     initial = result.initial.inverse_depth
@@ -189,15 +185,14 @@ def evaluate_burst(seed: int, sigma: float, bracketed: bool, network) -> dict:
     true_inverse_depth = (gauge / truth).astype(np.float32)
     true_flows = {i: flow_from_inverse_depth(true_inverse_depth, K, derotated.translations[i])
                   for i in range(burst.n_frames) if i != derotated.reference}
-    row = {"name": f"{'bracketed' if bracketed else 'constant'} σ={sigma} seed {seed}",
+    row = {"name": spec.name,
            "propagation": error_row(initial, truth), "dmvs": error_row(result.inverse_depth, truth)}
     baselines = frame_baselines(derotated, K, initial)
     row["largest_baselines_px"] = sorted(baselines)[-4:]
     four = visiting_order(baselines, derotated.reference, RefineConfig())
     bad = bad_pixel_mask(depth_from_inverse_depth(initial), truth)
-    border = RefineConfig().border_px  # where the frames give the refinement nothing
-    inner = np.zeros(bad.shape, bool)
-    inner[border:-border, border:-border] = True
+    inner = np.zeros(bad.shape, bool)  # away from the border, where the frames give the refinement nothing
+    inner[BORDER_PX:-BORDER_PX, BORDER_PX:-BORDER_PX] = True
     row["network_epe"] = network_errors(network, derotated, K, initial, true_flows, four, bad, inner)
     row["evidence"] = frames_evidence(derotated, K, initial, true_inverse_depth, bad & inner, four)
     emulations = {"perfect": {}} | {f"error {e} px": {"error_px": e} for e in ERRORS_PX} | {
@@ -210,124 +205,51 @@ def evaluate_burst(seed: int, sigma: float, bracketed: bool, network) -> dict:
         for name, emulation in emulations.items():
             if name == "perfect" and setting != "4 frames, prior 1 px":
                 continue  # one sanity row: with no error at all the depth is the truth's, up to the cameras
-            emulated = EmulatedNetwork(true_flows, order, seed=seed, **emulation)
+            emulated = EmulatedNetwork(true_flows, order, seed=spec.seed, **emulation)
             refined = refine(derotated, K, initial, emulated, config)
             row[f"{name} | {setting}"] = error_row(refined.inverse_depth, truth)
     print(json.dumps(row), flush=True)
     return row
 
 
-def write_report(rows: list[dict], docs: Path, command: str) -> None:
-    columns = [key for key in rows[0] if " | " in key]
-    lines = [
-        "# How good must the network be? The refinement with emulated networks",
-        "",
-        f"{date.today().isoformat()}, {machine_description()}. Reproduce with `{command}`.",
-        "",
-        "The generated bursts of docs/depth.md (28 frames, 640x480), the pipeline's cameras and propagated depth; "
-        "then the dmvs refinement with the network replaced by an emulated one that knows the *true-depth flow* "
-        "(the true inverse depth in the reconstruction's gauge, through the pipeline's own cameras). "
-        f"*error e px*: the true-depth flow plus a smooth random error (noise blurred over {NOISE_BLUR_PX:g} px) of "
-        "mean end-point error e, fresh for every frame. *keeps k*: the predicted flow's error times k (a network "
-        "that removes the share 1 - k of it; keeps 50 % is issue 4's target). *prior*: RefineConfig.prior_baseline_px "
-        "(the propagated depth weighs like a frame of that baseline; 8 px is the default). Bad pixels as in "
-        "docs/depth.md "
-        "(the paper's metric). An emulated network knows the truth even where the frames hold no trace of it, and errs "
-        "alike at every pixel: what it reaches is a best case for a network of that accuracy (the last table shows "
-        "what the frames hold). The module docstring of `benchmarks/bench_refine_oracle.py` has the details.",
-        "",
-        "## The shipped network on these frames",
-        "",
-        "The 4 frames the refinement uses (largest baseline), at least 16 px from the border: mean end-point error "
-        "against the true-depth flow of the propagated flow and of the network's refined flow (one pass, from the "
-        "propagated depth), at the propagated depth's good and bad pixels; *correction made*: the share of the needed "
-        "correction along a_i that the network makes at the bad pixels (1: all of it).",
-        "",
-        "| burst | largest baselines px | good pixels: propagated / network px | bad pixels: propagated / network px "
-        "| correction made at bad pixels |",
-        "|---|---|---|---|---|",
-    ]
-    for row in rows:
-        epe = row["network_epe"]
-        lines.append(f"| {row['name']} | {', '.join(f'{b:.2f}' for b in row['largest_baselines_px'])} | "
-                     f"{epe['initial_good']:.3f} / {epe['network_good']:.3f} | "
-                     f"{epe['initial_bad']:.3f} / {epe['network_bad']:.3f} | {epe['slope_bad']:.2f} |")
-    mean = {key: np.mean([row["network_epe"][key] for row in rows]) for key in rows[0]["network_epe"]}
-    lines += [
-        "",
-        f"Mean: at good pixels {mean['initial_good']:.3f} px propagated, {mean['network_good']:.3f} px after the "
-        f"network; at bad pixels {mean['initial_bad']:.3f} -> {mean['network_bad']:.3f} px, "
-        f"{mean['slope_bad']:.0%} of the needed correction made.",
-        "",
-        "## Bad pixels with emulated networks",
-        "",
-        "| emulated network | settings | " + " | ".join(row["name"] for row in rows) + " | median | worst |",
-        "|---|---|" + "---|" * (len(rows) + 2),
-    ]
-
-    meeting = []
-
-    def add(label: str, setting: str, values: list[float]) -> None:
-        if np.median(values) <= TARGETS["bad_median"] and max(values) <= TARGETS["bad_worst"]:
-            meeting.append(f"{label} ({setting})")
-        lines.append(f"| {label} | {setting} | " + " | ".join(f"{100 * v:.1f}" for v in values)
-                     + f" | {100 * np.median(values):.1f} | {100 * max(values):.1f} |")
-
-    add("none (propagation)", "–", [row["propagation"]["bad_pixel_rate"] for row in rows])
-    add("the shipped network (dmvs)", "4 frames, prior 8 px", [row["dmvs"]["bad_pixel_rate"] for row in rows])
-    for column in columns:
-        name, setting = column.split(" | ")
-        add(name, setting, [row[column]["bad_pixel_rate"] for row in rows])
-    lines += [
-        "",
-        f"Targets (issue 5): median ≤ {100 * TARGETS['bad_median']:.1f} %, "
-        f"worst ≤ {100 * TARGETS['bad_worst']:.0f} %. Meeting both: {'; '.join(meeting) or 'none'}.",
-        "",
-        "## What the frames say at the bad pixels",
-        "",
-        "At the propagated depth's bad pixels (at least 16 px from the border): the share where the frames' colours "
-        "fit the true depth better than the propagated one: the squared colour residual after warping each frame "
-        "onto the reference (after its exposure gain), box-filtered over 5 px and summed over the frames, lower at "
-        "the truth, and lower by 5 % or more. An emulated network knows the truth; a real one has only these colours.",
-        "",
-        "*no better*: the share of all the image's pixels that are bad and where the colours of all the frames fit "
-        "the truth no better than the propagated depth: there a refinement that reads the depth from these colours "
-        "has nothing to go on. *least*: the least such share over the costs of a robustness check (boxes of "
-        f"{', '.join(map(str, EVIDENCE_BOXES_PX))} px; the sum over the frames, or per pixel over the better half "
-        "of them, which leaves out the frames where the pixel is occluded). Where the colours are flat, noise "
-        "decides either way, so some of the *better* pixels are chance.",
-        "",
-        "| burst | propagation bad % | 4 frames: better / by 5 % | all frames: better / by 5 % "
-        "| no better % (least) |",
-        "|---|---|---|---|---|",
-    ]
-    for row in rows:
-        four, every = row["evidence"]["4 frames"], row["evidence"]["all frames"]
-        lines.append(f"| {row['name']} | {100 * row['propagation']['bad_pixel_rate']:.1f} | "
-                     f"{100 * four['better']:.0f} / "
-                     f"{100 * four['better_by_5']:.0f} % | {100 * every['better']:.0f} / "
-                     f"{100 * every['better_by_5']:.0f} % | {100 * every['not_better_share']:.1f} "
-                     f"({100 * every['least_not_better_share']:.1f}) |")
+def summarise(rows: list[dict], targets: dict) -> dict:
+    """The figures the report derives from the bursts' rows: the shipped network's mean end-point errors, each
+    network's median and worst bad pixels and whether they meet ``targets``, and the burst whose colours leave
+    the most bad pixels unexplained."""
+    networks = [("none (propagation)", "–", "propagation"),
+                ("the shipped network (dmvs)", "4 frames, prior 8 px", "dmvs")]  # (network, settings, row key)
+    networks += [(*key.split(" | "), key) for key in rows[0] if " | " in key]
+    emulations = []
+    for name, setting, key in networks:
+        values = [row[key]["bad_pixel_rate"] for row in rows]
+        median, worst = float(np.median(values)), max(values)
+        emulations.append({"network": name, "setting": setting, "key": key, "median": median, "worst": worst,
+                           "meets": bool(median <= targets["bad_median"] and worst <= targets["bad_worst"])})
     hardest = max(rows, key=lambda row: row["evidence"]["all frames"]["least_not_better_share"])
     least = hardest["evidence"]["all frames"]["least_not_better_share"]
-    verdict = "above" if least > TARGETS["bad_worst"] else "within"
-    lines += ["", f"On {hardest['name']}, {100 * least:.1f} % of the image (the least over the costs tried) is bad "
-              "pixels where the colours of all the frames fit the true depth no better than the propagated one: "
-              f"{verdict} the worst-burst target of {100 * TARGETS['bad_worst']:.0f} %. A refinement that reads the "
-              "depth from these colours has no reason to move those pixels to the truth.", ""]
-    (docs / "refine_oracle.md").write_text("\n".join(lines))
+    return {"network_epe_mean": {key: float(np.mean([row["network_epe"][key] for row in rows]))
+                                 for key in rows[0]["network_epe"]},
+            "emulations": emulations,
+            "hardest": {"name": hardest["name"], "least_not_better_share": least,
+                        "above_worst_target": bool(least > targets["bad_worst"])}}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--docs", type=Path, default=DOCS)
-    parser.add_argument("--quick", action="store_true", help="two bursts (a smoke run)")
-    args = parser.parse_args()
-    args.docs.mkdir(parents=True, exist_ok=True)
+    args = argument_parser(__doc__, "two bursts (a smoke run)").parse_args()
     network = load_default()
-    rows = [evaluate_burst(*burst, network) for burst in (BURSTS[:2] if args.quick else BURSTS)]
-    (args.docs / "refine_oracle_results.json").write_text(json.dumps(rows, indent=2))
-    write_report(rows, args.docs, "python benchmarks/bench_refine_oracle.py" + (" --quick" if args.quick else ""))
+    rows = [evaluate_burst(spec, network) for spec in (DEPTH_BURSTS[:2] if args.quick else DEPTH_BURSTS)]
+    targets = {name: TARGETS["depth"][name] for name in ("bad_median", "bad_worst")}  # the generated bursts'
+    default = RefineConfig()
+    results = {
+        "run": run_info(__name__),
+        "settings": {"noise_blur_px": NOISE_BLUR_PX, "evidence_box_px": EVIDENCE_BOX_PX,
+                     "evidence_boxes_px": list(EVIDENCE_BOXES_PX), "border_px": BORDER_PX,
+                     "refine_frames": default.max_frames, "prior_baseline_px": default.prior_baseline_px},
+        "targets": targets,
+        "bursts": rows,
+        "summary": summarise(rows, targets),
+    }
+    report.write("refine_oracle", results, args.docs)
 
 
 if __name__ == "__main__":

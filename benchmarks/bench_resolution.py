@@ -8,35 +8,34 @@ working size (long side 1024) and, up to 1920x1440, with ``--working-size 0``
 the stage times and the depth's bad-pixel rate against the generator's truth
 at the input resolution.
 
-    python benchmarks/bench_resolution.py     # writes docs/resolution.md and docs/resolution_results.json
+    python -m benchmarks.bench_resolution     # writes docs/resolution.md and docs/resolution_results.json
 """
 
-import argparse
 import json
 import subprocess
 import sys
 import tempfile
 import time
-from datetime import date
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from timing import machine_description
-
 from burstdepth.evaluation import depth_errors
-from burstdepth.synth import generate_burst
 
-ROOT = Path(__file__).resolve().parent.parent
-DOCS = ROOT / "docs"
+from . import report
+from .common import OUT, GeneratedBurst, argument_parser, run_info
+
 SIZES = ((640, 480), (1280, 960), (1920, 1440), (4000, 3000))
 SEED = 5
+SIGMA = 0.02  # signal-dependent noise level
 MAX_INPUT_RESOLUTION_DEPTH = 1920  # px: the depth stages at a larger input size take minutes (skipped)
-# runs the CLI in a fresh interpreter and prints its peak resident memory (kB) last: VmHWM, the high-water mark of
-# the interpreter's own address space. Not ru_maxrss: Linux carries that over fork and exec from this process, so
+PHOTOGRAPHIC = ("align", "merge", "refocus")  # the stages of the photographs; the others make the depth
+# runs the command as users run it (burstdepth.__main__: its process options, then the command line from sys.argv)
+# in a fresh interpreter and prints its peak resident memory (kB) last: VmHWM, the high-water mark of the
+# interpreter's own address space. Not ru_maxrss: Linux carries that over fork and exec from this process, so
 # after generating a 12 MP burst here it reported 12.1 GiB for a run that peaks at 5.8 GiB
-_RUNNER = ("import sys; from burstdepth.cli import main; code = main(sys.argv[1:]); "
+_RUNNER = ("import sys; from burstdepth.__main__ import main; code = main(); "
            "print(next(line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM:'))); "
            "sys.exit(code)")
 
@@ -60,7 +59,7 @@ def cached_burst(width: int, height: int, cache: Path) -> Path:
     folder = cache / f"{width}x{height}"
     if not (folder / "depth.npy").exists():
         start = time.perf_counter()
-        synthetic = generate_burst(seed=SEED, n_frames=28, width=width, height=height, sigma=0.02, bracketed=True)
+        synthetic = GeneratedBurst(SEED, SIGMA, bracketed=True).generate(width=width, height=height)
         frames = folder / "frames"
         frames.mkdir(parents=True, exist_ok=True)
         for index, frame in enumerate(synthetic.frames):
@@ -73,18 +72,26 @@ def cached_burst(width: int, height: int, cache: Path) -> Path:
     return folder
 
 
+def summarise(rows: list[dict]) -> dict:
+    """Per row, the seconds of the depth stages and of the photographs' (PHOTOGRAPHIC); every stage's name."""
+    photographs = [sum(row["stages_s"].get(name, 0.0) for name in PHOTOGRAPHIC) for row in rows]
+    depth = [sum(seconds for name, seconds in row["stages_s"].items() if name not in PHOTOGRAPHIC) for row in rows]
+    stage_names = list(dict.fromkeys(name for row in rows for name in row["stages_s"]))
+    return {"depth_s": depth, "photographs_s": photographs, "stage_names": stage_names}
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--docs", type=Path, default=DOCS)
-    parser.add_argument("--cache", type=Path, default=ROOT / "out" / "bench_resolution",
+    parser = argument_parser(__doc__, "the 640x480 row only, one run (a smoke run)")
+    parser.add_argument("--cache", type=Path, default=OUT / "bench_resolution",
                         help="generated bursts are kept here (the 12-megapixel one takes about 20 min to render)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="runs per row; the run of median wall time is reported (default 3)")
     args = parser.parse_args()
     if args.repeats < 1:
         parser.error("--repeats must be at least 1")
+    sizes, repeats = (SIZES[:1], 1) if args.quick else (SIZES, args.repeats)
     rows = []
-    for width, height in SIZES:
+    for width, height in sizes:
         folder = cached_burst(width, height, args.cache)
         truth = np.load(folder / "depth.npy")
         with tempfile.TemporaryDirectory() as out_folder:
@@ -93,58 +100,22 @@ def main() -> None:
                     continue  # the same run as the default, or beyond what the depth stages can do at full size
                 out = Path(out_folder) / label.replace(" ", "_")
                 runs = [run_cli(folder / "frames", folder / "intrinsics.json", out, working_size)
-                        for _ in range(args.repeats)]
+                        for _ in range(repeats)]
                 median_run = sorted(runs, key=lambda run: run["wall_s"])[len(runs) // 2]
                 row = {"size": f"{width}x{height}", "depth at": label, **median_run,
                        "walls_s": [run["wall_s"] for run in runs]}
                 row["bad_pixel_rate"] = depth_errors(np.load(out / "depth.npy"), truth).bad_pixel_rate
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-    (args.docs / "resolution_results.json").write_text(json.dumps(rows, indent=1))
-    write_report(rows, args.docs)
-
-
-def write_report(rows: list[dict], docs: Path) -> None:
-    lines = [
-        "# Large frames: working size and guided upsampling",
-        "",
-        f"{date.today().isoformat()}, {machine_description()}. Reproduce with "
-        "`python benchmarks/bench_resolution.py`.",
-        "",
-        f"Generated bracketed bursts (seed {SEED}, 28 frames, σ = 0.02, 8-bit PNG) through the whole `burstdepth run` "
-        "(depth, then alignment, denoising and fusion at the input resolution). *Working size 1024*: the default, "
-        "depth at a long side of 1024 px and guided upsampling to the input size; *input resolution*: "
-        f"`--working-size 0` (not run above {MAX_INPUT_RESOLUTION_DEPTH} px). Wall time of the command (Python "
-        "start-up, reading the frames and writing every output included), its peak resident memory, and the "
-        f"bad-pixel rate of depth.npy against the truth at the input resolution. Each row is run "
-        f"{len(rows[0]['walls_s'])} times; the run of median wall time is shown (its memory, stage times and depth), "
-        "and every run's wall time in the last column.",
-        "",
-        "| frames | depth at | wall s | peak memory GiB | depth stages s | photographs s | bad pixels % | "
-        "runs' wall s |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    photographic = ("align", "merge", "refocus")
-    for row in rows:
-        stages = row["stages_s"]
-        photographs = sum(stages.get(k, 0.0) for k in photographic)
-        depth = sum(v for k, v in stages.items() if k not in photographic)
-        lines.append(f"| {row['size']} | {row['depth at']} | {row['wall_s']:.1f} | {row['peak_gb']:.2f} | "
-                     f"{depth:.1f} | {photographs:.1f} | {100 * row['bad_pixel_rate']:.1f} | "
-                     + ", ".join(f"{wall:.1f}" for wall in row["walls_s"]) + " |")
-    stage_names = list(dict.fromkeys(name for row in rows for name in row["stages_s"]))
-    lines += ["", "Seconds per stage (timings.json; the rest of the wall time is start-up, reading and writing):", "",
-              "| frames | depth at | " + " | ".join(stage_names) + " |",
-              "|---|---|" + "---|" * len(stage_names)]
-    for row in rows:
-        cells = [f"{row['stages_s'][name]:.1f}" if name in row["stages_s"] else "–" for name in stage_names]
-        lines.append(f"| {row['size']} | {row['depth at']} | " + " | ".join(cells) + " |")
-    lines += ["", "Above 1024 px the depth stages cost about the same at every input size (they run at the working "
-              "size); what grows with the frames is reading them, alignment, the merge (denoising and the exposure "
-              "levels), the refocus and writing 28 aligned PNGs. The refocus runs on its own thread beside the "
-              "merge's exposure fusion, and the aligned PNGs are written beside the merge: the photographs column "
-              "(align + merge + refocus) counts that overlap twice.", ""]
-    (docs / "resolution.md").write_text("\n".join(lines))
+    results = {
+        "run": run_info(__name__),
+        "settings": {"seed": SEED, "sigma": SIGMA, "max_input_resolution_depth_px": MAX_INPUT_RESOLUTION_DEPTH,
+                     "repeats": repeats, "photographic": list(PHOTOGRAPHIC)},
+        "targets": {},  # a measurement of the working size, no targets of its own
+        "rows": rows,
+        "summary": summarise(rows),
+    }
+    report.write("resolution", results, args.docs)
 
 
 if __name__ == "__main__":

@@ -5,20 +5,13 @@ exact rotation model and with the paper's first-order model. Errors are
 measured after aligning the unknown scale (see burstdepth.evaluation); the
 translation direction is scale-free. Times are wall-clock medians of
 ``--repeats`` runs on this machine (tracking images already in memory).
+Then the real kitchen frames of ../shared/data against 7-Scenes' poses, with
+the default multi-start and the paper's single zero-motion start.
 
-    python benchmarks/bench_sfsm.py            # writes docs/sfsm.md and docs/sfsm_results.json
+    python -m benchmarks.bench_sfsm            # writes docs/sfsm.md and docs/sfsm_results.json
 """
 
-import argparse
-import json
-from datetime import date
-from pathlib import Path
-
 import numpy as np
-
-import kinect
-from bench_depth import kitchen_registration
-from timing import machine_description, median_time
 
 from burstdepth.evaluation import motion_errors, pose_errors
 from burstdepth.geometry.camera import intrinsics_matrix, project
@@ -26,17 +19,10 @@ from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.io import load_burst
 from burstdepth.motion.bundle_adjust import BundleAdjustConfig, bundle_adjust
 from burstdepth.motion.track import track
-from burstdepth.synth import generate_burst, project_reference_points
+from burstdepth.synth import project_reference_points
 
-ROOT = Path(__file__).resolve().parent.parent
-DOCS = ROOT / "docs"
-KITCHEN = ROOT.parent / "shared" / "data" / "kitchen-7scenes"  # real Kinect frames with poses (optional)
-# (seed, sigma, bracketed): bracketed at sigma 0.02 and 0.05, constant exposure at 0.02.
-BURSTS = [(seed, 0.02, True) for seed in (0, 1, 2)] + [(seed, 0.05, True) for seed in (3, 4, 5)] + [
-    (seed, 0.02, False) for seed in (6, 7, 8)
-]
-TARGETS = {"rms_px": 0.3, "rotation_deg": 0.02, "translation_deg": 3.0, "inverse_depth_pct": 3.0, "tracks": 500, "time_s": 1.0}
-
+from . import kinect, report
+from .common import KITCHEN, SFSM_BURSTS, TARGETS, GeneratedBurst, argument_parser, median_time, run_info
 
 
 def _true_parallax_px(synthetic, points: np.ndarray) -> float:
@@ -50,14 +36,14 @@ def _true_parallax_px(synthetic, points: np.ndarray) -> float:
     return float(np.max(np.median(parallax, axis=1)))
 
 
-def measure(seed: int, sigma: float, bracketed: bool, repeats: int) -> dict:
-    synthetic = generate_burst(seed=seed, n_frames=28, width=640, height=480, sigma=sigma, bracketed=bracketed)
+def measure(spec: GeneratedBurst, repeats: int) -> dict:
+    synthetic = spec.generate()
     burst = synthetic.to_burst()
     tracks, track_s = median_time(lambda: track(burst), repeats)
     points, _ = project_reference_points(synthetic, tracks.xy[tracks.reference])
     row = {
-        "seed": seed, "sigma": sigma, "bracketed": bracketed, "tracks": tracks.n_points, "track_s": track_s,
-        "baseline_mm": 1000.0 * float(np.linalg.norm(synthetic.camera_centres, axis=1).max()),
+        "seed": spec.seed, "sigma": spec.sigma, "bracketed": spec.bracketed, "tracks": tracks.n_points,
+        "track_s": track_s, "baseline_mm": 1000.0 * float(np.linalg.norm(synthetic.camera_centres, axis=1).max()),
         "parallax_px": _true_parallax_px(synthetic, points),
     }
     for model in ("exact", "first_order"):
@@ -88,11 +74,11 @@ def measure_kitchen(repeats: int) -> dict | None:
     with the default multi-start and with the paper's single zero-motion start."""
     if not KITCHEN.is_dir():
         return None
-    files = sorted(KITCHEN.glob("frame-*.color.jpg"))
-    focal = kitchen_registration().colour_focal_px  # the colour camera's (benchmarks/kinect.py)
+    files = kinect.colour_files()
+    focal = kinect.kitchen_registration().colour_focal_px  # the colour camera's (benchmarks/kinect.py)
     burst = load_burst(files, intrinsics_matrix(focal, focal, *kinect.PRINCIPAL_POINT))
     tracks, track_s = median_time(lambda: track(burst), repeats)
-    R_true, t_true = kinect.depth_cam_from_reference([str(f).replace(".color.jpg", ".pose.txt") for f in files], 0)
+    R_true, t_true = kinect.depth_cam_from_reference(kinect.pose_files(files), 0)
     result = {"frames": len(files), "focal_px": focal, "tracks": tracks.n_points, "track_s": track_s,
               "true_rotation_deg": [float(a) for a in np.degrees(rotation_angle(R_true[1:]))]}
     for name, multistart in (("multistart", True), ("zero_start", False)):
@@ -108,125 +94,38 @@ def measure_kitchen(repeats: int) -> dict | None:
     return result
 
 
-def _kind(row: dict) -> str:
-    return f"{'bracketed' if row['bracketed'] else 'constant'} σ={row['sigma']}"
-
-
-def write_report(rows: list[dict], kitchen: dict | None, command: str) -> str:
-    lines = [
-        "# Structure from small motion: accuracy and speed",
-        "",
-        f"Generated bursts of 28 frames at 640x480 (`burstdepth.synth`), {date.today().isoformat()}, "
-        f"{machine_description()}. Reproduce with `{command}`.",
-        "",
-        "Errors are medians over the frames (rotation: angle of R_true^T R; translation: angle between the "
-        "true and estimated t) and over the sparse points (inverse depth: |s w - w_true| / w_true with s the "
-        "median ratio), against the generator's exact ground truth. Times are wall-clock medians of repeated "
-        "runs; frames already decoded in memory. *Baseline*: the largest distance of a camera centre from the "
-        "reference's; *parallax*: the largest per-frame median image motion of the tracked points due to "
-        "translation alone (true motion) — the signal that depth and translation are measured from.",
-        "",
-        f"Targets: reprojection RMS ≤ {TARGETS['rms_px']} px, rotation ≤ {TARGETS['rotation_deg']}°, "
-        f"translation direction ≤ {TARGETS['translation_deg']}°, inverse depth ≤ {TARGETS['inverse_depth_pct']} %, "
-        f"≥ {TARGETS['tracks']} tracks, tracking + bundle adjustment ≤ {TARGETS['time_s']} s.",
-        "",
-        "## Exact rotation model (the default)",
-        "",
-        "| burst | seed | baseline mm | parallax px | tracks | points | RMS px | rotation ° | translation ° | "
-        "inv. depth % | track s | BA s | total s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for row in rows:
-        e = row["exact"]
-        lines.append(
-            f"| {_kind(row)} | {row['seed']} | {row['baseline_mm']:.1f} | {row['parallax_px']:.2f} | "
-            f"{row['tracks']} | {e['points']} | {e['rms_px']:.3f} | "
-            f"{e['rotation_deg']:.4f} | {e['translation_deg']:.2f} | {e['inverse_depth_pct']:.2f} | "
-            f"{row['track_s']:.3f} | {e['bundle_adjust_s']:.3f} | {row['track_s'] + e['bundle_adjust_s']:.3f} |"
-        )
-    lines += [
-        "",
-        "## The paper's first-order rotation model against the exact one (same tracks)",
-        "",
-        "| burst | seed | RMS px exact / first-order | rotation ° exact / first-order | "
-        "translation ° exact / first-order | inv. depth % exact / first-order |",
-        "|---|---|---|---|---|---|",
-    ]
-    for row in rows:
-        e, f = row["exact"], row["first_order"]
-        lines.append(
-            f"| {_kind(row)} | {row['seed']} | {e['rms_px']:.3f} / {f['rms_px']:.3f} | "
-            f"{e['rotation_deg']:.4f} / {f['rotation_deg']:.4f} | {e['translation_deg']:.2f} / {f['translation_deg']:.2f} | "
-            f"{e['inverse_depth_pct']:.2f} / {f['inverse_depth_pct']:.2f} |"
-        )
-
-    def worst(key, model="exact", reduce=max):
-        return reduce(row[model][key] for row in rows)
-
-    totals = [row["track_s"] + row["exact"]["bundle_adjust_s"] for row in rows]
-    lines += [
-        "",
-        "## Summary (exact model, over all bursts)",
-        "",
-        f"- worst reprojection RMS {worst('rms_px'):.3f} px; worst per-burst median rotation error "
-        f"{worst('rotation_deg'):.4f}°; worst translation-direction error {worst('translation_deg'):.2f}°; "
-        f"worst inverse-depth error {worst('inverse_depth_pct'):.2f} %",
-        "- pooled over all bursts: median rotation error "
-        f"{np.median(np.concatenate([r['exact']['rotation_deg_per_frame'] for r in rows])):.4f}°, median "
-        f"translation-direction error {np.median(np.concatenate([r['exact']['translation_deg_per_frame'] for r in rows])):.2f}°, "
-        f"median inverse-depth error {np.median(np.concatenate([r['exact']['inverse_depth_pct_per_point'] for r in rows])):.2f} %",
-        f"- fewest tracks {min(row['tracks'] for row in rows)}; tracking + bundle adjustment median "
-        f"{np.median(totals):.3f} s, worst {max(totals):.3f} s "
-        f"(tracking median {np.median([r['track_s'] for r in rows]):.3f} s, "
-        f"bundle adjustment median {np.median([r['exact']['bundle_adjust_s'] for r in rows]):.3f} s)",
-        "",
-    ]
-    focal = f"{kitchen['focal_px']:.0f} px" if kitchen else "-"
-    lines += [f"## Real frames: 7-Scenes kitchen (14 frames, Kinect v1, 640x480, fx = fy = {focal})", ""]
-    if kitchen is None:
-        lines += [f"Skipped: {KITCHEN} not found.", ""]
-    else:
-        multi, zero = kitchen["multistart"], kitchen["zero_start"]
-        lines += [
-            f"{kitchen['tracks']} tracks. Default (multi-start): {multi['points']} points, reprojection RMS "
-            f"{multi['rms_px']:.3f} px, {kitchen['track_s']:.2f} + {multi['bundle_adjust_s']:.2f} s. The paper's "
-            f"single zero-motion start: {zero['points']} points, RMS {zero['rms_px']:.3f} px. Errors against the "
-            "dataset's poses (KinectFusion, of the depth camera; the colour camera sits a few centimetres away, "
-            "and its focal length was fitted with the registration of the depth to the colour images, "
-            "benchmarks/kinect.py; before 2026-12-17 this benchmark used 7-Scenes' 585 px, the depth camera's):",
-            "",
-            "| frame | true rotation ° | rotation error ° multi-start / zero start | "
-            "translation direction error ° multi-start / zero start |",
-            "|---|---|---|---|",
-        ]
-        for i, true in enumerate(kitchen["true_rotation_deg"]):
-            lines.append(
-                f"| {i + 1} | {true:.2f} | {multi['rotation_error_deg'][i]:.2f} / {zero['rotation_error_deg'][i]:.2f} | "
-                f"{multi['translation_error_deg'][i]:.1f} / {zero['translation_error_deg'][i]:.1f} |"
-            )
-        lines.append("")
-    return "\n".join(lines)
+def summarise(rows: list[dict]) -> dict:
+    """Worst and pooled figures of the exact model over the bursts, and the times."""
+    exact = [row["exact"] for row in rows]
+    totals = [row["track_s"] + e["bundle_adjust_s"] for row, e in zip(rows, exact)]
+    return {
+        "worst": {key: max(e[key] for e in exact) for key in ("rms_px", "rotation_deg", "translation_deg",
+                                                              "inverse_depth_pct")},
+        "pooled_median": {key: float(np.median(np.concatenate([e[f"{key}_per_{unit}"] for e in exact])))
+                          for key, unit in (("rotation_deg", "frame"), ("translation_deg", "frame"),
+                                            ("inverse_depth_pct", "point"))},
+        "fewest_tracks": min(row["tracks"] for row in rows),
+        "total_s_median": float(np.median(totals)), "total_s_worst": max(totals),
+        "track_s_median": float(np.median([row["track_s"] for row in rows])),
+        "bundle_adjust_s_median": float(np.median([e["bundle_adjust_s"] for e in exact])),
+    }
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argument_parser(__doc__, "first burst of each kind only")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per stage (median reported)")
-    parser.add_argument("--quick", action="store_true", help="first burst of each kind only")
     args = parser.parse_args()
-    bursts = [BURSTS[0], BURSTS[3], BURSTS[6]] if args.quick else BURSTS
+    bursts = [SFSM_BURSTS[0], SFSM_BURSTS[3], SFSM_BURSTS[6]] if args.quick else SFSM_BURSTS
     rows = []
-    for seed, sigma, bracketed in bursts:
-        rows.append(measure(seed, sigma, bracketed, args.repeats))
+    for spec in bursts:
+        rows.append(measure(spec, args.repeats))
         e = rows[-1]["exact"]
-        print(f"{_kind(rows[-1])} seed {seed}: {rows[-1]['tracks']} tracks, RMS {e['rms_px']:.3f} px, "
-              f"rot {e['rotation_deg']:.4f}°, trans {e['translation_deg']:.2f}°, w {e['inverse_depth_pct']:.2f} %, "
+        print(f"{spec.name}: {rows[-1]['tracks']} tracks, RMS {e['rms_px']:.3f} px, rot {e['rotation_deg']:.4f}°, "
+              f"trans {e['translation_deg']:.2f}°, w {e['inverse_depth_pct']:.2f} %, "
               f"{rows[-1]['track_s']:.2f} + {e['bundle_adjust_s']:.2f} s", flush=True)
-    kitchen = measure_kitchen(args.repeats)
-    command = "python benchmarks/bench_sfsm.py" + (" --quick" if args.quick else "")
-    DOCS.mkdir(exist_ok=True)
-    (DOCS / "sfsm_results.json").write_text(json.dumps({"synthetic": rows, "kitchen": kitchen}, indent=2))
-    (DOCS / "sfsm.md").write_text(write_report(rows, kitchen, command))
-    print(f"wrote {DOCS / 'sfsm.md'}")
+    results = {"run": run_info(__name__), "settings": {"kitchen": str(KITCHEN)}, "targets": TARGETS["sfsm"],
+               "synthetic": rows, "kitchen": measure_kitchen(args.repeats), "summary": summarise(rows)}
+    report.write("sfsm", results, args.docs)
 
 
 if __name__ == "__main__":

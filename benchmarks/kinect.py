@@ -1,4 +1,4 @@
-"""The 7-Scenes Kinect depth registered to the colour camera.
+"""The 7-Scenes kitchen frames of ../shared/data, and their Kinect depth registered to the colour camera.
 
 7-Scenes records the Kinect v1's colour and depth images raw, neither
 calibrated nor registered, with default intrinsics fx = fy = 585 px and
@@ -18,10 +18,20 @@ forward-warped into the colour camera (the nearest point wins each pixel;
 pixels that no point reaches stay invalid).
 """
 
+import dataclasses
+import functools
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
+
+from burstdepth.geometry.camera import intrinsics_matrix
+from burstdepth.io import load_burst
+from burstdepth.synth import exposure_offsets, simulate_capture
+from burstdepth.types import Burst
+
+from .common import KITCHEN
 
 DEPTH_FOCAL_PX = 585.0  # 7-Scenes' default intrinsics, the depth camera's
 PRINCIPAL_POINT = (320.0, 240.0)
@@ -128,7 +138,6 @@ def depth_in_colour(depth: np.ndarray, valid: np.ndarray, registration: Registra
     return np.where(reached, nearest, 0.0).astype(np.float32), reached
 
 
-
 def depth_cam_from_reference(pose_files: list, reference: int) -> tuple[np.ndarray, np.ndarray]:
     """The 7-Scenes poses (camera-to-world 4x4 text files, of the depth camera) relative to the reference frame.
 
@@ -150,3 +159,51 @@ def colour_cam_from_reference(pose_files: list, reference: int,
     rotations, translations = depth_cam_from_reference(pose_files, reference)
     baseline = np.array([*registration.baseline_m, 0.0])
     return rotations, translations + baseline - rotations @ baseline
+
+
+def colour_files() -> list[Path]:
+    """The 14 colour frames (JPEG), in capture order."""
+    return sorted(KITCHEN.glob("frame-*.color.jpg"))
+
+
+def pose_files(files: list[Path]) -> list[str]:
+    """The 7-Scenes pose file (camera-to-world 4x4, of the depth camera) beside each colour frame."""
+    return [str(file).replace(".color.jpg", ".pose.txt") for file in files]
+
+
+def kinect_depth(colour_file: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The Kinect depth (H, W) float32 m beside a 7-Scenes colour frame, as recorded, and its validity (H, W) bool."""
+    raw = cv2.imread(str(colour_file).replace(".color.jpg", ".depth.png"), cv2.IMREAD_UNCHANGED)
+    valid = (raw > 0) & (raw < 65535)
+    return np.where(valid, raw, 0).astype(np.float32) / np.float32(1000.0), valid
+
+
+@functools.cache
+def kitchen_registration() -> Registration:
+    """The depth camera registered to the colour camera (:func:`register`) on the first, middle and last frame."""
+    files = colour_files()
+    frames = []
+    for file in (files[0], files[len(files) // 2], files[-1]):
+        colour = cv2.cvtColor(cv2.imread(str(file)), cv2.COLOR_BGR2RGB)
+        frames.append((*kinect_depth(file), colour))
+    return register(frames)
+
+
+def kitchen_burst(sigma: float, bracketed: bool, registered: bool = True) -> tuple[Burst, np.ndarray, np.ndarray]:
+    """The 14 kitchen frames re-exposed (simulate_capture), the Kinect depth of the reference (m) and its validity.
+
+    registered: the depth warped into the colour camera and the colour camera's fitted focal length
+    (kitchen_registration); else the depth map as recorded and 7-Scenes' default intrinsics (585 px, the
+    depth camera's).
+    """
+    files = colour_files()
+    depth, valid = kinect_depth(files[0])
+    focal = DEPTH_FOCAL_PX
+    if registered:
+        registration = kitchen_registration()
+        depth, valid = depth_in_colour(depth, valid, registration)
+        focal = registration.colour_focal_px
+    real = load_burst(files, intrinsics_matrix(focal, focal, *PRINCIPAL_POINT))
+    frames = simulate_capture(real.as_float().images, exposure_offsets(real.n_frames, bracketed), sigma, seed=0)
+    burst = dataclasses.replace(real, images=frames.astype(np.float32) / np.float32(255.0))
+    return burst, depth, valid

@@ -2,7 +2,9 @@
 
 import numpy as np
 import pytest
+import torch
 
+from burstdepth.nets import ResidualFlowNet
 from burstdepth.pipeline import structure_from_small_motion
 from burstdepth.synth import generate_burst, project_reference_points, reference_point_visibility
 from burstdepth.types import Tracks
@@ -38,3 +40,17 @@ def bracketed_motion(bracketed_burst):
     """The bracketed burst as the pipeline reads it and its structure from small motion (the estimated cameras)."""
     burst = bracketed_burst.to_burst()
     return burst, structure_from_small_motion(burst).reconstruction
+
+
+@pytest.fixture(scope="session")
+def random_net():
+    """Residual-flow networks with every layer random, by seed (an untrained network's last layer is zero)."""
+
+    def make(seed: int) -> ResidualFlowNet:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            net = ResidualFlowNet()
+            torch.nn.init.normal_(net.deconv0.weight, std=0.02)
+        return net.eval()
+
+    return make

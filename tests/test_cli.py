@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from burstdepth.cli import EXIT_ERROR, _parser, _pipeline_config, main
+from burstdepth.depth.refine import RefineConfig
 from burstdepth.evaluation import depth_errors, psnr_db
 from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.outputs import read_depth_png
-from burstdepth.depth.refine import RefineConfig
 
 
 @pytest.fixture(scope="module")

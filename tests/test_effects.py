@@ -68,6 +68,10 @@ def test_refocus_and_stylize_commands(tmp_path, capsys):
     assert "outside the 80x60 image" in capsys.readouterr().err
     assert main(["refocus", str(tmp_path / "missing")]) == 1
     assert "not found" in capsys.readouterr().err
+    for aperture in ("nan", "-5"):
+        assert main(["refocus", str(tmp_path), "--aperture", aperture]) == 1
+        error = capsys.readouterr().err
+        assert "--aperture" in error and len(error.strip().splitlines()) == 1
 
 
 def test_the_focus_is_taken_from_the_nearest_known_depth():

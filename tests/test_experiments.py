@@ -6,17 +6,8 @@ import torch
 
 from benchmarks.experiments.flow_pyramid import pyramid_levels, refine_flow_pyramid
 from benchmarks.experiments.rotation_average import RotationAveraged
-from burstdepth.nets import DataConfig, ResidualFlowNet, load_default, stack_input, validation_set
+from burstdepth.nets import DataConfig, load_default, stack_input, validation_set
 from burstdepth.nets.data import FINETUNE
-
-
-def _random_net(seed: int) -> ResidualFlowNet:
-    """A network with every layer random (the last one starts at zero otherwise)."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        net = ResidualFlowNet()
-        torch.nn.init.normal_(net.deconv0.weight, std=0.02)
-    return net.eval()
 
 
 def _images(batch, name):
@@ -29,8 +20,8 @@ def hand_held_pairs():
     return validation_set(DataConfig(crop=192), seed=4243, size=4, mode=FINETUNE)
 
 
-def test_pyramid_of_one_level_is_one_pass(hand_held_pairs):
-    net = _random_net(3)
+def test_pyramid_of_one_level_is_one_pass(hand_held_pairs, random_net):
+    net = random_net(3)
     reference, target, flow = (_images(hand_held_pairs, name) for name in ("reference", "target", "initial_flow"))
     with torch.no_grad():
         one_pass = flow + net(stack_input(reference, target, flow))
@@ -52,12 +43,12 @@ def test_pyramid_brings_each_levels_correction_to_full_size_pixels():
     assert torch.allclose(refined, expected.expand_as(refined), atol=1e-5)
 
 
-def test_pyramid_levels_must_fit_the_image():
+def test_pyramid_levels_must_fit_the_image(random_net):
     reference, flow = torch.rand(1, 3, 6, 6), torch.zeros(1, 2, 6, 6)
     with pytest.raises(ValueError, match="at least 1 level"):
-        refine_flow_pyramid(_random_net(0), reference, reference, flow, levels=0)
+        refine_flow_pyramid(random_net(0), reference, reference, flow, levels=0)
     with pytest.raises(ValueError, match="use fewer"):
-        refine_flow_pyramid(_random_net(0), reference, reference, flow, levels=4)  # 6 -> 3 -> 2 -> 1 px
+        refine_flow_pyramid(random_net(0), reference, reference, flow, levels=4)  # 6 -> 3 -> 2 -> 1 px
 
 
 def test_shipped_weights_as_a_pyramid_beat_one_pass_on_hand_held_bracketed_pairs(hand_held_pairs):

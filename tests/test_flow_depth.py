@@ -4,6 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
+from burstdepth.depth.derotate import derotate
 from burstdepth.geometry.camera import pixel_rays, project
 from burstdepth.geometry.flow_depth import (
     derotated_translation,
@@ -12,7 +13,6 @@ from burstdepth.geometry.flow_depth import (
     flow_from_inverse_depth,
     inverse_depth_from_flow,
 )
-from burstdepth.depth.derotate import derotate
 from burstdepth.synth import project_reference_points
 
 

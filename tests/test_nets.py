@@ -56,15 +56,6 @@ def pairs(generator):
     return generator.batch(np.random.default_rng(1), 12, PRETRAIN)
 
 
-def _random_net(seed: int) -> ResidualFlowNet:
-    """A network with every layer random (the last one starts at zero otherwise)."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        net = ResidualFlowNet()
-        torch.nn.init.normal_(net.deconv0.weight, std=0.02)
-    return net.eval()
-
-
 def _images(batch, name):
     return torch.from_numpy(getattr(batch, name)).permute(0, 3, 1, 2).contiguous()
 
@@ -82,16 +73,16 @@ def test_untrained_net_keeps_the_initial_flow_and_shapes_are_kept():
 
 
 @pytest.mark.parametrize("bfloat16", [False, True])
-def test_predictor_returns_float32_residual(bfloat16):
-    predictor = ResidualFlowPredictor(_random_net(0), bfloat16=bfloat16)
+def test_predictor_returns_float32_residual(bfloat16, random_net):
+    predictor = ResidualFlowPredictor(random_net(0), bfloat16=bfloat16)
     out = predictor(torch.rand(1, 8, 24, 40))
     assert out.shape == (1, 2, 24, 40) and out.dtype == torch.float32 and out.is_contiguous()
     assert not out.requires_grad
 
 
 @pytest.mark.skipif(not bfloat16_is_fast(torch.device("cpu")), reason="no AMX: the bfloat16 path is not used here")
-def test_bfloat16_path_is_close_to_float32(pairs):
-    net = _random_net(1)
+def test_bfloat16_path_is_close_to_float32(pairs, random_net):
+    net = random_net(1)
     x = stack_input(_images(pairs, "reference"), _images(pairs, "target"), _images(pairs, "initial_flow"))
     with torch.no_grad():
         exact = net(x)
@@ -102,8 +93,8 @@ def test_bfloat16_path_is_close_to_float32(pairs):
 
 
 @pytest.mark.skipif(not _has_fused_convolution(), reason="no fused oneDNN bfloat16 convolution here")
-def test_fused_relu_gives_the_unfused_result_exactly():
-    predictor = ResidualFlowPredictor(_random_net(3), bfloat16=True)
+def test_fused_relu_gives_the_unfused_result_exactly(random_net):
+    predictor = ResidualFlowPredictor(random_net(3), bfloat16=True)
     x = torch.rand(1, 8, 24, 40)
     fused = predictor(x)
     predictor.fused_relu = False
@@ -299,8 +290,8 @@ def test_small_motion_pairs_have_small_flows_and_small_initial_errors():
     assert small.initial_epe < 0.5 * hand_held.initial_epe
 
 
-def test_weights_round_trip_and_bad_files(tmp_path):
-    net = _random_net(2)
+def test_weights_round_trip_and_bad_files(tmp_path, random_net):
+    net = random_net(2)
     path = tmp_path / "weights.pt"
     save_weights(net, path, {"stage": "test"})
     assert 0.9e6 < path.stat().st_size < 1.1e6
@@ -343,8 +334,8 @@ def test_shipped_weights_are_trained_and_help_on_bracketed_pairs():
     assert epe(batch.initial_flow + residual) < 0.85 * epe(batch.initial_flow)
 
 
-def test_training_validation_measures_the_networks_one_pass(pairs):
-    net = _random_net(5)
+def test_training_validation_measures_the_networks_one_pass(pairs, random_net):
+    net = random_net(5)
     tensors = tuple(_images(pairs, name) for name in ("reference", "target", "initial_flow", "flow"))
     with torch.no_grad():
         refined = tensors[2] + net(stack_input(*tensors[:3]))

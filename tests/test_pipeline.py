@@ -1,12 +1,23 @@
-"""The Python API end to end: estimate_depth on a generated burst."""
+"""The Python API end to end: estimate_depth on a generated burst; the configurations; the package's import."""
+
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import torch
 
-from burstdepth import estimate_depth
+from burstdepth import PipelineConfig, estimate_depth
+from burstdepth.depth.baselines.plane_sweep import PlaneSweepConfig
+from burstdepth.depth.initial import InitialDepthConfig
+from burstdepth.depth.median_filter import MedianConfig
+from burstdepth.depth.refine import RefineConfig
 from burstdepth.evaluation import depth_errors
+from burstdepth.motion.bundle_adjust import BundleAdjustConfig
+from burstdepth.motion.track import TrackConfig
 from burstdepth.outputs import depth_from_inverse_depth
+from burstdepth.photo.align import AlignConfig
 
 
 def _wild_network(x: torch.Tensor) -> torch.Tensor:
@@ -39,3 +50,33 @@ def test_a_depth_map_that_no_frame_supports_is_flagged(burst):
 def test_an_unknown_method_is_refused(burst):
     with pytest.raises(ValueError, match="unknown method"):
         estimate_depth(burst, method="magic")
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: TrackConfig(equalization="none"), "equalization"),
+    (lambda: TrackConfig(consistency_window_px=1), "consistency check"),
+    (lambda: BundleAdjustConfig(rotation_model="quaternion"), "rotation model"),
+    (lambda: BundleAdjustConfig(outlier_rounds=-1), "outlier_rounds"),
+    (lambda: InitialDepthConfig(max_disagreement=-0.1), "max_disagreement"),
+    (lambda: MedianConfig(iterations=-1), "iterations"),
+    (lambda: RefineConfig(max_frames=0), "max_frames"),
+    (lambda: AlignConfig(occlusion_tolerance=-0.01), "occlusion_tolerance"),
+    (lambda: PlaneSweepConfig(range_percentile=60.0), "percentile"),
+    (lambda: PipelineConfig(calibrate="lens"), "calibration"),
+    (lambda: PipelineConfig(working_long_side=0), "working size"),
+])
+def test_configurations_refuse_values_out_of_range(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+def test_importing_the_package_leaves_torch_for_the_command_to_load(tmp_path):
+    """import burstdepth loads no torch, so that the command's entry point sets OpenMP's wait policy first."""
+    code = ("import os, sys; import burstdepth.__main__ as entry; before = 'torch' in sys.modules; "
+            "sys.argv = ['burstdepth', '--version']\n"
+            "try:\n    entry.main()\nexcept SystemExit:\n    pass\n"
+            "print(before, 'torch' in sys.modules, os.environ.get('OMP_WAIT_POLICY'))")
+    environment = {key: value for key, value in os.environ.items() if key != "OMP_WAIT_POLICY"}
+    completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environment,
+                               cwd=tmp_path, timeout=120)
+    assert completed.stdout.splitlines()[-1].split() == ["False", "True", "PASSIVE"], completed.stderr

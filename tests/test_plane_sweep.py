@@ -7,12 +7,6 @@ import numpy as np
 import pytest
 
 from burstdepth.cli import main
-from burstdepth.errors import ReconstructionError
-from burstdepth.evaluation import depth_errors
-from burstdepth.geometry.camera import intrinsics_matrix
-from burstdepth.geometry.flow_depth import flow_from_inverse_depth
-from burstdepth.pipeline import PipelineConfig, estimate_depth
-from burstdepth.depth.derotate import DerotatedBurst
 from burstdepth.depth.baselines.plane_sweep import (
     PlaneSweepConfig,
     SweptDepth,
@@ -21,7 +15,13 @@ from burstdepth.depth.baselines.plane_sweep import (
     sweep,
     sweep_labels,
 )
+from burstdepth.depth.derotate import DerotatedBurst
+from burstdepth.errors import ReconstructionError
+from burstdepth.evaluation import depth_errors
+from burstdepth.geometry.camera import intrinsics_matrix
+from burstdepth.geometry.flow_depth import flow_from_inverse_depth
 from burstdepth.motion.track import equalized_frames
+from burstdepth.pipeline import PipelineConfig, estimate_depth
 
 K = intrinsics_matrix(300.0, 300.0, 79.5, 59.5)
 
@@ -121,7 +121,7 @@ def test_the_pipeline_runs_the_plane_sweep(bracketed_burst):
     assert list(result.timings_s) == ["equalize", "track", "bundle_adjust", "derotate", "plane_sweep", "sweep_refine"]
     assert result.inverse_depth.shape == (240, 320) and np.all(result.inverse_depth > 0)
     errors = depth_errors(1.0 / result.inverse_depth, bracketed_burst.depth)
-    assert errors.bad_pixel_rate < 0.75  # a weak baseline on these bursts (docs/results.md), but not noise
+    assert errors.bad_pixel_rate < 0.75  # a weak baseline on these bursts (docs/paper.md), but not noise
     shuffled = np.random.default_rng(0).permutation(result.inverse_depth.ravel()).reshape(240, 320)
     assert errors.rmse < depth_errors(1.0 / shuffled, bracketed_burst.depth).rmse
 

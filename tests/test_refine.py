@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from burstdepth.errors import ReconstructionError
-from burstdepth.nets import load_default
 from burstdepth.depth.derotate import DerotatedBurst, derotate
-from burstdepth.geometry.flow_depth import flow_basis
 from burstdepth.depth.refine import BORDER_PX, RefineConfig, frame_baselines, refine
+from burstdepth.errors import ReconstructionError
+from burstdepth.geometry.flow_depth import flow_basis
+from burstdepth.nets import load_default
 
 
 @pytest.fixture(scope="module")

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
+from burstdepth.depth.initial import InitialDepthConfig
+from burstdepth.depth.samples import SampleConfig
+from burstdepth.depth.upsample import downscaled_burst, guided_upsample, working_size
 from burstdepth.evaluation import depth_errors
 from burstdepth.pipeline import PipelineConfig, estimate_depth, make_photographs
-from burstdepth.depth.initial import InitialDepthConfig, SampleConfig
-from burstdepth.depth.upsample import downscaled_burst, guided_upsample, working_size
 
 
 def test_working_size_keeps_the_aspect_and_leaves_small_frames_alone():

@@ -15,9 +15,13 @@ import cv2
 import numpy as np
 
 from . import __version__
+from .depth.baselines.plane_sweep import PlaneSweepConfig
+from .depth.refine import RefineConfig
 from .errors import BurstDepthError, BurstInputError
 from .evaluation import depth_errors, motion_errors, psnr_db
 from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, load_intrinsics, write_json
+from .motion.bundle_adjust import ROTATION_MODELS, BundleAdjustConfig
+from .motion.track import EQUALIZATIONS, TrackConfig
 from .nets.model import INPUT_NORMALISATIONS
 from .outputs import (
     depth_from_inverse_depth,
@@ -28,11 +32,7 @@ from .outputs import (
     write_png,
     write_point_cloud,
 )
-from .depth.baselines.plane_sweep import PlaneSweepConfig
-from .depth.refine import RefineConfig
-from .motion.bundle_adjust import ROTATION_MODELS, BundleAdjustConfig
-from .motion.track import EQUALIZATIONS, TrackConfig
-from .pipeline import METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
+from .pipeline import CALIBRATIONS, METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
 from .types import Burst
 
 EXIT_ERROR = 1
@@ -339,7 +339,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, required=True, help="output folder")
     run.add_argument("--intrinsics", type=Path,
                      help="JSON file with fx, fy, cx, cy in pixels (default: from EXIF, else a 60 degree field of view)")
-    run.add_argument("--calibrate", choices=("auto", "focal", "focal+distortion", "none"), default="auto",
+    run.add_argument("--calibrate", choices=("auto", *CALIBRATIONS), default="auto",
                      help="self-calibrate the focal length from the tracks, and with focal+distortion also radial "
                           "distortion k1, k2 (the outputs are then of the undistorted frames); auto: focal, only "
                           "without --intrinsics")

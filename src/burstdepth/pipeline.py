@@ -9,9 +9,6 @@ from typing import Callable, Literal, get_args
 import cv2
 import numpy as np
 
-from .geometry.camera import scaled_intrinsics
-from .geometry.distortion import NO_DISTORTION, Distortion, undistort_frames
-from .outputs import depth_from_inverse_depth
 from .depth.baselines.plane_sweep import PlaneSweepConfig, refine_sweep, sweep, sweep_labels
 from .depth.derotate import derotate
 from .depth.initial import InitialDepth, InitialDepthConfig, sparse_points
@@ -19,9 +16,12 @@ from .depth.median_filter import weighted_median
 from .depth.propagation import propagate
 from .depth.refine import Predictor, RefineConfig, refine
 from .depth.upsample import downscaled_burst, guided_upsample, rescaled_reconstruction, rescaled_tracks, working_size
+from .geometry.camera import scaled_intrinsics
+from .geometry.distortion import NO_DISTORTION, Distortion, undistort_frames
 from .motion.bundle_adjust import BundleAdjustConfig, bundle_adjust, bundle_adjust_lens
 from .motion.calibrate import FocalCalibration, calibrate_focal, undistorted_tracks
 from .motion.track import TrackConfig, equalized_frames, track
+from .outputs import depth_from_inverse_depth
 from .photo.align import AlignConfig, AlignedBurst, align
 from .photo.effects import focus_at, refocus
 from .photo.merge import MergedBurst, merge

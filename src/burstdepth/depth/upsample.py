@@ -21,7 +21,6 @@ import numpy as np
 from ..geometry.camera import scaled_intrinsics, scaled_pixels
 from ..types import Burst, Reconstruction, Tracks, to_unit
 
-
 Scale = tuple[float, float]  # (x, y) resize factors
 
 

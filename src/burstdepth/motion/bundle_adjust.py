@@ -51,7 +51,6 @@ from ..geometry.distortion import NO_DISTORTION, Distortion, undistort_pixels
 from ..geometry.rotation import first_order_rotation, skew, so3_exp, so3_log
 from ..types import Reconstruction, Tracks
 
-
 ROTATION_MODELS = ("exact", "first_order")
 _INITIAL_DEPTH = 1.0  # the constant depth every point starts at (gauge units)
 _MULTISTART_POINTS = 80  # tracks the competing starts are solved on

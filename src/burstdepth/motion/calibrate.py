@@ -3,7 +3,7 @@
 Small hand-held motion turns the camera by a fraction of a degree, and a wrong
 focal length cannot explain both the rotational and the translational image
 motion at once: the bundle adjustment's reprojection error is smallest at the
-true focal length (measured on generated bursts: benchmarks/bench_calibration.py).
+true focal length (docs/calibration.md).
 The focal length (fx and fy scaled together, principal point kept) is found by a
 golden-section search on its logarithm, each candidate scored by the robust
 reprojection RMS of a bundle adjustment of a fixed subset of the tracks without

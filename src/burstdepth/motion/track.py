@@ -22,7 +22,6 @@ import numpy as np
 from ..errors import ReconstructionError
 from ..types import Burst, Tracks
 
-
 _MAX_CORNERS = 4000  # Harris corners detected on the reference
 _DETECTION_BLUR_PX = 1.5  # Gaussian sigma applied before detection, so that noise makes no corners
 _CORNER_QUALITY = 0.0005  # relative to the strongest corner response

@@ -29,7 +29,6 @@ import numpy as np
 
 from ..types import CLIP_LEVEL, Burst, Reconstruction, to_codes, to_unit
 
-
 _MIN_CONFIDENCE = 0.1  # pixels of lower depth confidence are invalid in every frame but the reference
 _MARGIN_PX = 1.5  # x_i this close to frame i's border is invalid (the bicubic kernel's reach)
 

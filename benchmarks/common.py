@@ -1,0 +1,153 @@
+"""What the benchmarks share: paths, the bursts they run on, their targets, error rows, timing and where they ran.
+
+The benchmarks run from the repository root as modules, ``python -m benchmarks.<name>``; each writes its
+results to ``docs/<report>_results.json`` and renders ``docs/<report>.md`` from them (benchmarks.report).
+"""
+
+import argparse
+import os
+import platform
+import shlex
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+from burstdepth.depth.initial import InitialDepthConfig
+from burstdepth.depth.median_filter import weighted_median
+from burstdepth.depth.propagation import propagate
+from burstdepth.evaluation import depth_errors
+from burstdepth.nets.loading import SHIPPED_WEIGHTS
+from burstdepth.nets.train import FINAL_WEIGHTS, PRETRAINED_WEIGHTS
+from burstdepth.outputs import depth_from_inverse_depth
+from burstdepth.synth import SyntheticBurst, generate_burst
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+OUT = ROOT / "out"  # caches and training runs, not committed
+DATA = ROOT.parent / "shared" / "data"  # real captures beside the repository (optional: benchmarks skip them)
+KITCHEN = DATA / "kitchen-7scenes"
+FLOWER = DATA / "flower" / "Flower.avi"
+SAMSUNG_BRACKET = DATA / "bracket-samsung"
+
+WEIGHTS_DIR = SHIPPED_WEIGHTS.parent
+PRETRAINED = WEIGHTS_DIR / PRETRAINED_WEIGHTS  # the shipped run's weights before fine-tuning (the paper's ablation)
+# the first training command of docs/training.md: its weights before the small-motion stage (when out/ holds them)
+FIRST_RUN = OUT / "residual_flow_train_per_image" / FINAL_WEIGHTS
+
+
+@dataclass(frozen=True)
+class GeneratedBurst:
+    """One generated burst of the benchmarks: 28 frames of 640x480 unless said otherwise."""
+
+    seed: int
+    sigma: float  # signal-dependent noise level
+    bracketed: bool
+
+    @property
+    def kind(self) -> str:
+        """"bracketed σ=0.02" or "constant σ=0.05"."""
+        return f"{'bracketed' if self.bracketed else 'constant'} σ={self.sigma}"
+
+    @property
+    def name(self) -> str:
+        return f"{self.kind} seed {self.seed}"
+
+    def generate(self, n_frames: int = 28, width: int = 640, height: int = 480) -> SyntheticBurst:
+        return generate_burst(seed=self.seed, n_frames=n_frames, width=width, height=height, sigma=self.sigma,
+                              bracketed=self.bracketed)
+
+
+def _bursts(*groups: tuple[tuple[int, ...], float, bool]) -> tuple[GeneratedBurst, ...]:
+    return tuple(GeneratedBurst(seed, sigma, bracketed) for seeds, sigma, bracketed in groups for seed in seeds)
+
+
+# three of each kind: bracketed at sigma 0.02 and 0.05, constant exposure at 0.02
+SFSM_BURSTS = _bursts(((0, 1, 2), 0.02, True), ((3, 4, 5), 0.05, True), ((6, 7, 8), 0.02, False))
+# two of each kind: bracketed and constant, sigma 0.02 and 0.05
+DEPTH_BURSTS = _bursts(((0, 1), 0.02, True), ((3, 4), 0.05, True), ((6, 7), 0.02, False), ((9, 10), 0.05, False))
+ALIGN_BURSTS = _bursts(((0, 1), 0.02, True), ((9, 10), 0.05, False))  # bracketed at 0.02, constant at 0.05
+CALIBRATION_BURSTS = _bursts(((0, 1, 2), 0.02, True), ((6, 7), 0.02, False))
+CAPTURE_BURSTS = _bursts(((0,), 0.02, True), ((3,), 0.05, True), ((6,), 0.02, False))  # one of three kinds
+
+TARGETS = {  # what the issues ask for, per report
+    "sfsm": {"rms_px": 0.3, "rotation_deg": 0.02, "translation_deg": 3.0, "inverse_depth_pct": 3.0, "tracks": 500,
+             "time_s": 1.0},
+    "init_depth": {"bad_pixel_median": 0.10, "propagate_s": 0.5, "derotate_s": 0.2},
+    "depth": {"bad_median": 0.025, "bad_worst": 0.04, "bad_kitchen": 0.06, "rmse_ratio": 0.7, "run_s": 10.0},
+    "align": {"aligned_db": 33.0, "gap_db": 5.0, "denoise_gain_db": 6.0},
+    "calibration": {"focal_pct": 2.0, "bad_points": 1.0},
+    "training": {"bracketed_reduction_pct": 50.0, "time_s": 0.2},  # EPE reduction on bracketed pairs; s per VGA pair
+}
+
+
+def error_row(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> dict:
+    """Bad-pixel rate and RMSE of an (H, W) inverse depth against an (H, W) z-depth truth (w <= 0: unknown)."""
+    errors = depth_errors(depth_from_inverse_depth(inverse_depth), truth, valid)
+    return {"bad_pixel_rate": errors.bad_pixel_rate, "rmse": errors.rmse}
+
+
+def propagated_depth(reference: np.ndarray, xy: np.ndarray, inverse_depth: np.ndarray,
+                     config: InitialDepthConfig = InitialDepthConfig()) -> np.ndarray:
+    """(H, W) float32: (P, 2) points' (P,) inverse depths propagated over the (H, W, 3) float32 reference and
+    median-filtered, as the pipeline makes its initial depth from its sparse points."""
+    dense = propagate(reference, xy, inverse_depth, config.propagation)
+    return weighted_median(dense, reference, config.median)
+
+
+def median_time(function: Callable[[], object], repeats: int) -> tuple[object, float]:
+    """(result of the last call, median wall seconds over ``repeats`` calls)."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = function()
+        times.append(time.perf_counter() - start)
+    return result, float(np.median(times))
+
+
+def cpu_name() -> str:
+    """The CPU's model name from /proc/cpuinfo where there is one, else what Python knows of it."""
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def bfloat16_network() -> bool:
+    """Whether the network takes its bfloat16 fast path on this CPU (AMX), as the pipeline decides it."""
+    import torch  # here: most benchmarks never load the network
+
+    from burstdepth.nets.model import bfloat16_is_fast
+
+    return bfloat16_is_fast(torch.device("cpu"))
+
+
+def machine_description() -> str:
+    """Where a benchmark ran: architecture, CPU, cores, and whether the network's bfloat16 fast path runs (the
+    network's time differs several-fold between the two)."""
+    fast = "bfloat16 network (AMX)" if bfloat16_network() else "float32 network (no AMX)"
+    return f"{platform.machine()}, {cpu_name()}, {os.cpu_count()} cores, {fast}"
+
+
+def run_info(module: str) -> dict:
+    """When and where a benchmark ran, and the command that reproduces it (``module``: its __name__)."""
+    if module == "__main__":  # run by python -m: the module's own name is in its spec
+        module = sys.modules["__main__"].__spec__.name
+    command = shlex.join(["python", "-m", module, *sys.argv[1:]])
+    return {"date": date.today().isoformat(), "machine": machine_description(), "command": command}
+
+
+def argument_parser(doc: str, quick: str | None = None) -> argparse.ArgumentParser:
+    """A benchmark's command line: its docstring's first line, ``--docs`` and, with ``quick`` (its help),
+    ``--quick``."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--docs", type=Path, default=DOCS, help="output folder (default: the repository's docs/)")
+    if quick is not None:
+        parser.add_argument("--quick", action="store_true", help=quick)
+    return parser
