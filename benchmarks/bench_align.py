@@ -34,12 +34,13 @@ import numpy as np
 
 from burstdepth.evaluation import psnr_db
 from burstdepth.io import load_burst
-from burstdepth.outputs import depth_from_inverse_depth
+from burstdepth.outputs import depth_from_inverse_depth, encode_image
 from burstdepth.photo.align import align, valid_mean
 from burstdepth.pipeline import PipelineConfig, estimate_depth, make_photographs
 
 from . import report
 from .common import ALIGN_BURSTS, FLOWER, SAMSUNG_BRACKET, TARGETS, GeneratedBurst, argument_parser, run_info
+from .plotting import picture_row
 
 REAL = {"bracket-samsung": [SAMSUNG_BRACKET], "flower": [FLOWER]}
 
@@ -163,12 +164,6 @@ def measure(spec: GeneratedBurst) -> tuple[dict, dict]:
     return row, pictures
 
 
-def _tile(image: np.ndarray, width: int = 320) -> np.ndarray:
-    bgr = cv2.cvtColor(np.round(255 * np.clip(image, 0, 1)).astype(np.uint8), cv2.COLOR_RGB2BGR)
-    height = int(round(width * image.shape[0] / image.shape[1]))
-    return cv2.resize(bgr, (width, height), interpolation=cv2.INTER_AREA)
-
-
 def summarise(rows: list[dict]) -> dict:
     """Each burst's gap to the better baseline, and the largest distance of ours from the true-geometry bound."""
     def better_baseline(row):
@@ -195,7 +190,7 @@ def main() -> None:
         rows.append(row)
         if spec.seed == 0:
             tiles = [pictures[name] for name in ("raw_mean", "aligned_mean", "denoised", "fused")]
-            cv2.imwrite(str(args.docs / "align_seed0.png"), np.hstack([_tile(t) for t in tiles]))
+            cv2.imwrite(str(args.docs / "align_seed0.png"), picture_row([encode_image(t, 8) for t in tiles]))
         print(json.dumps(row), flush=True)
     real = []
     for name, frames in ({} if args.quick else REAL).items():
@@ -208,7 +203,7 @@ def main() -> None:
             with tempfile.TemporaryDirectory() as folder:
                 h_aligned, h_masks, h_fused, _ = hugin_align_and_fuse(burst.images, Path(folder))
             tiles += [valid_mean(h_aligned, h_masks), h_fused]
-        cv2.imwrite(str(args.docs / f"align_{name}.png"), np.hstack([_tile(t) for t in tiles]))
+        cv2.imwrite(str(args.docs / f"align_{name}.png"), picture_row([encode_image(t, 8) for t in tiles]))
         real.append(name)
     results = {"run": run_info(__name__), "settings": {"hugin": hugin_available(), "real": real},
                "targets": TARGETS["align"], "bursts": rows, "summary": summarise(rows)}

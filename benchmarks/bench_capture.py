@@ -38,11 +38,11 @@ import numpy as np
 import torch
 
 from burstdepth.depth.derotate import derotate
-from burstdepth.depth.refine import (  # _residual_flow: the pipeline's network call
+from burstdepth.depth.refine import (  # residual_flow: the pipeline's network call
     RefineConfig,
-    _residual_flow,
     frame_baselines,
     refine,
+    residual_flow,
     visiting_order,
 )
 from burstdepth.geometry.flow_depth import flow_from_inverse_depth
@@ -51,8 +51,16 @@ from burstdepth.nets.loading import SHIPPED_WEIGHTS
 from burstdepth.pipeline import PipelineConfig, estimate_depth
 
 from . import report
-from .bench_net import VALIDATION_SEED, shown_path
-from .common import CAPTURE_BURSTS, PRETRAINED, GeneratedBurst, argument_parser, error_row, run_info
+from .common import (
+    CAPTURE_BURSTS,
+    PRETRAINED,
+    VALIDATION_SEED,
+    GeneratedBurst,
+    argument_parser,
+    error_row,
+    run_info,
+    shown_path,
+)
 
 SHIPPED_LABEL, PRETRAINED_LABEL = "fine-tuned (shipped)", "pre-trained only"
 WEIGHTS = {SHIPPED_LABEL: SHIPPED_WEIGHTS, PRETRAINED_LABEL: PRETRAINED}
@@ -78,9 +86,9 @@ def refined(predictor, reference: np.ndarray, target: np.ndarray, flow: np.ndarr
             ref, tgt = _halved(ref), _halved(tgt)
         factor = 2**level
         coarse = cv2.resize(flow, (ref.shape[1], ref.shape[0]), interpolation=cv2.INTER_AREA) / factor
-        step = _residual_flow(predictor, ref, tgt, np.ascontiguousarray(coarse, np.float32))
+        step = residual_flow(predictor, ref, tgt, np.ascontiguousarray(coarse, np.float32))
         flow = flow + factor * cv2.resize(step, (width, height), interpolation=cv2.INTER_LINEAR)
-    return flow + _residual_flow(predictor, reference, target, flow)
+    return flow + residual_flow(predictor, reference, target, flow)
 
 
 def _inner(shape: tuple[int, ...]) -> tuple[slice, slice]:

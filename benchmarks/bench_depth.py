@@ -46,15 +46,16 @@ from .common import (
     FLOWER,
     KITCHEN,
     PRETRAINED,
-    ROOT,
     TARGETS,
     argument_parser,
     bfloat16_network,
     error_row,
     run_info,
+    shown_path,
 )
 from .experiments.rotation_average import RotationAveraged
 from .kinect import kitchen_burst
+from .plotting import picture_row
 
 ABLATIONS = {  # name: what it changes (the refinement's settings, the weights, the network's use)
     "capture order": {"refine": RefineConfig(order="capture")},
@@ -142,9 +143,7 @@ def picture(maps: dict, path: Path, truth: np.ndarray | None = None) -> None:
         tiles.append(colour(np.where(truth > 0, 1.0 / np.maximum(truth, 1e-6), 0.0)))
     tiles += [colour(maps["propagation"], aligned(maps["propagation"])), colour(maps["dmvs"], aligned(maps["dmvs"]))]
     tiles.append(cv2.cvtColor(np.round(255 * maps["confidence"]).astype(np.uint8), cv2.COLOR_GRAY2BGR))
-    height, width = tiles[0].shape[:2]
-    size = (320, int(round(320 * height / width)))
-    cv2.imwrite(str(path), np.hstack([cv2.resize(t, size, interpolation=cv2.INTER_AREA) for t in tiles]))
+    cv2.imwrite(str(path), picture_row(tiles))
 
 
 def summarise(bursts: list[dict]) -> dict:
@@ -189,8 +188,8 @@ def main() -> None:
     results = {
         "run": run_info(__name__),
         "settings": {"ablations": list(ABLATIONS), "confident": CONFIDENT, "refine_frames": RefineConfig().max_frames,
-                     "bfloat16_network": bfloat16_network(), "first_run": str(FIRST_RUN.relative_to(ROOT)),
-                     "kitchen": str(KITCHEN), "flower": flower},
+                     "bfloat16_network": bfloat16_network(), "first_run": shown_path(FIRST_RUN),
+                     "kitchen": shown_path(KITCHEN), "flower": flower},
         "targets": TARGETS["depth"],
         "bursts": rows, "kitchen": kitchen, "cli": cli,
         "summary": summarise(rows),

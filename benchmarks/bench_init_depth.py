@@ -46,11 +46,11 @@ from burstdepth.depth.refine import (
     BORDER_PX,
     PHOTOMETRIC_WINDOW_PX,
     RefineConfig,
-    _photometric_residual,
     frame_baselines,
+    photometric_residual,
     visiting_order,
 )
-from burstdepth.depth.samples import _EDGE_STEP, KLT_WINDOW_PX, SAMPLE_SPACING_PX, SampleConfig
+from burstdepth.depth.samples import EDGE_STEP, KLT_WINDOW_PX, SAMPLE_SPACING_PX, SampleConfig
 from burstdepth.evaluation import bad_pixel_mask, depth_errors
 from burstdepth.geometry.camera import pixel_rays, project
 from burstdepth.geometry.flow_depth import derotated_translation, flow_from_inverse_depth
@@ -60,6 +60,7 @@ from burstdepth.synth import project_reference_points
 
 from . import report
 from .common import SFSM_BURSTS, TARGETS, GeneratedBurst, argument_parser, median_time, propagated_depth, run_info
+from .plotting import picture_row
 
 VARIANTS = {  # name: the initial depth's settings, and the page's column title
     "samples": (InitialDepthConfig(), "samples"),
@@ -164,7 +165,7 @@ def photometric_evidence(burst, derotated, K: np.ndarray, dense: np.ndarray, tru
             warped = cv2.remap(derotated.images[frame], xs + flow[..., 0], ys + flow[..., 1], cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_REPLICATE)
             measurable = derotated.valid[frame]
-            value = _photometric_residual(reference, warped, measurable, PHOTOMETRIC_WINDOW_PX)
+            value = photometric_residual(reference, warped, measurable, PHOTOMETRIC_WINDOW_PX)
             per_frame.append(value / max(float(np.median(value[measurable])), 1e-6))
         return np.median(per_frame, axis=0)
 
@@ -219,7 +220,7 @@ def picture(maps: dict, path: Path) -> None:
 
     reference = cv2.cvtColor((255 * maps["reference"]).astype(np.uint8), cv2.COLOR_RGB2BGR)
     tiles = [reference, colour(truth)] + [colour(maps[name]) for name in VARIANTS]
-    row = np.hstack([cv2.resize(tile, (320, 240), interpolation=cv2.INTER_AREA) for tile in tiles])
+    row = picture_row(tiles)
     cv2.imwrite(str(path), row)
 
 
@@ -235,7 +236,7 @@ def settings() -> dict:
         "sample_spacing_px": SAMPLE_SPACING_PX, "max_disagreement": default.max_disagreement,
         "median_iterations": default.median.iterations, "median_radius_share": RADIUS_SHARE,
         "median_radius_px": round(RADIUS_SHARE * 640), "edge_radius_px": default.samples.edge_radius_px,
-        "edge_step": _EDGE_STEP, "klt_window_px": KLT_WINDOW_PX, "wrong_sample": WRONG_SAMPLE,
+        "edge_step": EDGE_STEP, "klt_window_px": KLT_WINDOW_PX, "wrong_sample": WRONG_SAMPLE,
         "depth_edge": DEPTH_EDGE, "refine_frames": RefineConfig().max_frames,
         "photometric_window_px": PHOTOMETRIC_WINDOW_PX, "border_px": BORDER_PX, "clearly_better": CLEARLY_BETTER,
         "step_distance_px": STEP_DISTANCE_PX,

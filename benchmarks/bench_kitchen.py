@@ -43,7 +43,7 @@ from burstdepth.pipeline import DepthResult, PipelineConfig, estimate_depth
 from burstdepth.types import Burst, SparseDepth
 
 from . import kinect, report
-from .common import KITCHEN, argument_parser, propagated_depth, run_info
+from .common import KITCHEN, argument_parser, error_row, propagated_depth, run_info, shown_path
 from .kinect import colour_files, kitchen_burst, kitchen_registration, pose_files
 
 SMOOTH_WINDOW_PX = 9  # tracks whose Kinect depth varies by more than SMOOTH_STEP in this window are left out
@@ -53,7 +53,8 @@ DEPTH_BINS = 5  # the sparse points' errors are reported per quantile bin of the
 
 
 def _bad_pct(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> float:
-    return 100.0 * depth_errors(depth_from_inverse_depth(inverse_depth), truth, valid).bad_pixel_rate
+    """Bad pixels of an (H, W) inverse depth against the (H, W) Kinect depth where ``valid``, percent."""
+    return 100.0 * error_row(inverse_depth, truth, valid)["bad_pixel_rate"]
 
 
 def _propagated(burst: Burst, config: PipelineConfig = PipelineConfig()) -> DepthResult:
@@ -95,14 +96,13 @@ def intrinsics(burst: Burst, truth: np.ndarray, valid: np.ndarray, given: DepthR
     for focal in (500.0, given_focal, 550.0, 585.0):
         K = intrinsics_matrix(focal, focal, *kinect.PRINCIPAL_POINT)
         result = given if focal == given_focal else _propagated(dataclasses.replace(burst, K=K))
-        lens = f"focal {focal:.0f} px" + (" (the registration's, given)" if focal == given_focal else "")
-        rows.append({"lens": lens, "bad_pct": _bad_pct(result.inverse_depth, truth, valid)})
+        rows.append({"calibrate": "none", "focal_px": focal, "given": focal == given_focal,
+                     "bad_pct": _bad_pct(result.inverse_depth, truth, valid)})
     for calibrate in ("focal", "focal+distortion"):
         result = _propagated(burst, PipelineConfig(calibrate=calibrate))
         k1, k2 = result.motion.distortion
-        found = f"{result.motion.K[0, 0]:.0f} px" + (f", k1 {k1:+.2f}, k2 {k2:+.2f}" if calibrate != "focal" else "")
-        rows.append({"lens": f"self-calibrated {calibrate} ({found})",
-                     "bad_pct": _bad_pct(result.inverse_depth, truth, valid)})
+        rows.append({"calibrate": calibrate, "focal_px": float(result.motion.K[0, 0]), "given": False, "k1": k1,
+                     "k2": k2, "bad_pct": _bad_pct(result.inverse_depth, truth, valid)})
     return rows
 
 
@@ -311,7 +311,7 @@ def main() -> None:
     print(json.dumps(measured, indent=2), flush=True)
     results = {
         "run": run_info(__name__),
-        "settings": {"kitchen": str(KITCHEN), "depth_focal_px": kinect.DEPTH_FOCAL_PX, "smooth_step": SMOOTH_STEP,
+        "settings": {"kitchen": shown_path(KITCHEN), "depth_focal_px": kinect.DEPTH_FOCAL_PX, "smooth_step": SMOOTH_STEP,
                      "smooth_window_px": SMOOTH_WINDOW_PX, "oracle_grid_px": ORACLE_GRID_PX, "depth_bins": DEPTH_BINS},
         "targets": {},  # a diagnosis: docs/depth.md states the kitchen's target
         **measured,

@@ -49,16 +49,15 @@ from burstdepth.nets.train import FINAL_WEIGHTS, PRETRAINED_WEIGHTS
 from burstdepth.types import GAMMA
 
 from . import report
-from .common import ROOT, TARGETS, WEIGHTS_DIR, argument_parser, cpu_name, median_time, run_info
+from .common import TARGETS, VALIDATION_SEED, WEIGHTS_DIR, argument_parser, cpu_name, median_time, run_info, shown_path
 from .experiments.flow_pyramid import PYRAMID_COARSEST_PX, PYRAMID_MOST_LEVELS, pyramid_levels, refine_flow_pyramid
 from .plotting import dashed_line, nice_ticks
 
 DEFAULT_COMMAND = ("burstdepth train --out out/residual_flow_train_per_image --pretrain-steps 16000 "
                    "--finetune-steps 8000 --seed 0")
-VALIDATION_SEED = 7000  # distinct from the training seed and from TrainConfig.validation_seed (2018)
 PAIRS, QUICK_PAIRS = 256, 32  # pairs per validation set (bracketed, constant) at the training crop
 LARGE_CROP = 320  # px, side of the larger pairs (data.py renders square crops only)
-LARGE_PAIRS, QUICK_LARGE_PAIRS = 32, 2  # larger pairs per set (8 were too few: 50.7 % reduction on 8, 31.8 % on 32)
+LARGE_PAIRS, QUICK_LARGE_PAIRS = 32, 2  # larger pairs per set (8 were too few to be stable: docs/findings.md)
 CHUNK = 16  # pairs per network call during evaluation
 TIMING_SIZE = (480, 640)  # (H, W) px of the timed pair
 TIMING_FLOW_PX = (1.5, -0.75)  # (dx, dy) px, the constant initial flow of the timed pair
@@ -166,7 +165,7 @@ def _bf16_summary(differences: list[np.ndarray]) -> dict[str, float]:
 # --------------------------------------------------------------------------------------------- timing
 
 
-def _median_time(function: Callable[[], object], repeats: int) -> float:
+def _warm_median_s(function: Callable[[], object], repeats: int) -> float:
     """Median wall seconds of ``repeats`` calls after WARMUP_RUNS untimed ones."""
     for _ in range(WARMUP_RUNS):
         function()
@@ -202,8 +201,8 @@ def time_inference(path: Path, repeats: int) -> dict:
     result = {"height": height, "width": width, "repeats": repeats, "fast_path_bfloat16": fast.bfloat16}
     for name, model in paths.items():
         result[name] = {
-            "pair_s": _median_time(lambda: model(input_from_numpy(reference, target, initial_flow)), repeats),
-            "network_s": _median_time(lambda: model(x), repeats),
+            "pair_s": _warm_median_s(lambda: model(input_from_numpy(reference, target, initial_flow)), repeats),
+            "network_s": _warm_median_s(lambda: model(x), repeats),
         }
     return result
 
@@ -218,9 +217,9 @@ def time_pyramid(path: Path, repeats: int) -> dict:
     fast = ResidualFlowPredictor(read_weights(path)[0])
     levels = pyramid_levels(height, width)
     return {"height": height, "width": width, "repeats": repeats, "levels": levels, "bfloat16": fast.bfloat16,
-            "one_pass_s": _median_time(lambda: initial_flow + fast(stack_input(reference, target, initial_flow)),
+            "one_pass_s": _warm_median_s(lambda: initial_flow + fast(stack_input(reference, target, initial_flow)),
                                        repeats),
-            "pyramid_s": _median_time(lambda: refine_flow_pyramid(fast, reference, target, initial_flow, levels),
+            "pyramid_s": _warm_median_s(lambda: refine_flow_pyramid(fast, reference, target, initial_flow, levels),
                                       repeats)}
 
 
@@ -420,12 +419,6 @@ def _same_set(earlier: dict | None, row: dict) -> bool:
             and all(earlier[key] == row[key] for key in ("pairs", "height", "width"))
             and all(np.isclose(earlier["initial"][key], row["initial"][key], rtol=1e-6)
                     for key in ("all_px", "visible_px")))
-
-
-def shown_path(path: Path) -> str:
-    """A path as the report shows it: relative to the repository when inside it."""
-    resolved = path.resolve()
-    return str(resolved.relative_to(ROOT)) if resolved.is_relative_to(ROOT) else str(path)
 
 
 def main() -> None:

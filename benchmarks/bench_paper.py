@@ -40,7 +40,13 @@ import cv2
 import numpy as np
 import torch
 
-from burstdepth.depth.baselines.plane_sweep import PlaneSweepConfig
+from burstdepth.depth.baselines.plane_sweep import (
+    COST_WINDOW_PX,
+    DISCARD_SHARE,
+    GRADIENT_WEIGHT,
+    REFINEMENT,
+    PlaneSweepConfig,
+)
 from burstdepth.depth.derotate import derotate
 from burstdepth.depth.refine import RefineConfig, refine
 from burstdepth.nets import load_weights
@@ -51,7 +57,7 @@ from burstdepth.pipeline import PipelineConfig, estimate_depth
 from . import report
 from .common import OUT, PRETRAINED, GeneratedBurst, argument_parser, error_row, run_info
 from .kinect import kitchen_burst
-from .plotting import nice_ticks
+from .plotting import nice_ticks, picture_row
 
 CACHE = OUT / "bench_paper_rows.jsonl"
 SCENES = tuple(range(100, 110))  # seeds of the generated scenes (not used by any other benchmark or for tuning)
@@ -143,7 +149,7 @@ def picture(case, path: Path) -> None:
         w = estimate_depth(burst, method_config(method, labels, scale, bracketed), method).inverse_depth
         known = w > 0
         tiles.append(tile(w * np.median(true_w[known] / w[known])))
-    cv2.imwrite(str(path), np.hstack([cv2.resize(t, (320, 240), interpolation=cv2.INTER_AREA) for t in tiles]))
+    cv2.imwrite(str(path), picture_row(tiles))
 
 
 def _mean(rows: list[dict], method: str, metric: str) -> float:
@@ -259,7 +265,12 @@ def main() -> None:
         "run": run_info(__name__),
         "settings": {"scenes": sorted({r["seed"] for r in rows if r["source"] == "generated"}),
                      "sigmas": sorted({r["sigma"] for r in rows}), "methods": list(METHODS),
-                     "ablations": list(ABLATIONS), "picture": _case_name(PICTURE_CASE), "workers": args.workers},
+                     "ablations": list(ABLATIONS), "picture": _case_name(PICTURE_CASE), "workers": args.workers,
+                     "plane_sweep": {"gradient_weight": GRADIENT_WEIGHT, "cost_window_px": COST_WINDOW_PX,
+                                     "discard_share": DISCARD_SHARE, "refinement": {
+                                         "data_weight": REFINEMENT.data_weight,
+                                         "smoothness_weight": REFINEMENT.smoothness_weight,
+                                         "colour_sigma": REFINEMENT.colour_sigma}}},
         "targets": {},  # the paper's comparison, no targets of its own
         "bursts": rows,
         "summary": summarise(rows),

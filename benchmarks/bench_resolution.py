@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from burstdepth.evaluation import depth_errors
+from burstdepth.pipeline import PipelineConfig
 
 from . import report
 from .common import OUT, GeneratedBurst, argument_parser, run_info
@@ -110,6 +111,7 @@ def main() -> None:
     results = {
         "run": run_info(__name__),
         "settings": {"seed": SEED, "sigma": SIGMA, "max_input_resolution_depth_px": MAX_INPUT_RESOLUTION_DEPTH,
+                     "working_long_side": PipelineConfig().working_long_side,
                      "repeats": repeats, "photographic": list(PHOTOGRAPHIC)},
         "targets": {},  # a measurement of the working size, no targets of its own
         "rows": rows,

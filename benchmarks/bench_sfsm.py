@@ -22,7 +22,7 @@ from burstdepth.motion.track import track
 from burstdepth.synth import project_reference_points
 
 from . import kinect, report
-from .common import KITCHEN, SFSM_BURSTS, TARGETS, GeneratedBurst, argument_parser, median_time, run_info
+from .common import KITCHEN, SFSM_BURSTS, TARGETS, GeneratedBurst, argument_parser, median_time, run_info, shown_path
 
 
 def _true_parallax_px(synthetic, points: np.ndarray) -> float:
@@ -123,7 +123,7 @@ def main() -> None:
         print(f"{spec.name}: {rows[-1]['tracks']} tracks, RMS {e['rms_px']:.3f} px, rot {e['rotation_deg']:.4f}°, "
               f"trans {e['translation_deg']:.2f}°, w {e['inverse_depth_pct']:.2f} %, "
               f"{rows[-1]['track_s']:.2f} + {e['bundle_adjust_s']:.2f} s", flush=True)
-    results = {"run": run_info(__name__), "settings": {"kitchen": str(KITCHEN)}, "targets": TARGETS["sfsm"],
+    results = {"run": run_info(__name__), "settings": {"kitchen": shown_path(KITCHEN)}, "targets": TARGETS["sfsm"],
                "synthetic": rows, "kitchen": measure_kitchen(args.repeats), "summary": summarise(rows)}
     report.write("sfsm", results, args.docs)
 

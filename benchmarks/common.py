@@ -38,6 +38,9 @@ WEIGHTS_DIR = SHIPPED_WEIGHTS.parent
 PRETRAINED = WEIGHTS_DIR / PRETRAINED_WEIGHTS  # the shipped run's weights before fine-tuning (the paper's ablation)
 # the first training command of docs/training.md: its weights before the small-motion stage (when out/ holds them)
 FIRST_RUN = OUT / "residual_flow_train_per_image" / FINAL_WEIGHTS
+# the held-out generated pairs of the network's benchmarks: distinct from the training seed and from
+# TrainConfig.validation_seed (2018)
+VALIDATION_SEED = 7000
 
 
 @dataclass(frozen=True)
@@ -83,6 +86,16 @@ TARGETS = {  # what the issues ask for, per report
     "calibration": {"focal_pct": 2.0, "bad_points": 1.0},
     "training": {"bracketed_reduction_pct": 50.0, "time_s": 0.2},  # EPE reduction on bracketed pairs; s per VGA pair
 }
+
+
+def shown_path(path: Path) -> str:
+    """A path as results and pages show it: relative to the repository where it lies inside the repository or
+    beside it (../shared/data), else as given."""
+    resolved = Path(path).resolve()
+    for base, prefix in ((ROOT, ""), (ROOT.parent, "../")):
+        if resolved.is_relative_to(base):
+            return prefix + str(resolved.relative_to(base))
+    return str(path)
 
 
 def error_row(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> dict:
@@ -136,18 +149,19 @@ def machine_description() -> str:
 
 
 def run_info(module: str) -> dict:
-    """When and where a benchmark ran, and the command that reproduces it (``module``: its __name__)."""
+    """When and where a benchmark ran, and the command that reproduces it (``module``: its __name__); ``note``: a
+    sentence a page adds about them (None; set by hand where a page was made with code that has since changed)."""
     if module == "__main__":  # run by python -m: the module's own name is in its spec
         module = sys.modules["__main__"].__spec__.name
     command = shlex.join(["python", "-m", module, *sys.argv[1:]])
-    return {"date": date.today().isoformat(), "machine": machine_description(), "command": command}
+    return {"date": date.today().isoformat(), "machine": machine_description(), "command": command, "note": None}
 
 
-def argument_parser(doc: str, quick: str | None = None) -> argparse.ArgumentParser:
-    """A benchmark's command line: its docstring's first line, ``--docs`` and, with ``quick`` (its help),
-    ``--quick``."""
+def argument_parser(doc: str, quick_help: str | None = None) -> argparse.ArgumentParser:
+    """A benchmark's command line: its docstring's first line, ``--docs``, and ``--quick`` where it has a quick mode
+    (``quick_help`` says what it does)."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--docs", type=Path, default=DOCS, help="output folder (default: the repository's docs/)")
-    if quick is not None:
-        parser.add_argument("--quick", action="store_true", help=quick)
+    if quick_help is not None:
+        parser.add_argument("--quick", action="store_true", help=quick_help)
     return parser

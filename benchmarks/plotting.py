@@ -1,7 +1,17 @@
-"""Line-chart helpers shared by the benchmarks, drawn with OpenCV (run as scripts: this folder is on sys.path)."""
+"""Pictures and line-chart helpers shared by the benchmarks, drawn with OpenCV."""
 
 import cv2
 import numpy as np
+
+
+def picture_row(tiles: list[np.ndarray], width_px: int = 320) -> np.ndarray:
+    """(h, n width_px, 3) uint8 BGR: (H, W, 3) uint8 BGR tiles side by side, each area-resized to ``width_px``
+    wide (its aspect kept)."""
+    resized = []
+    for tile in tiles:
+        height, width = tile.shape[:2]
+        resized.append(cv2.resize(tile, (width_px, round(width_px * height / width)), interpolation=cv2.INTER_AREA))
+    return np.hstack(resized)
 
 
 def nice_ticks(low: float, high: float, count: int = 6) -> np.ndarray:

@@ -18,14 +18,9 @@ from burstdepth.pipeline import depth_view, estimate_depth, make_photographs
 from burstdepth.types import Burst
 
 from .common import DEPTH_BURSTS, FLOWER, argument_parser
+from .plotting import picture_row
 
 TILE_WIDTH_PX = 400
-
-
-def _tile(image_bgr: np.ndarray) -> np.ndarray:
-    height, width = image_bgr.shape[:2]
-    size = (TILE_WIDTH_PX, round(height * TILE_WIDTH_PX / width))
-    return cv2.resize(image_bgr, size, interpolation=cv2.INTER_AREA)
 
 
 def row(burst: Burst) -> np.ndarray:
@@ -36,7 +31,7 @@ def row(burst: Burst) -> np.ndarray:
     photograph = merged.fused if len(merged.levels_ev) > 1 else merged.denoised
     tiles = [encode_image(view.frame(view.reference), 8), inverse_depth_preview(depth.inverse_depth),
              encode_image(photograph, 8)]
-    return np.hstack([_tile(tile) for tile in tiles])
+    return picture_row(tiles, TILE_WIDTH_PX)
 
 
 def main() -> None:

@@ -28,8 +28,9 @@ def _fixed(value: float | None, digits: int = 2) -> str:
     return "–" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
 
 
-def _signed(value: float, digits: int = 2) -> str:
-    return f"{value:+.{digits}f}"
+def _signed(value: float | None, digits: int = 2) -> str:
+    """A number with its sign and ``digits`` decimals; "–" where not measured (None, or not finite)."""
+    return "–" if value is None or not np.isfinite(value) else f"{value:+.{digits}f}"
 
 
 _ENVIRONMENT = jinja2.Environment(

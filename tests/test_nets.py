@@ -248,10 +248,11 @@ def test_training_checkpoints_and_resumes_exactly(tmp_path):
     assert all(float(row["train_epe"]) > 0 for row in rows)
     assert float(rows[-1]["val_epe"]) > 0 and float(rows[-1]["val_epe_bracketed"]) > 0
 
-    # Interrupt after step 2: keep only that checkpoint and the log, then run the same command again.
+    # Interrupt after step 4 (the older of the two checkpoints kept): keep that checkpoint and the log, then run
+    # the same command again
     shutil.copytree(tmp_path / "whole", tmp_path / "resumed")
     for path in (tmp_path / "resumed").iterdir():
-        if path.name not in ("checkpoint-0000002.pt", "log.csv"):
+        if path.name not in ("checkpoint-0000004.pt", "log.csv"):
             path.unlink()
     resumed = train(config, tmp_path / "resumed", progress=False)
     state, metadata = _final_weights(resumed)
@@ -259,11 +260,24 @@ def test_training_checkpoints_and_resumes_exactly(tmp_path):
     assert all(torch.equal(state[name], state_whole[name]) for name in state)
     assert metadata["steps"] == config.total_steps and metadata["stage"] == FINETUNE
     with (tmp_path / "resumed" / "log.csv").open() as file:
-        assert [int(row["step"]) for row in csv.DictReader(file)] == list(range(1, config.total_steps + 1))
+        resumed_rows = list(csv.DictReader(file))
+    assert [int(row["step"]) for row in resumed_rows] == list(range(1, config.total_steps + 1))
+    assert resumed_rows[:4] == rows[:4]  # the steps before the checkpoint were not run again (same seconds)
     assert train(config, tmp_path / "resumed", progress=False) == resumed  # finished: nothing left to do
 
     with pytest.raises(WeightsError, match="another configuration"):
         train(dataclasses.replace(config, seed=1), tmp_path / "resumed", progress=False)
+
+    # a checkpoint of an earlier version, whose configuration still had one-level pyramid training, resumes too
+    shutil.copytree(tmp_path / "whole", tmp_path / "earlier")
+    for path in (tmp_path / "earlier").iterdir():
+        if path.name not in ("checkpoint-0000004.pt", "log.csv"):
+            path.unlink()
+    checkpoint = torch.load(tmp_path / "earlier" / "checkpoint-0000004.pt", weights_only=True)
+    checkpoint["config"]["pyramid_levels"] = 1
+    torch.save(checkpoint, tmp_path / "earlier" / "checkpoint-0000004.pt")
+    state_earlier, _ = _final_weights(train(config, tmp_path / "earlier", progress=False))
+    assert all(torch.equal(state_earlier[name], state_whole[name]) for name in state)
 
 
 def test_fine_tuning_starts_from_given_weights(tmp_path):

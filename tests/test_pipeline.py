@@ -16,6 +16,7 @@ from burstdepth.depth.refine import RefineConfig
 from burstdepth.evaluation import depth_errors
 from burstdepth.motion.bundle_adjust import BundleAdjustConfig
 from burstdepth.motion.track import TrackConfig
+from burstdepth.nets import DataConfig
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.photo.align import AlignConfig
 
@@ -64,6 +65,8 @@ def test_an_unknown_method_is_refused(burst):
     (lambda: PlaneSweepConfig(range_percentile=60.0), "percentile"),
     (lambda: PipelineConfig(calibrate="lens"), "calibration"),
     (lambda: PipelineConfig(working_long_side=0), "working size"),
+    (lambda: DataConfig(zoom=(2.0, 1.0)), "zoom"),
+    (lambda: DataConfig(wrong_patch_probability=1.5), "probability"),
 ])
 def test_configurations_refuse_values_out_of_range(make, message):
     with pytest.raises(ValueError, match=message):

@@ -1,8 +1,7 @@
 """The residual-flow network run coarse to fine, at every level of an image pyramid (not in the pipeline).
 
 **Beyond** the paper, which runs the network once at full resolution. On the small flows of propagated bursts
-it does worse than one pass, so the pipeline does not use it (docs/training.md, docs/capture.md); bench_net.py
-and bench_capture.py measure it.
+it does worse than one pass, so the pipeline does not use it; bench_net measures it (docs/training.md).
 """
 
 from collections.abc import Callable

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry.rotation import rotation_angle
-from .types import Reconstruction
+from .types import CLIP_LEVEL, Reconstruction
 
 
 @dataclass(frozen=True)
@@ -149,7 +149,8 @@ def bad_pixel_mask(depth: np.ndarray, true_depth: np.ndarray, valid: np.ndarray 
     return evaluated if scaled is None else scaled[2]
 
 
-def psnr_db(image: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, clip_level: float = 0.02) -> float:
+def psnr_db(image: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None,
+            clip_level: float = CLIP_LEVEL) -> float:
     """PSNR (dB, peak 1) of an image (H, W, 3) against the truth, over ``mask`` (H, W) and unclipped truth pixels.
 
     >>> truth = np.full((4, 4, 3), 0.5)

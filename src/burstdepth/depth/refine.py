@@ -179,7 +179,7 @@ def visiting_order(baseline_px: np.ndarray, reference: int, config: RefineConfig
     return tuple(kept)
 
 
-def _residual_flow(predictor: Predictor, reference: np.ndarray, image: np.ndarray, flow: np.ndarray) -> np.ndarray:
+def residual_flow(predictor: Predictor, reference: np.ndarray, image: np.ndarray, flow: np.ndarray) -> np.ndarray:
     """The network's residual flow (H, W, 2) float32, px, for the initial flow ``flow`` (H, W, 2) px."""
     from ..nets import input_from_numpy
 
@@ -193,7 +193,7 @@ def _clipped_share(image: np.ndarray, level: float) -> np.ndarray:
     return clipped.mean(axis=-1, dtype=np.float32)
 
 
-def _photometric_residual(reference: np.ndarray, warped: np.ndarray, measurable: np.ndarray,
+def photometric_residual(reference: np.ndarray, warped: np.ndarray, measurable: np.ndarray,
                           window: int) -> np.ndarray:
     """Box-averaged colour residual ``mean_c |I_ref - g I_i(p + v_i)|`` after an exposure gain g, (H, W) float32.
 
@@ -227,7 +227,7 @@ def _estimate_frame(predictor: Predictor, derotated: DerotatedBurst, frame: int,
     reference, image = derotated.images[derotated.reference], derotated.images[frame]
     a = flow_basis(K, translation, inverse_depth.shape, config.transform).astype(np.float32)  # (H, W, 2) px per unit w
     predicted = flow_from_inverse_depth(inverse_depth, K, translation, config.transform)
-    flow = predicted + _residual_flow(predictor, reference, image, predicted)
+    flow = predicted + residual_flow(predictor, reference, image, predicted)
     w = inverse_depth_from_flow(flow, K, translation, config.transform)
 
     squared = np.einsum("hwk,hwk->hw", a, a)
@@ -239,7 +239,7 @@ def _estimate_frame(predictor: Predictor, derotated: DerotatedBurst, frame: int,
     warped = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     target_clipped = _clipped_share(warped, CLIP_LEVEL)
     measurable = usable & (target_clipped == 0) & context.reference_unclipped
-    photometric = _photometric_residual(reference, warped, measurable, PHOTOMETRIC_WINDOW_PX)
+    photometric = photometric_residual(reference, warped, measurable, PHOTOMETRIC_WINDOW_PX)
     typical = float(np.median(photometric[measurable])) if measurable.any() else 0.0
     photometric = photometric / max(typical, 1e-6)  # relative: the noise level and exposure change cancel
     quality = np.exp(-(orthogonal_px / _ORTHOGONAL_SCALE_PX) ** 2 - (photometric / _PHOTOMETRIC_FACTOR) ** 2)

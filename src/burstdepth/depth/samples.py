@@ -58,7 +58,7 @@ _MIN_FRAME_FRACTION = 0.5  # a sample must be seen in at least this share of the
 # with the structure weighting, a sample is dropped when its patch's gradients see less than this share of the
 # flow's depth information (the fit's denominator against the isotropic one's): an edge along the epipolar lines
 _MIN_EDGE_INFORMATION = 0.3
-_EDGE_STEP = 0.15  # edge drop: a neighbour whose inverse depth is below (1 - this) of a sample's is across an edge
+EDGE_STEP = 0.15  # edge drop: a neighbour whose inverse depth is below (1 - this) of a sample's is across an edge
 _SHIFT_RADIUS_PX = 12.0  # shifted windows: a sample is beside a step when a neighbour this close ...
 _SHIFT_STEP = 1.0 - 1.0 / 1.08  # ... is 8 % farther or nearer (depth_steps' relative step)
 _SHIFT_MARGIN = 0.05  # a shifted window replaces the centred one where its KLT error is lower by this share
@@ -70,7 +70,8 @@ _THREADS = 2  # frames followed at once (OpenCV releases the interpreter)
 class SampleConfig:
     """Which of the fit's refinements and tests run (see the module docstring)."""
 
-    max_rms_factor: float = 2.0  # samples whose RMS residual (or reference offset) exceeds this times the tracks' reprojection RMS are dropped
+    # samples whose RMS residual (or reference offset) exceeds this times the tracks' reprojection RMS are dropped
+    max_rms_factor: float = 2.0
     reference_offset: bool = True  # fit each sample's reference position too
     structure_weighting: bool = True  # weigh each sample's flow residuals by its patch's structure tensor
     # samples whose inverse depth has a standard error (RMS residual / sqrt(fit denominator)) above this share
@@ -122,7 +123,7 @@ def triangulate_samples(
         fit = _shift_windows(fit, grid, fit_points, (height, width))
     xy, w, rms_px = fit.xy[fit.keep], fit.inverse_depth[fit.keep], fit.rms_px[fit.keep]
     if config.edge_radius_px > 0:
-        nearer, _ = depth_steps(xy, w, config.edge_radius_px, _EDGE_STEP)
+        nearer, _ = depth_steps(xy, w, config.edge_radius_px, EDGE_STEP)
         xy, w, rms_px = xy[~nearer], w[~nearer], rms_px[~nearer]
     return SparseDepth(xy, w, rms_px)
 

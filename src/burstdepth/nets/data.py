@@ -72,6 +72,25 @@ class DataConfig:
     init_noise_px: float = 0.5  # largest amplitude of the low-frequency noise, px
     wrong_patch_probability: float = 0.4  # per foreground layer: a patch of the neighbour's flow
 
+    def __post_init__(self):
+        if min(self.crop, self.texture_size) < 8 or min(self.n_textures, self.max_layers) < 1:
+            raise ValueError(f"the training data needs crops and textures of at least 8 px and at least one texture "
+                             f"and layer, got crop {self.crop}, texture_size {self.texture_size}, "
+                             f"n_textures {self.n_textures}, max_layers {self.max_layers}")
+        for name in ("layer_radius", "texel_scale", "zoom", "init_blur_px"):
+            low, high = getattr(self, name)
+            if not 0 < low <= high:
+                raise ValueError(f"{name} must be a range (low, high) with 0 < low <= high, got {(low, high)}")
+        for name in ("parallax_probability", "wrong_patch_probability"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be a probability in [0, 1], got {getattr(self, name)}")
+        spreads = ("background_motion_px", "relative_motion_px", "affine_sigma", "max_rotation_deg", "brightness_sigma",
+                   "contrast_sigma", "saturation_sigma", "noise_sigma_max", "reference_ev_max", "ev_max",
+                   "shot_noise_max", "init_scale_sigma", "init_bias_px", "init_noise_px")
+        negative = [name for name in spreads if not getattr(self, name) >= 0]
+        if negative:
+            raise ValueError(f"{', '.join(negative)} must be at least 0")
+
     @classmethod
     def small_motion(cls) -> "DataConfig":
         """Flows and initial-flow errors of hand-held bursts after sparse-to-dense propagation.

@@ -58,6 +58,7 @@ _CHECKPOINT_PATTERN = "checkpoint-*.pt"
 _EPE_EPSILON = 1e-6  # px^2 under the square root of the loss, so that its gradient exists at zero error
 _PROGRESS_INTERVAL_S = 0.5
 _SPEED_FIELDS = ("threads",)  # a run may resume with other values of these
+_REMOVED_FIELDS = {"pyramid_levels": 1}  # settings since removed, at the value that training now always has
 
 
 @dataclass(frozen=True)
@@ -189,8 +190,10 @@ def _save_checkpoint(out_dir: Path, net: ResidualFlowNet, optimiser: torch.optim
 
 
 def _results_config(config: dict) -> dict:
-    """A configuration (as a dict) without the fields that change speed only."""
-    return {name: value for name, value in config.items() if name not in _SPEED_FIELDS}
+    """A configuration (as a dict) without the fields that change speed only, nor removed ones at the value that
+    training now always has (so that an earlier run's checkpoint of the same training resumes)."""
+    removed = {name for name, value in config.items() if name in _REMOVED_FIELDS and value == _REMOVED_FIELDS[name]}
+    return {name: value for name, value in config.items() if name not in _SPEED_FIELDS and name not in removed}
 
 
 def _load_checkpoint(path: Path, config: TrainConfig) -> dict:

@@ -26,7 +26,7 @@ meant to keep the baseline as good as its description allows:
 - the refinement is the colour-guided solve of depth.propagation with the
   kept pixels as data, in place of Yang's tree-based upsampling. Like the tree
   filter it smooths the kept pixels too, not only the discarded ones, with a
-  light data weight (_REFINEMENT; docs/findings.md).
+  light data weight (REFINEMENT; docs/findings.md).
 """
 
 from dataclasses import dataclass
@@ -39,11 +39,11 @@ from ...geometry.camera import scaled_intrinsics
 from ..derotate import DerotatedBurst
 from ..propagation import PropagationConfig, propagate
 
-_GRADIENT_WEIGHT = 3.0  # lambda
-_COST_WINDOW_PX = 3  # box filter of the cost
-_DISCARD_SHARE = 0.1  # the least confident share of the pixels is filled in by the refinement
+GRADIENT_WEIGHT = 3.0  # lambda
+COST_WINDOW_PX = 3  # box filter of the cost
+DISCARD_SHARE = 0.1  # the least confident share of the pixels is filled in by the refinement
 # an edge-aware smoothing filter in the role of DfUSMC's tree upsampling (see the module docstring)
-_REFINEMENT = PropagationConfig(data_weight=0.1, smoothness_weight=10.0, colour_sigma=0.1)
+REFINEMENT = PropagationConfig(data_weight=0.1, smoothness_weight=10.0, colour_sigma=0.1)
 
 
 @dataclass(frozen=True)
@@ -164,13 +164,13 @@ def sweep(derotated: DerotatedBurst, K: np.ndarray, labels: np.ndarray,
         colour_mean = colour_sum[..., :3] / n_frames
         colour_variance = np.maximum(colour_squares[..., :3] / n_frames - colour_mean**2, 0.0)
         gradient_variance = np.maximum(gradient_squares / n_frames - (gradient_sum / n_frames)**2, 0.0)
-        cost = colour_variance.sum(axis=-1) + _GRADIENT_WEIGHT * gradient_variance.sum(axis=-1)
-        cost = cv2.blur(cost, (_COST_WINDOW_PX, _COST_WINDOW_PX), borderType=cv2.BORDER_REPLICATE)
+        cost = colour_variance.sum(axis=-1) + GRADIENT_WEIGHT * gradient_variance.sum(axis=-1)
+        cost = cv2.blur(cost, (COST_WINDOW_PX, COST_WINDOW_PX), borderType=cv2.BORDER_REPLICATE)
         better = cost < best_cost
         best_cost[better] = cost[better]
         winner[better] = label
         confidence[better] = 1.0 - np.sum(colour_variance / (colour_mean + 1e-16), axis=-1)[better]
-    kept = confidence >= np.quantile(confidence, _DISCARD_SHARE)
+    kept = confidence >= np.quantile(confidence, DISCARD_SHARE)
     return SweptDepth(labels, labels[winner].astype(np.float32), confidence, kept)
 
 
@@ -194,7 +194,7 @@ def refine_sweep(reference: np.ndarray, swept: SweptDepth) -> tuple[np.ndarray, 
     guide = reference if small == (height, width) else cv2.resize(reference, small[::-1], interpolation=cv2.INTER_AREA)
     rows, cols = np.nonzero(swept.kept)
     filled = propagate(guide, np.stack([cols, rows], axis=1).astype(np.float64), swept.winner[rows, cols],
-                       _REFINEMENT)
+                       REFINEMENT)
     confidence = np.where(swept.kept, np.clip(swept.confidence, 0.0, 1.0), 0.0).astype(np.float32)
     if small != (height, width):
         filled = cv2.resize(filled, (width, height), interpolation=cv2.INTER_LINEAR)
