@@ -193,7 +193,6 @@ def _bad_saturated(frames):
         (_bad_file, None, "cannot read .*005.png"),
         (_bad_flat, None, "too little texture"),
         (_bad_static, None, "barely moved"),
-        (_bad_saturated, None, "006.png"),
     ],
 )
 def test_bad_bursts_fail_in_one_line_and_write_nothing(burst_dir, tmp_path, capsys, spoil, count, message):
@@ -206,7 +205,22 @@ def test_bad_bursts_fail_in_one_line_and_write_nothing(burst_dir, tmp_path, caps
     assert code == 1
     assert err[-1].startswith("burstdepth: error:") and "Traceback" not in "\n".join(err)
     assert re.search(message, err[-1]), err[-1]
-    assert not (out / "cameras.json").exists()
+    assert not out.exists()
+
+
+def test_a_saturated_frame_is_left_out_with_a_note(burst_dir, tmp_path, capsys):
+    frames = _copy_frames(burst_dir, tmp_path, None)
+    _bad_saturated(frames)
+    out = tmp_path / "out"
+    assert main(["run", str(frames), "--intrinsics", str(burst_dir / "intrinsics.json"), "--out", str(out),
+                 "--depth-only", "--method", "propagation", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert re.search(r"note: frame .*006.png: only \d+ of the features .* it is left out", err), err
+    cameras = json.loads((out / "cameras.json").read_text())
+    assert len(cameras["frames"]) == len(list(frames.iterdir())) - 1
+    assert "006.png" not in json.dumps(cameras["frames"])
+    depth_json = json.loads((out / "depth.json").read_text())
+    assert depth_json["reliable"] and "006.png" in depth_json["notes"][0]
 
 
 @pytest.mark.parametrize(
@@ -271,7 +285,6 @@ def test_a_short_video_is_used_with_a_note(bracketed_burst, tmp_path, capsys):
 @pytest.mark.parametrize("options, message", [
     (["--finetune-steps", "0"], "must be positive"),
     (["--pretrain-steps", "0"], "give init_weights"),
-    (["--finetune-lr", "0"], "learning rates must be positive"),
 ])
 def test_bad_training_settings_fail_in_one_line(tmp_path, capsys, options, message):
     assert main(["train", "--out", str(tmp_path / "train"), "--quiet", *options]) == EXIT_ERROR

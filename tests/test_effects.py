@@ -1,5 +1,7 @@
 """Synthetic refocus and depth-range stylisation on a two-plane scene."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -53,11 +55,15 @@ def test_stylize_changes_only_the_selected_depths(two_planes):
 def test_refocus_and_stylize_commands(tmp_path, capsys):
     import cv2
 
+    from burstdepth.output_folder import staged_output
+
     rng = np.random.default_rng(1)
-    cv2.imwrite(str(tmp_path / "denoised.png"), rng.integers(0, 255, (60, 80, 3), dtype=np.uint8))
     depth = np.full((60, 80), 2.0, np.float32)
     depth[:, 40:] = 1.0
-    np.save(tmp_path / "depth.npy", depth)
+    tmp_path = tmp_path / "out"
+    with staged_output(tmp_path, "run") as folder:  # a result as `burstdepth run` leaves it
+        cv2.imwrite(str(folder / "denoised.png"), rng.integers(0, 255, (60, 80, 3), dtype=np.uint8))
+        np.save(folder / "depth.npy", depth)
     assert main(["refocus", str(tmp_path), "--focus", "60,30", "--quiet"]) == 0
     refocused = cv2.imread(str(tmp_path / "refocus.png"))
     original = cv2.imread(str(tmp_path / "denoised.png"))
@@ -67,11 +73,14 @@ def test_refocus_and_stylize_commands(tmp_path, capsys):
     assert main(["refocus", str(tmp_path), "--focus", "500,30"]) == 1
     assert "outside the 80x60 image" in capsys.readouterr().err
     assert main(["refocus", str(tmp_path / "missing")]) == 1
-    assert "not found" in capsys.readouterr().err
+    assert "not a complete burstdepth result" in capsys.readouterr().err
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert {"denoised.png", "depth.npy", "refocus.png", "stylized.png"} <= set(manifest["files"])
     for aperture in ("nan", "-5"):
-        assert main(["refocus", str(tmp_path), "--aperture", aperture]) == 1
+        with pytest.raises(SystemExit) as exit_info:
+            main(["refocus", str(tmp_path), "--aperture", aperture])
         error = capsys.readouterr().err
-        assert "--aperture" in error and len(error.strip().splitlines()) == 1
+        assert exit_info.value.code == 2 and "--aperture" in error and len(error.strip().splitlines()) == 1
 
 
 def test_the_focus_is_taken_from_the_nearest_known_depth():

@@ -101,7 +101,7 @@ def test_intrinsics_file(tmp_path):
         (None, "not found"),
         ("{not json", "cannot read"),
         (json.dumps({"fx": 500, "fy": 500, "cx": 320}), "lacks cy"),
-        (json.dumps({"fx": "wide", "fy": 500, "cx": 320, "cy": 240}), "must be numbers"),
+        (json.dumps({"fx": "wide", "fy": 500, "cx": 320, "cy": 240}), "must be finite numbers"),
         (json.dumps({"fx": -5, "fy": 500, "cx": 320, "cy": 240}), "positive"),
         (json.dumps([1, 2, 3]), "JSON object"),
     ],

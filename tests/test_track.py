@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from burstdepth.errors import ReconstructionError
-from burstdepth.motion.track import TrackConfig, track, tracking_copy
+from burstdepth.motion.track import TrackConfig, track, tracking_copy, weak_frames
 from burstdepth.synth import project_reference_points, random_texture
 from burstdepth.types import Burst
 
@@ -68,9 +68,9 @@ def test_a_textureless_burst_is_refused():
         track(flat)
 
 
-def test_a_saturated_frame_is_named(bracketed_burst):
+def test_a_saturated_frame_is_found_weak(bracketed_burst):
     burst = bracketed_burst.to_burst()
     images = burst.images.copy()
     images[5] = 1.0
-    with pytest.raises(ReconstructionError, match="frame 005.png"):
-        track(dataclasses.replace(burst, images=images))
+    assert weak_frames(track(dataclasses.replace(burst, images=images))) == [5]
+    assert weak_frames(track(burst)) == []

@@ -23,8 +23,11 @@ def main() -> int:
     """Set the process's options, then run the command line (cli.main) on the process's arguments."""
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     _keep_freed_memory()
-    from .cli import main as run_command  # imports torch: after the wait policy
-
+    try:
+        from .cli import main as run_command  # imports torch: after the wait policy
+    except KeyboardInterrupt:  # Ctrl-C while the command starts, before cli.main handles it
+        print("burstdepth: interrupted", file=sys.stderr)
+        return 130
     return run_command()
 
 

@@ -5,7 +5,9 @@ Every error a user can provoke is printed on one line with a non-zero exit.
 
 import argparse
 import dataclasses
+import signal
 import sys
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -15,14 +17,15 @@ import cv2
 import numpy as np
 
 from . import __version__
-from .depth.baselines.plane_sweep import PlaneSweepConfig
+from .depth.baselines.plane_sweep import MAX_LABELS, PlaneSweepConfig
 from .depth.refine import RefineConfig
 from .errors import BurstDepthError, BurstInputError
 from .evaluation import depth_errors, motion_errors, psnr_db
-from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, load_intrinsics, write_json
+from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, read_intrinsics, write_json
 from .motion.bundle_adjust import ROTATION_MODELS, BundleAdjustConfig
 from .motion.track import EQUALIZATIONS, TrackConfig
 from .nets.model import INPUT_NORMALISATIONS
+from .output_folder import add_to_result, check_output_folder, read_manifest, staged_output
 from .outputs import (
     depth_from_inverse_depth,
     encode_image,
@@ -59,13 +62,13 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
 
 def _write_results(out: Path, burst: Burst, result: DepthResult) -> None:
     """Write cameras.json, reconstruction.npz, the depth files and the point cloud into ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
     result.motion.reconstruction.save(out / "reconstruction.npz")
-    write_depth(out, result.inverse_depth, result.confidence)
+    write_depth(out, result.inverse_depth, result.confidence, result.reliable, result.warnings, result.motion.notes)
     depth = depth_from_inverse_depth(result.inverse_depth)
     keep = np.ones(depth.shape, bool) if result.confidence is None else result.confidence >= PLY_MIN_CONFIDENCE
     write_point_cloud(out / "points.ply", depth, burst.K, burst.frame(burst.reference), keep)
-    write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction, result.motion.distortion))
+    write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction, result.motion.distortion,
+                                                 result.motion.notes))
 
 
 def _write_timings(out: Path, result: DepthResult, photographs_s: dict[str, float]) -> None:
@@ -88,6 +91,8 @@ def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool, we
         predictor = load_weights(weights)
     result = estimate_depth(burst, config, method=method, predictor=predictor,
                             progress=lambda stage: _say(quiet, f"{stage} ..."))
+    for note in result.motion.notes:
+        _say(False, f"note: {note}")
     for warning in result.warnings:
         _say(False, f"warning: {warning}")
     return result
@@ -95,8 +100,8 @@ def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool, we
 
 def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: PipelineConfig, quiet: bool,
                    photographs: bool) -> dict[str, float]:
-    """Write the depth's files (_write_results) and, with ``photographs``, align, merge and refocus and write
-    aligned/, denoised, fused, refocus (radiance.hdr) and report.html.
+    """Write the depth's files (_write_results) into the folder ``out`` and, with ``photographs``, align, merge and
+    refocus and write aligned/, denoised, fused, refocus (radiance.hdr) and report.html.
 
     One writer thread writes the depth's files while the frames are aligned, then the aligned frames while
     they are merged (a second writer only takes cores from the merge: docs/findings.md).
@@ -106,19 +111,16 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
     """
     from .report import write_run_report
 
-    depth_files = f"{out / 'depth.npy'}, {out / 'cameras.json'} and the previews in {out}"
     with ThreadPoolExecutor(max_workers=1) as writer:
         depth_written = writer.submit(_write_results, out, burst, result)
         if not photographs:
             depth_written.result()
-            _say(quiet, f"wrote {depth_files}")
             return {}
         writes: list[Future] = []
         made = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."),
                                 on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, writer)))
         depth_written.result()  # (report.html shows depth_preview.png)
-        _say(quiet, f"wrote {depth_files}")
-        aligned, merged = made.aligned, made.merged
+        merged = made.merged
         # the writer (through with the aligned frames by now, as a rule) writes the photographs while this
         # thread makes the report
         refocused = encode_image(made.refocused, burst.bit_depth)
@@ -130,18 +132,27 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
         for write in writes:
             write.result()
     levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)
-    _say(quiet, f"exposure levels (stops from the reference, {merged.gain_source}): {levels}; wrote "
-         f"{out / 'denoised.png'}, {out / 'fused.png'}, {out / 'refocus.png'}, {aligned.n_frames} aligned frames "
-         f"in {out / 'aligned'} and {out / 'report.html'}")
+    _say(quiet, f"exposure levels (stops from the reference, {merged.gain_source}): {levels}")
     return made.timings_s
 
 
+def _options(args: argparse.Namespace) -> dict:
+    """A command's options as the manifest records them (JSON values)."""
+    return {name: (str(value) if isinstance(value, Path) else [str(v) for v in value] if isinstance(value, list)
+                   else value) for name, value in vars(args).items() if name not in ("handler", "command")}
+
+
 def _run(args: argparse.Namespace) -> int:
-    K = None if args.intrinsics is None else load_intrinsics(args.intrinsics)
+    check_output_folder(args.out, args.frames)  # before any work
+    if args.weights is not None and not args.weights.is_file():
+        raise BurstInputError(f"--weights {args.weights}: no such file")
+    K, intrinsics_size = (None, None) if args.intrinsics is None else read_intrinsics(args.intrinsics)
     _say(args.quiet, "reading frames ...")
     burst = load_burst(args.frames, K, reference=args.reference, video_frames=args.video_frames,
-                       video_every=args.video_every)
+                       video_every=args.video_every, intrinsics_size=intrinsics_size)
     _say(args.quiet, f"{burst.n_frames} frames of {burst.size[0]}x{burst.size[1]}, reference {burst.files[burst.reference]}")
+    for note in burst.notes:
+        _say(False, f"note: {note}")
     if K is None:
         _say(False, f"note: {burst.intrinsics_source}")
     is_video = len(args.frames) == 1 and args.frames[0].suffix.lower() in VIDEO_SUFFIXES
@@ -149,6 +160,16 @@ def _run(args: argparse.Namespace) -> int:
         _say(False, f"note: {args.frames[0].name} gives only {burst.n_frames} frames at --every {args.video_every}, "
              f"fewer than the {args.video_frames} asked for; using them")
     config = _pipeline_config(args)
+    with staged_output(args.out, "run", args.frames, _options(args)) as folder:
+        _run_into(folder, args, burst, config)
+    _say(args.quiet, f"wrote {args.out}" + (" (depth only)" if args.depth_only else "")
+         + ": depth.npy, cameras.json, " + ("" if args.depth_only else "denoised.png, fused.png, aligned/, ")
+         + "report.html and the rest (manifest.json lists them)")
+    return 0
+
+
+def _run_into(folder: Path, args: argparse.Namespace, burst: Burst, config: PipelineConfig) -> None:
+    """The depth and (unless --depth-only) the photographs of a burst, written into ``folder``."""
     result = _estimate(burst, config, args.method, args.quiet, args.weights)
     motion = result.motion
     if motion.calibration is not None:
@@ -163,9 +184,8 @@ def _run(args: argparse.Namespace) -> int:
             f"{burst.intrinsics_source}; then self-calibrated in the bundle adjustment: {lens}"))
     burst = depth_view(burst, result)
     _say(args.quiet, _summary(result))
-    photographs_s = _write_outputs(args.out, burst, result, config, args.quiet, photographs=not args.depth_only)
-    _write_timings(args.out, result, photographs_s)
-    return 0
+    photographs_s = _write_outputs(folder, burst, result, config, args.quiet, photographs=not args.depth_only)
+    _write_timings(folder, result, photographs_s)
 
 
 def _synth(args: argparse.Namespace) -> int:
@@ -180,7 +200,8 @@ def _synth(args: argparse.Namespace) -> int:
         sigma=args.sigma,
         bracketed=not args.constant_exposure,
     )
-    burst.save(args.out)
+    with staged_output(args.out, "synth", options=_options(args)) as folder:
+        burst.save(folder)
     kind = "constant exposure" if args.constant_exposure else "bracketed"
     _say(args.quiet, f"wrote a {kind} burst of {args.frames} frames (sigma {args.sigma}) to {args.out} "
          f"in {time.perf_counter() - start:.1f} s")
@@ -193,12 +214,12 @@ def _demo(args: argparse.Namespace) -> int:
     _say(False, "burstdepth demo: a generated bracketed burst (28 frames, 640x480, noise sigma 0.02) with exact "
          "ground truth; the full pipeline runs on it and is checked against the truth.")
     synthetic = generate_burst(seed=0, n_frames=28, width=640, height=480, sigma=0.02, bracketed=True)
-    burst_dir = args.out / "burst"
-    synthetic.save(burst_dir)
-    burst = load_burst([burst_dir / "frames"], synthetic.K)
-    result = _estimate(burst, PipelineConfig(), METHODS[0], quiet=False)
-    _write_timings(args.out, result, _write_outputs(args.out, burst, result, PipelineConfig(), False, photographs=True))
-    denoised = cv2.cvtColor(cv2.imread(str(args.out / "denoised.png")), cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
+    with staged_output(args.out, "demo", options=_options(args)) as folder:
+        synthetic.save(folder / "burst")
+        burst = load_burst([folder / "burst" / "frames"], synthetic.K)
+        result = _estimate(burst, PipelineConfig(), METHODS[0], quiet=False)
+        _write_timings(folder, result, _write_outputs(folder, burst, result, PipelineConfig(), False, photographs=True))
+        denoised = cv2.cvtColor(cv2.imread(str(folder / "denoised.png")), cv2.COLOR_BGR2RGB).astype(np.float32) / 255
     clean = synthetic.reference_at_exposure[0]
     rec = result.motion.reconstruction
     points, _ = project_reference_points(synthetic, rec.reference_xy)
@@ -214,22 +235,29 @@ def _demo(args: argparse.Namespace) -> int:
     )
     print(f"denoised reference: PSNR {psnr_db(denoised, clean):.1f} dB against the noise-free render, "
           f"the reference frame itself {psnr_db(burst.frame(0), clean):.1f} dB")
-    print(f"burst in {burst_dir}; depth.npy, depth_preview.png, cameras.json, denoised.png, fused.png in {args.out}")
+    print(f"burst in {args.out / 'burst'}; depth.npy, depth_preview.png, cameras.json, denoised.png, fused.png in "
+          f"{args.out}")
     return 0
 
 
 def _read_result(out: Path) -> tuple[np.ndarray, int, np.ndarray]:
-    """The denoised photograph (H, W, 3), its bit depth and the depth (H, W) of a ``burstdepth run`` output folder."""
+    """The denoised photograph (H, W, 3), its bit depth and the depth (H, W) of a complete ``burstdepth run``
+    output folder (its manifest checked).
+
+    Raises:
+        BurstInputError: the folder is not a complete, unchanged result of a run with photographs.
+    """
     from .io import read_image
 
-    photograph, depth = out / "denoised.png", out / "depth.npy"
-    for path in (photograph, depth):
-        if not path.is_file():
-            raise BurstInputError(f"{path} not found: give the output folder of `burstdepth run` (without --depth-only)")
-    image, bit_depth = read_image(photograph)
-    depth_map = np.load(depth)
-    if depth_map.shape != image.shape[:2]:
-        raise BurstInputError(f"{depth} ({depth_map.shape[1]}x{depth_map.shape[0]}) does not match {photograph}")
+    read_manifest(out, ["denoised.png", "depth.npy"])
+    image, bit_depth = read_image(out / "denoised.png")
+    try:
+        depth_map = np.load(out / "depth.npy", allow_pickle=False)
+    except (OSError, ValueError, EOFError) as error:
+        raise BurstInputError(f"{out / 'depth.npy'} is unreadable ({error})") from None
+    if depth_map.shape != image.shape[:2] or depth_map.dtype.kind != "f":
+        raise BurstInputError(f"{out / 'depth.npy'} ({depth_map.dtype} {depth_map.shape}) is not the depth of "
+                              f"{out / 'denoised.png'}")
     return image, bit_depth, depth_map
 
 
@@ -240,8 +268,6 @@ def _refocus(args: argparse.Namespace) -> int:
     height, width = depth.shape
     inverse_depth = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-12), 0.0)
     if args.focus_depth is not None:
-        if not args.focus_depth > 0:
-            raise BurstInputError(f"--focus-depth must be positive, got {args.focus_depth}")
         focus, where = 1.0 / args.focus_depth, f"depth {args.focus_depth:g}"
     else:
         x, y = (width // 2, height // 2) if args.focus is None else args.focus
@@ -257,8 +283,8 @@ def _refocus(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise BurstInputError(f"--aperture: {error}") from None
     result = refocus(image, inverse_depth, focus, config)
-    write_png(args.out / "refocus.png", encode_image(result, bit_depth))
-    _say(args.quiet, f"focused at {where}, aperture {args.aperture:g} px: wrote {args.out / 'refocus.png'}")
+    path = add_to_result(args.out, "refocus.png", lambda partial: write_png(partial, encode_image(result, bit_depth)))
+    _say(args.quiet, f"focused at {where}, aperture {args.aperture:g} px: wrote {path}")
     return 0
 
 
@@ -270,9 +296,9 @@ def _stylize(args: argparse.Namespace) -> int:
         result = stylize(image, depth, args.near, args.far, args.effect, outside=args.outside)
     except ValueError as error:
         raise BurstInputError(str(error)) from None
-    write_png(args.out / "stylized.png", encode_image(result, bit_depth))
+    path = add_to_result(args.out, "stylized.png", lambda partial: write_png(partial, encode_image(result, bit_depth)))
     where = "outside" if args.outside else "inside"
-    _say(args.quiet, f"{args.effect} {where} depths {args.near:g} to {args.far:g}: wrote {args.out / 'stylized.png'}")
+    _say(args.quiet, f"{args.effect} {where} depths {args.near:g} to {args.far:g}: wrote {path}")
     return 0
 
 
@@ -286,8 +312,38 @@ def _focus_pixel(text: str) -> tuple[int, int]:
 
 def _label_count(text: str) -> int:
     value = int(text) if text.lstrip("-").isdigit() else None
-    if value is None or value < 2:
-        raise argparse.ArgumentTypeError(f"expected a whole number of at least 2, got {text!r}")
+    if value is None or not 2 <= value <= MAX_LABELS:
+        raise argparse.ArgumentTypeError(f"expected a whole number from 2 to {MAX_LABELS}, got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got {text!r}")
+    return int(text)
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not np.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    value = _finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number of at least 0, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _finite_float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
     return value
 
 
@@ -298,10 +354,7 @@ def _non_negative_int(text: str) -> int:
 
 
 def _unit_scale(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}") from None
+    value = _finite_float(text)
     if not 0.0 < value <= 1.0:
         raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
     return value
@@ -329,8 +382,15 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors take one line (exit status 2, as argparse's)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="burstdepth", description="Depth, camera motion and better photographs from a hand-held burst.")
+    parser = _Parser(prog="burstdepth", description="Depth, camera motion and better photographs from a hand-held burst.")
     parser.add_argument("--version", action="version", version=f"burstdepth {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
 
@@ -368,9 +428,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--weights", type=Path, help="network weights file (default: the shipped weights)")
     run.add_argument("--depth-only", action="store_true",
                      help="stop after the depth: no aligned frames, denoised or fused image")
-    run.add_argument("--frames", dest="video_frames", type=int, default=DEFAULT_VIDEO_FRAMES,
+    run.add_argument("--frames", dest="video_frames", type=_positive_int, default=DEFAULT_VIDEO_FRAMES,
                      help=f"from a video: use at most this many frames (default {DEFAULT_VIDEO_FRAMES})")
-    run.add_argument("--every", dest="video_every", type=int, default=1,
+    run.add_argument("--every", dest="video_every", type=_positive_int, default=1,
                      help="from a video: use every k-th frame (default 1)")
     run.add_argument("--reference", type=int, default=0, help="index of the reference frame (default: 0, the first)")
     run.add_argument("--rotation-model", choices=ROTATION_MODELS, default="exact",
@@ -383,11 +443,12 @@ def _parser() -> argparse.ArgumentParser:
     synth = commands.add_parser("synth", help="write a generated burst with exact ground truth")
     synth.add_argument("out", type=Path, help="output folder")
     synth.add_argument("--seed", type=int, default=0)
-    synth.add_argument("--sigma", type=float, default=0.02, help="signal-dependent noise level (default 0.02)")
+    synth.add_argument("--sigma", type=_non_negative_float, default=0.02,
+                       help="signal-dependent noise level (default 0.02)")
     synth.add_argument("--constant-exposure", action="store_true", help="no exposure bracketing")
-    synth.add_argument("--frames", type=int, default=28)
-    synth.add_argument("--width", type=int, default=640)
-    synth.add_argument("--height", type=int, default=480)
+    synth.add_argument("--frames", type=_positive_int, default=28)
+    synth.add_argument("--width", type=_positive_int, default=640)
+    synth.add_argument("--height", type=_positive_int, default=480)
     synth.add_argument("--quiet", action="store_true")
     synth.set_defaults(handler=_synth)
 
@@ -396,7 +457,7 @@ def _parser() -> argparse.ArgumentParser:
                        help="folder for checkpoints, the log and the weights (default: ./residual_flow_train)")
     train.add_argument("--pretrain-steps", type=int, help="pre-training steps (default: the TrainConfig default)")
     train.add_argument("--finetune-steps", type=int, help="fine-tuning steps (default: the TrainConfig default)")
-    train.add_argument("--finetune-lr", type=float, help="fine-tuning learning rate (default: 1e-5, the paper's)")
+    train.add_argument("--finetune-lr", type=_positive_float, help="fine-tuning learning rate (default: 1e-5, the paper's)")
     train.add_argument("--init-weights", type=Path,
                        help="start from these weights (with --pretrain-steps 0: fine-tune them further)")
     train.add_argument("--motion", choices=("hand-held", "small"), default="hand-held",
@@ -406,7 +467,7 @@ def _parser() -> argparse.ArgumentParser:
                        help="of the images: per_image (each image's own mean and spread per channel, the default) "
                             "or imagenet (the paper's); with --init-weights, theirs")
     train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--threads", type=int, default=2, help="CPU threads (use 1 on a busy machine)")
+    train.add_argument("--threads", type=_positive_int, default=2, help="CPU threads (use 1 on a busy machine)")
     train.add_argument("--restart", action="store_true", help="ignore checkpoints in --out and start over")
     train.add_argument("--quiet", action="store_true")
     train.set_defaults(handler=_train)
@@ -415,16 +476,17 @@ def _parser() -> argparse.ArgumentParser:
     refocus.add_argument("out", type=Path, help="the output folder of `burstdepth run`")
     focus = refocus.add_mutually_exclusive_group()
     focus.add_argument("--focus", type=_focus_pixel, help="x,y: focus on the depth at this pixel (default: the centre)")
-    focus.add_argument("--focus-depth", type=float, help="focus at this depth (gauge of cameras.json)")
-    refocus.add_argument("--aperture", type=float, default=12.0,
+    focus.add_argument("--focus-depth", type=_positive_float, help="focus at this depth (gauge of cameras.json)")
+    refocus.add_argument("--aperture", type=_non_negative_float, default=12.0,
                          help="blur radius in px of a point one median inverse depth off the focus plane (default 12)")
     refocus.add_argument("--quiet", action="store_true")
     refocus.set_defaults(handler=_refocus)
 
     stylize = commands.add_parser("stylize", help="apply an effect inside (or outside) a depth range")
     stylize.add_argument("out", type=Path, help="the output folder of `burstdepth run`")
-    stylize.add_argument("--near", type=float, required=True, help="nearest depth of the range (gauge of cameras.json)")
-    stylize.add_argument("--far", type=float, required=True, help="farthest depth of the range")
+    stylize.add_argument("--near", type=_non_negative_float, required=True,
+                         help="nearest depth of the range (gauge of cameras.json)")
+    stylize.add_argument("--far", type=_positive_float, required=True, help="farthest depth of the range")
     stylize.add_argument("--effect", choices=("grayscale", "blur", "darken"), default="grayscale")
     stylize.add_argument("--outside", action="store_true", help="apply the effect outside the range instead")
     stylize.add_argument("--quiet", action="store_true")
@@ -436,17 +498,34 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Terminated(BaseException):
+    """SIGTERM arrived: the command stops as on Ctrl-C, its unfinished output removed."""
+
+
+def _terminate(signum, frame) -> None:
+    raise _Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command given by ``argv`` (default: the process's arguments); returns the exit status."""
     args = _parser().parse_args(argv)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if in_main_thread else None
     try:
         return args.handler(args)
     except BurstDepthError as error:
         print(f"burstdepth: error: {error}", file=sys.stderr)
         return EXIT_ERROR
     except OSError as error:  # a folder that cannot be written, a full disk
-        print(f"burstdepth: error: {error}", file=sys.stderr)
+        print(f"burstdepth: error: {error.strerror or error}"
+              + (f": {error.filename}" if error.filename else ""), file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
         print("burstdepth: interrupted", file=sys.stderr)
         return 130
+    except _Terminated:
+        print("burstdepth: terminated", file=sys.stderr)
+        return 143
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)

@@ -2,14 +2,21 @@
 
 Images are read with OpenCV, which applies EXIF orientation, and camera RAW
 files with rawpy (LibRaw), which applies the RAW's orientation; intrinsics
-refer to the images as oriented on screen.
+refer to the images as oriented on screen. A file the decoder can read only in
+part (a truncated or corrupt JPEG, which libjpeg fills with grey) is refused,
+and what the decoders print is kept off the terminal.
 """
 
 import functools
 import json
 import logging
+import math
 import os
+import sys
+import tempfile
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Sequence
 
@@ -28,10 +35,14 @@ MIN_FRAMES = 3
 _INTRINSICS_KEYS = ("fx", "fy", "cx", "cy")
 DEFAULT_HORIZONTAL_FOV_DEG = 60.0  # assumed when neither intrinsics nor EXIF focal length are given
 FILM_DIAGONAL_MM = 43.27  # the 35 mm equivalent focal length is defined on this diagonal
+FOCAL_RANGE = (0.1, 20.0)  # plausible focal lengths, times the image width
+# what libjpeg prints when it fills a damaged file with grey (or guesses at it) instead of failing
+_CORRUPTION_MESSAGES = ("Premature end of JPEG file", "Corrupt JPEG data", "Invalid JPEG file structure")
 
 
-def list_frame_files(frames: Sequence[str | Path]) -> list[Path]:
-    """The frame files a user named: one folder (its images, sorted by name) or files.
+def list_frame_files(frames: Sequence[str | Path]) -> tuple[list[Path], list[str]]:
+    """The frame files a user named: one folder (its images, sorted by name; hidden files such as macOS's
+    ``._name`` skipped) or files; and notes on what was skipped.
 
     Raises:
         BurstInputError: a path does not exist, or the folder holds no images.
@@ -41,16 +52,65 @@ def list_frame_files(frames: Sequence[str | Path]) -> list[Path]:
         raise BurstInputError("no frames given")
     if len(paths) == 1 and paths[0].is_dir():
         folder = paths[0]
-        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+        images = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+        hidden = [p.name for p in images if p.name.startswith(".")]
+        files = [p for p in images if not p.name.startswith(".")]
         if not files:
             raise BurstInputError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in folder {folder}")
-        return files
+        notes = [f"skipped {len(hidden)} hidden file{'s' if len(hidden) > 1 else ''} in {folder} "
+                 f"({', '.join(hidden[:3])}{', ...' if len(hidden) > 3 else ''})"] if hidden else []
+        return files, notes
     for p in paths:
         if p.is_dir():
             raise BurstInputError(f"{p} is a folder: give either one folder or a list of image files")
         if not p.exists():
             raise BurstInputError(f"frame file not found: {p}")
-    return paths
+    return paths, []
+
+
+@contextmanager
+def _decoder_messages() -> Iterator[list[str]]:
+    """Keep what C decoders (libjpeg, libpng, libtiff, FFmpeg) print on the process's stderr off the terminal;
+    the list yielded holds its lines once the block ends."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    messages: list[str] = []
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield messages
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            messages.extend(sink.read().decode(errors="replace").splitlines())
+
+
+def _is_truncated_jpeg(path: Path) -> bool:
+    """Whether a JPEG file ends before its image does: no end-of-image marker after its first scan.
+
+    The segments before the scan are stepped over by their lengths (an EXIF thumbnail, with markers of its own,
+    sits inside one); inside the entropy-coded scan a 0xFF byte is always followed by 0x00 or a restart marker,
+    so 0xFF 0xD9 there is the end of the image.
+    """
+    data = Path(path).read_bytes()
+    if data[:2] != b"\xff\xd8":
+        return False  # not a JPEG: the decoder says what it is
+    position = 2
+    while position + 4 <= len(data):
+        if data[position] != 0xFF:
+            return True  # the segment structure is broken
+        marker = data[position + 1]
+        if marker == 0xFF:  # fill byte
+            position += 1
+            continue
+        if marker == 0xDA:  # start of scan: the image's end follows somewhere after it
+            return data.find(b"\xff\xd9", position + 2) < 0
+        if 0xD0 <= marker <= 0xD7 or marker == 0x01:  # markers without a length
+            position += 2
+            continue
+        position += 2 + int.from_bytes(data[position + 2:position + 4], "big")
+    return True
 
 
 def read_raw(path: Path) -> np.ndarray:
@@ -95,6 +155,8 @@ def _read_pixels(path: Path) -> tuple[np.ndarray, int]:
     """
     if Path(path).suffix.lower() in RAW_SUFFIXES:
         return read_raw(path), 16
+    if _is_truncated_jpeg(path):
+        raise BurstInputError(f"{path} is truncated: the JPEG ends before its image does")
     image = cv2.imread(os.fspath(path), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)
     if image is None:
         raise BurstInputError(f"cannot read {path} as an image (PNG, JPEG or TIFF)")
@@ -111,8 +173,24 @@ def read_image(path: Path) -> tuple[np.ndarray, int]:
     Raises:
         BurstInputError: the file cannot be decoded as an 8- or 16-bit image or a camera RAW file.
     """
-    pixels, bit_depth = _read_pixels(path)
+    with _decoder_messages() as messages:
+        pixels, bit_depth = _read_pixels(path)
+    _refuse_corrupt(messages, [Path(path)])
     return to_unit(pixels), bit_depth
+
+
+def _refuse_corrupt(messages: list[str], files: Sequence[Path]) -> None:
+    """Raise BurstInputError naming the file whose decoding made libjpeg report damage in ``messages`` (the
+    files decoded again one by one to find it)."""
+    if not any(line.startswith(_CORRUPTION_MESSAGES) for line in messages):
+        return
+    for path in files:
+        with _decoder_messages() as own:
+            _read_pixels(path)
+        damage = [line for line in own if line.startswith(_CORRUPTION_MESSAGES)]
+        if damage:
+            raise BurstInputError(f"{path} is corrupt: {damage[0].strip()}")
+    raise BurstInputError(f"a frame is corrupt: {next(line for line in messages if line.startswith(_CORRUPTION_MESSAGES))}")
 
 
 def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, int]:
@@ -123,7 +201,7 @@ def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, int]:
     Raises:
         BurstInputError: a file cannot be read, or it differs in size or bit depth from the first.
     """
-    with ThreadPoolExecutor(max_workers=2) as pool:
+    with _decoder_messages() as messages, ThreadPoolExecutor(max_workers=2) as pool:
         decoded = pool.map(_read_pixels, files)
         first, bit_depth = next(decoded)
         images = np.empty((len(files), *first.shape), first.dtype)
@@ -136,16 +214,19 @@ def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, int]:
             if pixels.dtype != first.dtype:
                 raise BurstInputError(f"frames mix 8-bit and 16-bit files: {files[0].name} and {path.name}")
             images[i] = pixels
+    _refuse_corrupt(messages, files)
     return images, bit_depth
 
 
-def load_intrinsics(path: str | Path) -> np.ndarray:
-    """The (3, 3) calibration matrix from a JSON file ``{"fx", "fy", "cx", "cy"}``, pixels.
+def read_intrinsics(path: str | Path) -> tuple[np.ndarray, tuple[int, int] | None]:
+    """The (3, 3) calibration matrix from a JSON file ``{"fx", "fy", "cx", "cy"}`` (pixels), and the image size
+    (width, height) the file states it is for, if it has "width" and "height" (load_burst checks it).
 
     Other keys are ignored.
 
     Raises:
-        BurstInputError: the file is missing, not JSON, or lacks a key.
+        BurstInputError: the file is missing or not JSON; a key is missing; a value is not a finite number
+            (true and false are not numbers), a focal length not positive, a size not a positive whole number.
     """
     path = Path(path)
     try:
@@ -154,18 +235,62 @@ def load_intrinsics(path: str | Path) -> np.ndarray:
         raise BurstInputError(f"intrinsics file not found: {path}") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise BurstInputError(f"cannot read intrinsics file {path}: {exc}") from None
+    except RecursionError:
+        raise BurstInputError(f"cannot read intrinsics file {path}: nested too deeply") from None
     if not isinstance(data, dict):
         raise BurstInputError(f"intrinsics file {path} must hold a JSON object with keys fx, fy, cx, cy")
     missing = [key for key in _INTRINSICS_KEYS if key not in data]
     if missing:
         raise BurstInputError(f"intrinsics file {path} lacks {', '.join(missing)} (needs fx, fy, cx, cy)")
+    values = [data[key] for key in _INTRINSICS_KEYS]
+    if not all(_is_finite_number(v) for v in values):
+        raise BurstInputError(f"intrinsics file {path}: fx, fy, cx, cy must be finite numbers, got "
+                              + ", ".join(json.dumps(v) for v in values))
+    fx, fy, cx, cy = (float(v) for v in values)
+    if not (fx > 0 and fy > 0):
+        raise BurstInputError(f"intrinsics file {path}: the focal lengths fx, fy must be positive, got {fx:g}, {fy:g}")
+    size = None
+    if "width" in data or "height" in data:
+        size = (data.get("width"), data.get("height"))
+        if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size):
+            raise BurstInputError(f"intrinsics file {path}: width and height must be positive whole numbers, got "
+                                  + ", ".join(json.dumps(v) for v in size))
+    return intrinsics_matrix(fx, fy, cx, cy), size
+
+
+def _is_finite_number(value) -> bool:
+    """Whether a JSON value is a number (not true or false) that a float holds finitely."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
     try:
-        fx, fy, cx, cy = (float(data[key]) for key in _INTRINSICS_KEYS)
-    except (TypeError, ValueError):
-        raise BurstInputError(f"intrinsics file {path}: fx, fy, cx, cy must be numbers") from None
-    if not (np.isfinite([fx, fy, cx, cy]).all() and fx > 0 and fy > 0):
-        raise BurstInputError(f"intrinsics file {path}: focal lengths must be positive and all values finite")
-    return intrinsics_matrix(fx, fy, cx, cy)
+        return math.isfinite(float(value))
+    except OverflowError:  # an integer beyond any float
+        return False
+
+
+def load_intrinsics(path: str | Path) -> np.ndarray:
+    """The (3, 3) calibration matrix of a JSON file ``{"fx", "fy", "cx", "cy"}`` (see :func:`read_intrinsics`)."""
+    return read_intrinsics(path)[0]
+
+
+def check_intrinsics(K: np.ndarray, size: tuple[int, int], stated_size: tuple[int, int] | None = None) -> None:
+    """Raise BurstInputError unless K (3, 3) fits images of ``size`` (width, height), px: focal lengths within
+    FOCAL_RANGE times the width, the principal point inside the image, and the size the intrinsics state (if
+    any) equal to the images'."""
+    width, height = size
+    K = np.asarray(K, np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all():
+        raise BurstInputError(f"the intrinsics must be a finite 3x3 matrix, got shape {K.shape}")
+    if stated_size is not None and tuple(stated_size) != (width, height):
+        raise BurstInputError(f"the intrinsics are for {stated_size[0]}x{stated_size[1]} images, the frames are "
+                              f"{width}x{height}")
+    low, high = FOCAL_RANGE[0] * width, FOCAL_RANGE[1] * width
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if not (low <= fx <= high and low <= fy <= high):
+        raise BurstInputError(f"implausible focal length fx {fx:g}, fy {fy:g} px for {width} px wide frames "
+                              f"(expected {low:g} to {high:g} px)")
+    if not (0 <= cx <= width - 1 and 0 <= cy <= height - 1):
+        raise BurstInputError(f"the principal point ({cx:g}, {cy:g}) lies outside the {width}x{height} frames")
 
 
 def _exif_numbers(path: Path) -> dict[str, float]:
@@ -233,21 +358,22 @@ def read_video(path: Path, max_frames: int = DEFAULT_VIDEO_FRAMES, every: int = 
     """
     if max_frames < 1 or every < 1:
         raise BurstInputError(f"--frames and --every must be at least 1 (got {max_frames} and {every})")
-    capture = cv2.VideoCapture(os.fspath(path))
-    if not capture.isOpened():
-        raise BurstInputError(f"cannot open {path} as a video")
-    frames = []
-    index = 0
-    try:
-        while len(frames) < max_frames:
-            ok, image = capture.read()
-            if not ok:
-                break
-            if index % every == 0:
-                frames.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
-            index += 1
-    finally:
-        capture.release()
+    with _decoder_messages():
+        capture = cv2.VideoCapture(os.fspath(path))
+        if not capture.isOpened():
+            raise BurstInputError(f"cannot open {path} as a video")
+        frames = []
+        index = 0
+        try:
+            while len(frames) < max_frames:
+                ok, image = capture.read()
+                if not ok:
+                    break
+                if index % every == 0:
+                    frames.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+                index += 1
+        finally:
+            capture.release()
     if not frames:
         raise BurstInputError(f"no frame could be decoded from the video {path}")
     return frames
@@ -255,7 +381,7 @@ def read_video(path: Path, max_frames: int = DEFAULT_VIDEO_FRAMES, every: int = 
 
 def load_burst(
     frames: Sequence[str | Path], K: np.ndarray | None, reference: int = 0,
-    video_frames: int = DEFAULT_VIDEO_FRAMES, video_every: int = 1,
+    video_frames: int = DEFAULT_VIDEO_FRAMES, video_every: int = 1, intrinsics_size: tuple[int, int] | None = None,
 ) -> Burst:
     """Read a burst: one folder of images (sorted by file name), a list of image files, or one video file.
 
@@ -263,23 +389,24 @@ def load_burst(
 
     Args:
         frames: a folder, image files in capture order, or a video (.avi, .mp4, .mov, .mkv, .m4v).
-        K: (3, 3) calibration matrix of the images, pixels; None: guessed (see
-            :func:`guess_intrinsics` from the first file's EXIF), and ``Burst.intrinsics_source`` says how.
+        K: (3, 3) calibration matrix of the images, pixels (checked by :func:`check_intrinsics`); None: guessed
+            (see :func:`guess_intrinsics` from the first file's EXIF), and ``Burst.intrinsics_source`` says how.
         video_frames, video_every: from a video, read frames 0, every, 2 every, ... up to this many.
         reference: index of the reference frame in that order.
+        intrinsics_size: (width, height) that K's file states it is for (:func:`read_intrinsics`), or None.
 
     Raises:
-        BurstInputError: too few frames, unreadable files, frames of different sizes
-            or bit depths, a reference index out of range.
+        BurstInputError: too few frames, unreadable, truncated or corrupt files, frames of different sizes
+            or bit depths, a reference index out of range, implausible intrinsics.
     """
     if len(frames) == 1 and Path(frames[0]).suffix.lower() in VIDEO_SUFFIXES and Path(frames[0]).is_file():
         video = Path(frames[0])
         decoded = read_video(video, video_frames, video_every)
         names = [f"{video.name}#{i * video_every}" for i in range(len(decoded))]
         images, bit_depth, first_file = np.stack(decoded), 8, video
-        files = [Path(name) for name in names]
+        files, notes = [Path(name) for name in names], []
     else:
-        files = list_frame_files(frames)
+        files, notes = list_frame_files(frames)
         images, bit_depth, first_file = None, None, files[0]
     if len(files) < MIN_FRAMES:
         raise BurstInputError(f"a burst needs at least {MIN_FRAMES} frames, got {len(files)}")
@@ -292,6 +419,8 @@ def load_burst(
     source = "given"
     if K is None:
         K, source = guess_intrinsics(first_shape[1], first_shape[0], exif[0].get("focal_35mm"), first_file.name)
+    else:
+        check_intrinsics(K, (first_shape[1], first_shape[0]), intrinsics_size)
     times = [numbers.get("exposure_time") for numbers in exif]
     exposure_times = tuple(times) if all(t is not None for t in times) else None
     return Burst(
@@ -302,12 +431,15 @@ def load_burst(
         bit_depth=bit_depth,
         intrinsics_source=source,
         exposure_times_s=exposure_times,
+        notes=tuple(notes),
     )
 
 
-def cameras_json(burst: Burst, reconstruction: Reconstruction, distortion: tuple[float, float] = (0.0, 0.0)) -> dict:
+def cameras_json(burst: Burst, reconstruction: Reconstruction, distortion: tuple[float, float] = (0.0, 0.0),
+                 notes: Sequence[str] = ()) -> dict:
     """The content of ``cameras.json``: frames in input order, ``R``, ``t`` = cam_from_world; the input
-    frames' radial distortion when it was calibrated (K and the depth are then the pinhole view's)."""
+    frames' radial distortion when it was calibrated (K and the depth are then the pinhole view's); ``notes``
+    on the frames (those left out)."""
     width, height = burst.size
     lens = {}
     if any(distortion):
@@ -331,6 +463,7 @@ def cameras_json(burst: Burst, reconstruction: Reconstruction, distortion: tuple
             "points": reconstruction.n_points,
             "reprojection_rms_px": reconstruction.reprojection_rms_px,
         },
+        "notes": list(notes),
     }
 
 

@@ -5,6 +5,7 @@ Depth is the z-depth of the reference view in the gauge of cameras.json
 """
 
 import json
+from collections.abc import Sequence
 from concurrent.futures import Executor, Future
 from pathlib import Path
 
@@ -49,12 +50,15 @@ def inverse_depth_preview(inverse_depth: np.ndarray, known: np.ndarray | None = 
     return preview
 
 
-def write_depth(out: Path, inverse_depth: np.ndarray, confidence: np.ndarray | None = None) -> None:
+def write_depth(out: Path, inverse_depth: np.ndarray, confidence: np.ndarray | None = None, reliable: bool = True,
+                warnings: Sequence[str] = (), notes: Sequence[str] = ()) -> None:
     """Write depth.npy, depth.png + depth.json, depth_preview.png (and confidence.npy) into ``out``.
 
     Args:
         inverse_depth: (H, W) inverse z-depth of the reference view, gauge of cameras.json.
         confidence: (H, W) float in [0, 1], or None.
+        reliable: False where the depth cannot be trusted; depth.json records it with ``warnings`` (why)
+            and ``notes`` (e.g. frames left out).
     """
     depth = depth_from_inverse_depth(inverse_depth)
     np.save(out / "depth.npy", depth)
@@ -65,6 +69,9 @@ def write_depth(out: Path, inverse_depth: np.ndarray, confidence: np.ndarray | N
         "scale": scale,
         "meaning": "depth = png_value * scale; 0 = unknown",
         "unit": "the gauge of cameras.json (reference camera = identity, median sparse depth = 1)",
+        "reliable": reliable,
+        "warnings": list(warnings),
+        "notes": list(notes),
     })
     write_png(out / "depth_preview.png", inverse_depth_preview(inverse_depth, depth > 0))
     if confidence is not None:

@@ -16,11 +16,14 @@ from .depth.median_filter import weighted_median
 from .depth.propagation import propagate
 from .depth.refine import Predictor, RefineConfig, refine
 from .depth.upsample import downscaled_burst, guided_upsample, rescaled_reconstruction, rescaled_tracks, working_size
-from .geometry.camera import scaled_intrinsics
+from .errors import ReconstructionError
+from .geometry.camera import pixel_rays, project, scaled_intrinsics
 from .geometry.distortion import NO_DISTORTION, Distortion, undistort_frames
+from .geometry.flow_depth import derotated_translation, flow_basis_at
+from .io import MIN_FRAMES
 from .motion.bundle_adjust import BundleAdjustConfig, bundle_adjust, bundle_adjust_lens
 from .motion.calibrate import FocalCalibration, calibrate_focal, undistorted_tracks
-from .motion.track import TrackConfig, equalized_frames, track
+from .motion.track import MIN_TRACKS_PER_FRAME, TrackConfig, equalized_frames, track, weak_frames
 from .outputs import depth_from_inverse_depth
 from .photo.align import AlignConfig, AlignedBurst, align
 from .photo.effects import focus_at, refocus
@@ -33,6 +36,18 @@ Calibration = Literal["none", "focal", "focal+distortion"]
 CALIBRATIONS: tuple[str, ...] = get_args(Calibration)
 _CONFIDENT_LEVEL = 0.3  # pixels of at least this confidence count as confident ...
 _MIN_CONFIDENT_SHARE = 0.2  # ... and a depth map with fewer is reported as unreliable
+# the nearest and farthest sparse points (2nd and 98th percentile of w) must move against each other by this
+# much in some frame for the depth to be seen; below it, the depth is unreliable and its confidence kept low
+MIN_DEPTH_PARALLAX_PX = 0.5
+# the confidence of a depth the tracks barely show, at most: as much as photo.align still uses (its _MIN_CONFIDENCE)
+_UNRELIABLE_CONFIDENCE = 0.1
+# the motion the depth explains beyond a homography per frame must be this many times the tracks' noise
+# (MotionResult.depth_signal_to_noise) for the depth to be seen in them: the usual three-sigma detection
+MIN_DEPTH_SIGNAL_TO_NOISE = 3.0
+_MIN_HOMOGRAPHY_TRACKS = 8
+_MIN_FITTED_SHARE = 0.5  # a frame the bundle adjustment fits fewer tracks of than this share of the typical frame's ...
+_MAX_LEFT_OUT_ROUNDS = 3  # ... or too few tracks are followed into, is left out; at most this many rounds of it
+MIN_POSED_FRAMES = MIN_FRAMES  # as many as a burst needs (io.MIN_FRAMES)
 
 
 @dataclass(frozen=True)
@@ -71,6 +86,57 @@ class MotionResult:
     K: np.ndarray
     calibration: FocalCalibration | None = None
     distortion: Distortion = NO_DISTORTION
+    frames: tuple[int, ...] | None = None
+    notes: tuple[str, ...] = ()
+
+    def depth_parallax_px(self) -> float:
+        """How far the nearest and farthest sparse points (the 2nd and 98th percentile of their inverse depths)
+        move against each other in the frame where they move most, px: the typical ``|a_i| (w_near - w_far)``
+        over the points, a_i the flow per unit inverse depth (geometry.flow_depth)."""
+        rec = self.reconstruction
+        in_front = rec.inverse_depth > 0
+        if in_front.sum() < 2:
+            return 0.0
+        far, near = np.percentile(rec.inverse_depth[in_front], [2, 98])
+        x, y = rec.reference_xy[in_front, 0], rec.reference_xy[in_front, 1]
+        largest = 0.0
+        for i, (R, t) in enumerate(zip(rec.cam_from_world_R, rec.cam_from_world_t)):
+            if i != rec.reference:
+                basis = flow_basis_at(self.K, derotated_translation(R, t), x, y)
+                largest = max(largest, float(np.median(np.hypot(basis[:, 0], basis[:, 1]))) * (near - far))
+        return largest
+
+    def depth_signal_to_noise(self) -> float:
+        """How clearly the tracks show depth: the motion that one homography per frame (which needs no depth)
+        leaves unexplained beyond the tracks' noise, summed over the frames, against that noise.
+
+        Per frame i, on its inlier tracks, the RMS residual H_i of a least-squares homography and B_i of the
+        bundle adjustment (the noise); the result is ``sqrt(sum_i max(H_i^2 - B_i^2, 0)) / median_i B_i``.
+        Near 0: the tracks show no depth beyond their noise.
+        """
+        rec = self.reconstruction
+        rays = pixel_rays(self.K, rec.reference_xy) / rec.inverse_depth[:, None]
+        planar_px, adjusted_px = [], []
+        for i, (R, t) in enumerate(zip(rec.cam_from_world_R, rec.cam_from_world_t)):
+            inliers = rec.inliers[i]
+            if i == rec.reference or inliers.sum() < _MIN_HOMOGRAPHY_TRACKS:
+                continue
+            seen = self.tracks.xy[i, rec.track_indices[inliers]]
+            H, _ = cv2.findHomography(rec.reference_xy[inliers], seen, 0)  # least squares over all of them
+            if H is None:
+                continue
+            planar_px.append(_rms(cv2.perspectiveTransform(rec.reference_xy[inliers][None], H)[0] - seen))
+            adjusted_px.append(_rms(project(self.K, rays[inliers] @ R.T + t) - seen))
+        if not adjusted_px:
+            return 0.0
+        planar, adjusted = np.array(planar_px), np.array(adjusted_px)
+        signal = np.sqrt(np.sum(np.maximum(planar**2 - adjusted**2, 0.0)))
+        return float(signal / max(np.median(adjusted), 1e-9))
+
+
+def _rms(error_px: np.ndarray) -> float:
+    """RMS of (N, 2) errors' lengths."""
+    return float(np.sqrt(np.mean(np.sum(error_px**2, axis=-1))))
 
 
 @dataclass(frozen=True)
@@ -78,7 +144,8 @@ class DepthResult:
     """Depth of the reference view and everything it was computed from.
 
     Attributes:
-        motion: tracks and cameras.
+        motion: tracks and cameras (of the frames ``motion.frames``: frames that could not be posed are left
+            out, and ``motion.notes`` says which).
         initial: the propagated initial depth and its sparse points (None for "planesweep", which has none),
             at the working resolution.
         inverse_depth: (H, W) float32 final inverse depth at the input resolution, gauge of the reconstruction.
@@ -88,6 +155,10 @@ class DepthResult:
         warnings: sentences for the user about a degraded result (empty when all is well).
         working_size: (width, height) the depth stages ran at (the input size unless it was larger than
             PipelineConfig.working_long_side). ``motion`` is given at the input resolution either way.
+        reliable: False where the depth cannot be trusted: the tracks barely show it (too little parallax, or
+            a homography per frame explains them nearly as well: MotionResult.depth_parallax_px and
+            depth_signal_to_noise; the confidence is then capped at
+            _UNRELIABLE_CONFIDENCE), or its confidence is low almost everywhere (``warnings`` says why).
     """
 
     motion: MotionResult
@@ -98,6 +169,7 @@ class DepthResult:
     timings_s: dict[str, float]
     warnings: tuple[str, ...] = ()
     working_size: tuple[int, int] | None = None
+    reliable: bool = True
 
 
 @contextmanager
@@ -107,21 +179,60 @@ def _timed(timings_s: dict[str, float], stage: str):
     timings_s[stage] = time.perf_counter() - start
 
 
+@contextmanager
+def _timed_into(timings_s: dict[str, float], stage: str):
+    """As _timed, adding to the stage's earlier time (a stage run again, e.g. after leaving a frame out)."""
+    start = time.perf_counter()
+    yield
+    timings_s[stage] = timings_s.get(stage, 0.0) + time.perf_counter() - start
+
+
 def structure_from_small_motion(burst: Burst, config: PipelineConfig = PipelineConfig()) -> MotionResult:
     """Camera motion and sparse structure of a burst (paper Sec. 2.1).
 
+    A frame that cannot be posed with the others, too few tracks followed into it (saturated, black, blurred,
+    of another scene) or too few of its tracks fitted by the bundle adjustment (a stray shot), is left out and
+    the rest solved again; ``MotionResult.frames`` and ``notes`` say which.
+
     Raises:
-        ReconstructionError: the burst has too little texture or motion.
+        ReconstructionError: the burst has too little texture or motion, or fewer than MIN_POSED_FRAMES
+            frames (the reference among them) can be posed.
     """
     timings_s: dict[str, float] = {}
-    with _timed(timings_s, "track"):
+    frames, notes = tuple(range(burst.n_frames)), []
+    for _ in range(_MAX_LEFT_OUT_ROUNDS + 1):
+        view = burst.select(frames)
+        motion = _structure_from_small_motion(view, config, timings_s)
+        left_out = _frames_to_leave_out(view, motion)
+        if not left_out:
+            return replace(motion, frames=frames, notes=tuple(notes))
+        if view.reference in left_out or len(frames) - len(left_out) < MIN_POSED_FRAMES:
+            raise ReconstructionError("; ".join(left_out.values()) + ": too few frames can be posed together; "
+                                      "remove the frames that do not belong to the burst")
+        notes += [f"{why}: it is left out" for why in left_out.values()]
+        frames = tuple(frame for k, frame in enumerate(frames) if k not in left_out)
+    raise ReconstructionError("; ".join(notes) + ": the frames left still do not fit one camera motion")
+
+
+def _structure_from_small_motion(burst: Burst, config: PipelineConfig, timings_s: dict[str, float]) -> MotionResult:
+    """structure_from_small_motion of every frame of ``burst``; stage times are added to ``timings_s``.
+
+    Raises:
+        ReconstructionError: too little texture or motion.
+    """
+    def timed(stage):
+        return _timed_into(timings_s, stage)
+
+    with timed("track"):
         tracks = track(burst, config.track)
+    if weak_frames(tracks):  # not posed: the frames are left out first (structure_from_small_motion)
+        return MotionResult(tracks, None, timings_s, burst.K)
     K, calibration, distortion = burst.K, None, NO_DISTORTION
     if config.calibrate in ("focal", "focal+distortion"):
-        with _timed(timings_s, "calibrate"):
+        with timed("calibrate"):
             calibration = calibrate_focal(tracks, burst.K, config.bundle_adjust)
         K = calibration.K
-    with _timed(timings_s, "bundle_adjust"):
+    with timed("bundle_adjust"):
         if config.calibrate == "focal+distortion":
             reconstruction, K, distortion = bundle_adjust_lens(tracks, K, config.bundle_adjust)
             tracks = undistorted_tracks(tracks, K, distortion)
@@ -130,12 +241,28 @@ def structure_from_small_motion(burst: Burst, config: PipelineConfig = PipelineC
     return MotionResult(tracks, reconstruction, timings_s, K, calibration, distortion)
 
 
+def _frames_to_leave_out(burst: Burst, motion: MotionResult) -> dict[int, str]:
+    """The frames of ``burst`` that ``motion`` could not pose, each with a sentence why."""
+    visible = motion.tracks.visible.sum(axis=1)
+    if motion.reconstruction is None:
+        return {i: f"frame {burst.files[i]}: only {visible[i]} of the features could be tracked into it (need "
+                   f"{MIN_TRACKS_PER_FRAME}; is it saturated, black, blurred or of another scene?)"
+                for i in weak_frames(motion.tracks)}
+    fitted = motion.reconstruction.inliers.sum(axis=1)
+    others = [i for i in range(burst.n_frames) if i != burst.reference]
+    typical = float(np.median(fitted[others]))
+    return {i: f"frame {burst.files[i]}: only {fitted[i]} of its tracks fit one camera motion with the other "
+               f"frames' (typically {typical:.0f}; a stray shot?)"
+            for i in others if fitted[i] < _MIN_FITTED_SHARE * typical}
+
+
 def depth_view(burst: Burst, depth: "DepthResult") -> Burst:
-    """The burst as its depth sees it: the intrinsics the depth was computed with and, where radial
-    distortion was calibrated, the frames undistorted (the depth is that of the pinhole reference view)."""
-    view = replace(burst, K=depth.motion.K)
+    """The burst as its depth sees it: the frames it was computed from (frames left out dropped), the
+    intrinsics it was computed with and, where radial distortion was calibrated, the frames undistorted (the
+    depth is that of the pinhole reference view)."""
+    view = replace(burst.select(depth.motion.frames), K=depth.motion.K)
     if depth.motion.distortion != NO_DISTORTION:
-        view = replace(view, images=undistort_frames(burst.images, depth.motion.K, depth.motion.distortion))
+        view = replace(view, images=undistort_frames(view.images, depth.motion.K, depth.motion.distortion))
     return view
 
 
@@ -210,14 +337,23 @@ def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Metho
     burst = burst.as_float()  # once for all the stages (the working-size burst is float already)
     progress("tracking features and adjusting the cameras")
     motion = structure_from_small_motion(burst, config)
-    burst = replace(burst, K=motion.K)  # the self-calibrated intrinsics, if calibrated
+    burst = replace(burst.select(motion.frames), K=motion.K)  # frames left out dropped; the calibrated intrinsics
     timings_s.update(motion.timings_s)
     if motion.distortion != NO_DISTORTION:
         progress("undistorting the frames")
         with _timed(timings_s, "undistort"):
             burst = replace(burst, images=undistort_frames(burst.images, motion.K, motion.distortion))
     if method == "planesweep":
-        return _plane_sweep_depth(burst, motion, config, timings_s, progress)
+        depth = _plane_sweep_depth(burst, motion, config, timings_s, progress)
+    else:
+        depth = _propagated_or_refined_depth(burst, motion, config, method, predictor, progress, timings_s)
+    return _judged(depth)
+
+
+def _propagated_or_refined_depth(burst: Burst, motion: MotionResult, config: PipelineConfig, method: Method,
+                                 predictor: Predictor | None, progress: Callable[[str], None],
+                                 timings_s: dict[str, float]) -> DepthResult:
+    """The dense stages of "propagation" and "dmvs" after structure from small motion."""
     progress("triangulating depth samples and propagating them")
     with _timed(timings_s, "sample_depths"):
         points, n_tracks = sparse_points(burst, motion.reconstruction, config.initial_depth, config.track.equalization)
@@ -247,15 +383,38 @@ def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Metho
     known = np.isfinite(refined.inverse_depth) & (refined.inverse_depth > 0)
     inverse_depth = np.where(known, refined.inverse_depth, 0.0).astype(np.float32)
     confidence = np.where(known, refined.confidence, 0.0).astype(np.float32)
-    warnings = []
-    confident_share = float(np.mean(confidence >= _CONFIDENT_LEVEL))
-    if confident_share < _MIN_CONFIDENT_SHARE:
-        warnings.append(
-            f"the depth is unreliable almost everywhere: only {100 * confident_share:.0f} % of the pixels have a "
-            f"confidence of {_CONFIDENT_LEVEL} or more; the frames disagree after alignment (moving objects, too "
-            "little motion, blur or a wrong focal length?)"
+    return DepthResult(motion, initial, inverse_depth, confidence, method, timings_s)
+
+
+def _judged(depth: DepthResult) -> DepthResult:
+    """The depth with its warnings and ``reliable`` flag: unreliable where the tracks barely show it (too little
+    parallax, or little motion beyond a homography per frame against their noise; its confidence is then capped at
+    _UNRELIABLE_CONFIDENCE) or where its confidence is low almost everywhere."""
+    unseen, confidence = [], depth.confidence
+    parallax_px = depth.motion.depth_parallax_px()
+    if parallax_px < MIN_DEPTH_PARALLAX_PX:
+        unseen.append(
+            f"too little parallax for depth: the nearest and farthest points move only {parallax_px:.2f} px "
+            f"against each other (need {MIN_DEPTH_PARALLAX_PX}), so the depth map cannot tell them apart"
         )
-    return DepthResult(motion, initial, inverse_depth, confidence, method, timings_s, tuple(warnings))
+    signal_to_noise = depth.motion.depth_signal_to_noise()
+    if signal_to_noise < MIN_DEPTH_SIGNAL_TO_NOISE:
+        unseen.append(
+            f"the depth is poorly determined: beyond what a homography per frame (which needs no depth) explains, "
+            f"the tracks move only {signal_to_noise:.1f} times their noise (need {MIN_DEPTH_SIGNAL_TO_NOISE:g})"
+        )
+    warnings = [f"{why}; move the camera more (sideways) or take more frames" for why in unseen]
+    if unseen and confidence is not None:
+        confidence = np.minimum(confidence, _UNRELIABLE_CONFIDENCE)
+    elif confidence is not None:
+        confident_share = float(np.mean(confidence >= _CONFIDENT_LEVEL))
+        if confident_share < _MIN_CONFIDENT_SHARE:
+            warnings.append(
+                f"the depth is unreliable almost everywhere: only {100 * confident_share:.0f} % of the pixels "
+                f"have a confidence of {_CONFIDENT_LEVEL} or more; the frames disagree after alignment (moving "
+                "objects, too little motion, blur or a wrong focal length?)"
+            )
+    return replace(depth, confidence=confidence, warnings=depth.warnings + tuple(warnings), reliable=not warnings)
 
 
 def _plane_sweep_depth(burst: Burst, motion: MotionResult, config: PipelineConfig, timings_s: dict[str, float],

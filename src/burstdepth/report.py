@@ -116,6 +116,8 @@ def write_run_report(out: Path, burst, depth, photographs, timings_s: dict[str, 
         "cameras": f"{reconstruction.n_points} tracks, reprojection RMS {reconstruction.reprojection_rms_px:.3f} px",
         "exposure levels (stops from the reference)": f"{levels} ({merged.gain_source})",
         "radiance map": "radiance.hdr" if merged.radiance is not None else "none (no EXIF exposure times)",
+        "depth": "reliable" if depth.reliable else "UNRELIABLE (see the warnings)",
+        "frames left out": "; ".join(depth.motion.notes) or "none",
         "warnings": "; ".join(depth.warnings) or "none",
     }
     return write_report(out, figures, timings_s, facts)

@@ -5,6 +5,7 @@ Poses are ``cam_from_world``: ``X_cam = R @ X_world + t``; world is the
 reference camera frame.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -52,6 +53,7 @@ class Burst:
         bit_depth: 8 or 16, the bit depth of the input files.
         intrinsics_source: "given", or a sentence saying how K was guessed.
         exposure_times_s: F EXIF exposure times in seconds, or None unless every frame has one.
+        notes: sentences for the user about how the burst was read (files skipped), empty when there are none.
     """
 
     images: np.ndarray
@@ -61,6 +63,7 @@ class Burst:
     bit_depth: int = 8
     intrinsics_source: str = "given"
     exposure_times_s: tuple[float, ...] | None = None
+    notes: tuple[str, ...] = ()
 
     @property
     def n_frames(self) -> int:
@@ -74,6 +77,15 @@ class Burst:
     def frame(self, i: int) -> np.ndarray:
         """Frame i, (H, W, 3) float32 RGB in [0, 1]."""
         return to_unit(self.images[i])
+
+    def select(self, frames: Sequence[int]) -> "Burst":
+        """The burst of some of its frames (indices in capture order, the reference among them)."""
+        frames = list(frames)
+        if frames == list(range(self.n_frames)):
+            return self
+        times = None if self.exposure_times_s is None else tuple(self.exposure_times_s[i] for i in frames)
+        return replace(self, images=self.images[frames], files=tuple(self.files[i] for i in frames),
+                       reference=frames.index(self.reference), exposure_times_s=times)
 
     def as_float(self) -> "Burst":
         """The burst with its images as float32 in [0, 1] (itself when they are already)."""

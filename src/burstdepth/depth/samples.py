@@ -263,6 +263,8 @@ def _shift_windows(fit: _SampleFit, grid: np.ndarray, fit_points: Callable[[np.n
         points = grid[candidates] + np.float32(shift)
         inside = (points[:, 0] >= 0) & (points[:, 0] <= width - 1) & (points[:, 1] >= 0) & (points[:, 1] <= height - 1)
         points, moved = points[inside], candidates[inside]
+        if len(moved) == 0:
+            continue
         shifted = fit_points(points)
         better = (shifted.keep & (shifted.klt_error < (1.0 - _SHIFT_MARGIN) * fit.klt_error[moved])
                   & (shifted.klt_error < best_shifted_error[moved]))

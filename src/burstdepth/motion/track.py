@@ -35,7 +35,11 @@ _MAX_WINDOW_DISAGREEMENT = 2.0  # consistency check: drop tracks above this many
 _MIN_WINDOW_DISAGREEMENT_PX = 0.1  # ... or above this, whichever is larger
 _MIN_VISIBLE_FRACTION = 0.6  # keep tracks followed into at least this share of frames
 _MIN_TRACKS = 50  # fewer surviving tracks: the burst has too little texture
-_MIN_TRACKS_PER_FRAME = 15  # fewer in any frame: that frame cannot be posed
+MIN_TRACKS_PER_FRAME = 15  # fewer in a frame: it cannot be posed
+# a reference without corners is called saturated or black, not textureless, when at least this share of its
+# pixels is at or above _CLIPPED_HIGH or at or below _CLIPPED_LOW in every channel
+_MOSTLY_CLIPPED = 0.5
+_CLIPPED_HIGH, _CLIPPED_LOW = 254.5 / 255, 0.5 / 255
 _THREADS = 2  # frames tracked concurrently (OpenCV releases the GIL)
 EQUALIZATIONS = ("global", "clahe")
 
@@ -125,16 +129,19 @@ def track(burst: Burst, config: TrackConfig = TrackConfig()) -> Tracks:
     drift); motion in a hand-held burst is small.
 
     Raises:
-        ReconstructionError: too few corners or surviving tracks (no texture), or
-            a frame in which too few tracks survive (saturated, black, blurred).
+        ReconstructionError: too few corners or surviving tracks (no texture). A frame into which few tracks
+            survive is not an error here (see :func:`weak_frames`).
     """
     greys = [tracking_copy(burst.frame(i), config.equalization) for i in range(burst.n_frames)]
     ref = burst.reference
     corners = detect_corners(greys[ref])
     if len(corners) < _MIN_TRACKS:
+        reference = burst.frame(ref)
+        clipped = float(np.mean((reference.min(axis=-1) >= _CLIPPED_HIGH) | (reference.max(axis=-1) <= _CLIPPED_LOW)))
+        why = (f"{100 * clipped:.0f} % of it is saturated or black; choose a better exposed --reference"
+               if clipped >= _MOSTLY_CLIPPED else "the scene has too little texture to track")
         raise ReconstructionError(
-            f"only {len(corners)} corners found in the reference frame {burst.files[ref]}: "
-            f"the scene has too little texture to track (need {_MIN_TRACKS})"
+            f"only {len(corners)} corners found in the reference frame {burst.files[ref]} (need {_MIN_TRACKS}): {why}"
         )
 
     start = corners.reshape(-1, 1, 2)
@@ -189,14 +196,13 @@ def track(burst: Burst, config: TrackConfig = TrackConfig()) -> Tracks:
             f"only {keep.sum()} of {n_corners} features could be tracked through the burst "
             f"(need {_MIN_TRACKS}): too little texture, too much blur, or frames of a different scene"
         )
-    per_frame = visible[:, keep].sum(axis=1)
-    weakest = int(np.argmin(per_frame))
-    if per_frame[weakest] < _MIN_TRACKS_PER_FRAME:
-        raise ReconstructionError(
-            f"frame {burst.files[weakest]}: only {per_frame[weakest]} features could be tracked into it "
-            f"(need {_MIN_TRACKS_PER_FRAME}); is it saturated, black or of another scene? remove it"
-        )
     return Tracks(xy=xy[:, keep], visible=visible[:, keep], reference=ref)
+
+
+def weak_frames(tracks: Tracks) -> list[int]:
+    """The frames too few tracks were followed into for them to be posed (saturated, black, blurred or of
+    another scene)."""
+    return [int(i) for i in np.flatnonzero(tracks.visible.sum(axis=1) < MIN_TRACKS_PER_FRAME)]
 
 
 def _nan_median(values: np.ndarray) -> np.ndarray:

@@ -9,6 +9,8 @@ code from the file.
 """
 
 import os
+import pickle
+import zipfile
 from pathlib import Path
 
 import torch
@@ -23,6 +25,14 @@ _TRAIN_HINT = "train them with `burstdepth train` and copy the resulting residua
 
 class WeightsError(BurstDepthError, RuntimeError):
     """The network weights (or a training checkpoint) are missing, unreadable or of another kind."""
+
+
+def _first_words(error: Exception, limit: int = 120) -> str:
+    """An error's first line, cut at a word boundary to at most ``limit`` characters."""
+    line = (str(error).strip().splitlines() or [type(error).__name__])[0]
+    if len(line) <= limit:
+        return line
+    return line[:limit].rsplit(" ", 1)[0] + " …"
 
 
 def save_weights(net: ResidualFlowNet, path: Path, metadata: dict) -> None:
@@ -49,13 +59,18 @@ def read_weights(path: Path) -> tuple[ResidualFlowNet, dict]:
     """
     path = Path(path)
     if not path.is_file():
-        raise WeightsError(f"the network weights {path} are missing; {_TRAIN_HINT} {SHIPPED_WEIGHTS}")
+        raise WeightsError(f"the network weights {path} are missing"
+                           + (f"; {_TRAIN_HINT} {SHIPPED_WEIGHTS}" if path.resolve() == SHIPPED_WEIGHTS.resolve() else ""))
+    hint = f"; {_TRAIN_HINT} {SHIPPED_WEIGHTS}" if path.resolve() == SHIPPED_WEIGHTS.resolve() else ""
+    if not zipfile.is_zipfile(path):  # torch.save writes a zip archive
+        raise WeightsError(f"the network weights {path} are corrupt or not a PyTorch weights file{hint}")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # malformed bytes raise UnpicklingError, EOFError, RuntimeError, IndexError ...
-        reason = (str(error).strip().splitlines() or [type(error).__name__])[0][:120]
-        raise WeightsError(f"the network weights {path} are corrupt or unreadable ({reason}); "
-                           f"{_TRAIN_HINT} {SHIPPED_WEIGHTS}") from error
+    except pickle.UnpicklingError:
+        raise WeightsError(f"{path} holds objects other than tensors and plain values: not loaded, as loading "
+                           f"them could run code{hint}") from None
+    except Exception as error:  # malformed bytes raise EOFError, RuntimeError, IndexError ...
+        raise WeightsError(f"the network weights {path} are corrupt or unreadable ({_first_words(error)}){hint}") from error
     if not isinstance(blob, dict) or not isinstance(blob.get("metadata"), dict) \
             or blob["metadata"].get("format") != WEIGHTS_FORMAT or not isinstance(blob.get("state_dict"), dict):
         raise WeightsError(f"{path} is not a burstdepth residual-flow weights file (expected format {WEIGHTS_FORMAT})")

@@ -277,6 +277,7 @@ def generate_burst(
     sigma: float = 0.02,
     bracketed: bool = True,
     supersample: int = 2,
+    baseline_scale: float = 1.0,
 ) -> SyntheticBurst:
     """Render a random hand-held burst with exact ground truth.
 
@@ -291,12 +292,14 @@ def generate_burst(
         sigma: signal-dependent noise level on linear values in [0, 1] (0: noise-free).
         bracketed: cycle the exposure through EV_CYCLE; else constant exposure.
         supersample: s, rays per pixel along each axis (s * s per pixel, box-averaged).
+        baseline_scale: the camera centres' hand-shake path scaled by this (below 1: less parallax; 0: the
+            rotation alone); the rotation is kept.
 
     Returns:
         The burst and its ground truth.
 
     Raises:
-        ValueError: fewer than 2 frames, a non-positive size or supersampling, negative sigma.
+        ValueError: fewer than 2 frames, a non-positive size or supersampling, negative sigma or baseline_scale.
 
     >>> burst = generate_burst(seed=1, n_frames=3, width=64, height=48, sigma=0.0)
     >>> burst.frames.shape, burst.frames.dtype.name
@@ -310,12 +313,15 @@ def generate_burst(
         raise ValueError(f"image size and supersampling must be positive, got {width}x{height}, {supersample}")
     if sigma < 0:
         raise ValueError(f"the noise level sigma must be >= 0, got {sigma}")
+    if baseline_scale < 0:
+        raise ValueError(f"baseline_scale must be >= 0, got {baseline_scale}")
     scene_seed, camera_seed, noise_seed = np.random.SeedSequence(seed).spawn(3)
     K = synthetic_intrinsics(width, height)
     half_fov = ((width - 1) / 2.0 / K[0, 0], (height - 1) / 2.0 / K[1, 1])
     texture_size = int(np.clip(2 ** np.ceil(np.log2(1.5 * width)), 256, 1024))
     scene = random_scene(np.random.default_rng(scene_seed), half_fov, 1.0 / K[0, 0], texture_size)
     R, t = hand_shake(np.random.default_rng(camera_seed), n_frames)
+    t = baseline_scale * t
     ev = exposure_offsets(n_frames, bracketed)
 
     rays = _sub_pixel_rays(K, width, height, supersample)

@@ -39,6 +39,7 @@ from ...geometry.camera import scaled_intrinsics
 from ..derotate import DerotatedBurst
 from ..propagation import PropagationConfig, propagate
 
+MAX_LABELS = 1024  # four times DfUSMC's paper's: beyond that a sweep only takes longer
 GRADIENT_WEIGHT = 3.0  # lambda
 COST_WINDOW_PX = 3  # box filter of the cost
 DISCARD_SHARE = 0.1  # the least confident share of the pixels is filled in by the refinement
@@ -48,14 +49,14 @@ REFINEMENT = PropagationConfig(data_weight=0.1, smoothness_weight=10.0, colour_s
 
 @dataclass(frozen=True)
 class PlaneSweepConfig:
-    labels: int = 64  # planes between the near and far end of the range (DfUSMC's paper: 256)
+    labels: int = 64  # planes between the near and far end of the range (DfUSMC's paper: 256), at most MAX_LABELS
     scale: float = 0.5  # working scale of the sweep (DfUSMC's paper: 1.0)
     range_margin: float = 0.1  # the tracks' inverse-depth range is widened by this fraction on each side
     range_percentile: float = 1.0  # ... after dropping this percentage of tracks at each end
 
     def __post_init__(self):
-        if self.labels < 2:
-            raise ValueError(f"a plane sweep needs at least 2 labels, got {self.labels}")
+        if not 2 <= self.labels <= MAX_LABELS:
+            raise ValueError(f"a plane sweep takes 2 to {MAX_LABELS} labels, got {self.labels}")
         if not 0.0 < self.scale <= 1.0:
             raise ValueError(f"the plane-sweep scale must be in (0, 1], got {self.scale}")
         if not (self.range_margin >= 0 and 0 <= self.range_percentile < 50):
