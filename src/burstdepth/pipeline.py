@@ -451,8 +451,8 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
 
     Args:
         burst: the frames as the depth sees them, ``depth_view(burst, depth)`` of the burst given to
-            estimate_depth (the same frames unless radial distortion was calibrated). They are aligned with
-            the intrinsics the depth was computed with (self-calibrated or not).
+            estimate_depth (without the frames left out; undistorted where radial distortion was calibrated).
+            They are aligned with the intrinsics the depth was computed with (self-calibrated or not).
         on_aligned: called with the aligned frames as soon as they are made (e.g. to start writing them).
     """
     burst = replace(burst, K=depth.motion.K)
