@@ -47,7 +47,6 @@ MIN_DEPTH_SIGNAL_TO_NOISE = 3.0
 _MIN_HOMOGRAPHY_TRACKS = 8
 _MIN_FITTED_SHARE = 0.5  # a frame the bundle adjustment fits fewer tracks of than this share of the typical frame's ...
 _MAX_LEFT_OUT_ROUNDS = 3  # ... or too few tracks are followed into, is left out; at most this many rounds of it
-MIN_POSED_FRAMES = MIN_FRAMES  # as many as a burst needs (io.MIN_FRAMES)
 
 
 @dataclass(frozen=True)
@@ -174,14 +173,7 @@ class DepthResult:
 
 @contextmanager
 def _timed(timings_s: dict[str, float], stage: str):
-    start = time.perf_counter()
-    yield
-    timings_s[stage] = time.perf_counter() - start
-
-
-@contextmanager
-def _timed_into(timings_s: dict[str, float], stage: str):
-    """As _timed, adding to the stage's earlier time (a stage run again, e.g. after leaving a frame out)."""
+    """Add the block's seconds to ``timings_s[stage]`` (a stage run again, e.g. after leaving a frame out, adds up)."""
     start = time.perf_counter()
     yield
     timings_s[stage] = timings_s.get(stage, 0.0) + time.perf_counter() - start
@@ -195,7 +187,7 @@ def structure_from_small_motion(burst: Burst, config: PipelineConfig = PipelineC
     the rest solved again; ``MotionResult.frames`` and ``notes`` say which.
 
     Raises:
-        ReconstructionError: the burst has too little texture or motion, or fewer than MIN_POSED_FRAMES
+        ReconstructionError: the burst has too little texture or motion, or fewer than io.MIN_FRAMES
             frames (the reference among them) can be posed.
     """
     timings_s: dict[str, float] = {}
@@ -206,7 +198,7 @@ def structure_from_small_motion(burst: Burst, config: PipelineConfig = PipelineC
         left_out = _frames_to_leave_out(view, motion)
         if not left_out:
             return replace(motion, frames=frames, notes=tuple(notes))
-        if view.reference in left_out or len(frames) - len(left_out) < MIN_POSED_FRAMES:
+        if view.reference in left_out or len(frames) - len(left_out) < MIN_FRAMES:
             raise ReconstructionError("; ".join(left_out.values()) + ": too few frames can be posed together; "
                                       "remove the frames that do not belong to the burst")
         notes += [f"{why}: it is left out" for why in left_out.values()]
@@ -220,19 +212,16 @@ def _structure_from_small_motion(burst: Burst, config: PipelineConfig, timings_s
     Raises:
         ReconstructionError: too little texture or motion.
     """
-    def timed(stage):
-        return _timed_into(timings_s, stage)
-
-    with timed("track"):
+    with _timed(timings_s, "track"):
         tracks = track(burst, config.track)
     if weak_frames(tracks):  # not posed: the frames are left out first (structure_from_small_motion)
         return MotionResult(tracks, None, timings_s, burst.K)
     K, calibration, distortion = burst.K, None, NO_DISTORTION
     if config.calibrate in ("focal", "focal+distortion"):
-        with timed("calibrate"):
+        with _timed(timings_s, "calibrate"):
             calibration = calibrate_focal(tracks, burst.K, config.bundle_adjust)
         K = calibration.K
-    with timed("bundle_adjust"):
+    with _timed(timings_s, "bundle_adjust"):
         if config.calibrate == "focal+distortion":
             reconstruction, K, distortion = bundle_adjust_lens(tracks, K, config.bundle_adjust)
             tracks = undistorted_tracks(tracks, K, distortion)
@@ -243,8 +232,8 @@ def _structure_from_small_motion(burst: Burst, config: PipelineConfig, timings_s
 
 def _frames_to_leave_out(burst: Burst, motion: MotionResult) -> dict[int, str]:
     """The frames of ``burst`` that ``motion`` could not pose, each with a sentence why."""
-    visible = motion.tracks.visible.sum(axis=1)
     if motion.reconstruction is None:
+        visible = motion.tracks.visible.sum(axis=1)
         return {i: f"frame {burst.files[i]}: only {visible[i]} of the features could be tracked into it (need "
                    f"{MIN_TRACKS_PER_FRAME}; is it saturated, black, blurred or of another scene?)"
                 for i in weak_frames(motion.tracks)}
