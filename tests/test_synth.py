@@ -1,5 +1,6 @@
 """The synthetic burst generator: geometry, exposure, noise and files against known answers."""
 
+import hashlib
 import json
 
 import cv2
@@ -10,11 +11,13 @@ from burstdepth.geometry.camera import pixel_rays, project
 from burstdepth.geometry.rotation import rotation_angle
 from burstdepth.synth import (
     EV_CYCLE,
+    Box,
     generate_burst,
     project_reference_points,
     random_texture,
     reference_point_visibility,
 )
+from burstdepth.synth.textures import photo_albedo
 
 SMALL = dict(n_frames=6, width=160, height=120)
 
@@ -216,3 +219,180 @@ def test_simulated_capture_doubles_linear_light_per_ev():
     frames = simulate_capture(images, np.array([0.0, 1.0]), sigma=0.0).astype(np.float32) / 255.0
     np.testing.assert_allclose(frames[0], images[0], atol=0.5 / 255 + 1e-6)
     np.testing.assert_allclose(frames[1] ** 2.2, np.minimum(2.0 * images[1] ** 2.2, 1.0), atol=0.01)
+
+
+# Scene kinds, photo textures and lens blur.
+
+NEW_KINDS = ("far_wall", "thin", "clutter")
+
+
+def _digest(burst):
+    digest = hashlib.sha256(burst.frames.tobytes())
+    digest.update(burst.depth.tobytes())
+    return digest.hexdigest()
+
+
+def _primitive_index(burst):
+    """(H, W) index of the primitive each reference pixel centre sees (0: the background plane)."""
+    width, height = burst.size
+    xs, ys = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    rays = pixel_rays(burst.K, np.stack([xs.ravel(), ys.ravel()], axis=1))
+    return burst.scene.intersect(np.zeros(3), rays)[1].reshape(height, width)
+
+
+def _steps(image):
+    """(H-1, W-1) largest absolute difference of the grey level to the right and downwards neighbour."""
+    grey = image.mean(axis=2)
+    return np.maximum(np.abs(np.diff(grey, axis=1))[:-1], np.abs(np.diff(grey, axis=0))[:, :-1])
+
+
+def _orientations(image):
+    quarter_turns = [np.rot90(image, k) for k in range(4)]
+    return quarter_turns + [turned[:, ::-1] for turned in quarter_turns]
+
+
+def _photo(rng, size):
+    """(S, S, 3) float32 smooth random 'photograph' whose red exceeds its green, its green its blue, everywhere."""
+    lattice = rng.random((5, 5), dtype=np.float32)
+    value = np.clip(cv2.resize(lattice, (size, size), interpolation=cv2.INTER_CUBIC), 0.0, 1.0)
+    return np.stack([0.55 + 0.4 * value, 0.35 + 0.15 * value, 0.05 + 0.1 * value], axis=-1).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def kind_bursts():
+    return {kind: generate_burst(seed=1, n_frames=2, width=160, height=120, sigma=0.0, scene_kind=kind)
+            for kind in NEW_KINDS}
+
+
+@pytest.fixture(scope="module")
+def photos():
+    rng = np.random.default_rng(0)
+    return [_photo(rng, 64), _photo(rng, 48)]
+
+
+# One machine's floating point: the frames and depth made before scene kinds, photo textures and lens blur existed.
+@pytest.mark.parametrize(("arguments", "digest"), [
+    (dict(seed=0, n_frames=4, width=96, height=72), "92228d2af10e1767ac9d281585a37096e31190bb59573cfe52a4b92e036a9d8e"),
+    (dict(seed=7, n_frames=3, width=160, height=120, sigma=0.05, bracketed=False),
+     "9f7af95c59c7035eba9047373d82bfe248d8f446b2ff608ac8f2c35f4dd43230"),
+])
+def test_default_bursts_are_unchanged(arguments, digest):
+    assert _digest(generate_burst(**arguments)) == digest
+
+
+@pytest.mark.parametrize("kind", NEW_KINDS)
+def test_scene_kinds_render_with_depth_in_range(kind_bursts, clean_burst, kind):
+    burst = kind_bursts[kind]
+    assert burst.scene_kind == kind and burst.depth.shape == (120, 160)
+    assert 1.05 <= burst.depth.min() and burst.depth.max() <= 4.0
+    assert burst.depth.max() - burst.depth.min() > 1.0
+    assert (burst.clean > 0).all()  # every ray of every frame meets a surface
+    assert len(np.unique(_primitive_index(burst))) >= 3  # the background and at least two things before it
+
+
+def test_culling_keeps_every_hit(kind_bursts):
+    rng = np.random.default_rng(2)
+    for burst in kind_bursts.values():
+        rays = pixel_rays(burst.K, rng.uniform([-20, -20], [180, 140], (20000, 2)))
+        for origin in (np.zeros(3), burst.camera_centres[-1]):
+            t, index = burst.scene.intersect(origin, rays)
+            all_t = np.stack([primitive.intersect(origin, rays) for primitive in burst.scene.primitives])
+            np.testing.assert_array_equal(t, all_t.min(axis=0))
+            np.testing.assert_array_equal(index, all_t.argmin(axis=0))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_far_wall_is_a_weakly_textured_wall_behind_near_objects(seed):
+    burst = generate_burst(seed=seed, n_frames=2, width=128, height=96, sigma=0.0, scene_kind="far_wall")
+    index = _primitive_index(burst)
+    wall = index == 0
+    assert 0.55 <= wall.mean() <= 0.85  # the near objects cover about 20-40 % of the view
+    assert burst.depth[wall].min() > 2.5
+    assert 1.1 - 1e-6 <= burst.depth[~wall].min() and burst.depth[~wall].max() <= 2.0 + 1e-6
+    inside = cv2.erode(wall.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)[:-1, :-1]
+    wall_steps = _steps(burst.clean[0])[inside]
+    assert np.median(wall_steps) < 0.001  # flat, but for ...
+    assert wall_steps.max() > 0.01  # ... thin lines
+
+
+def test_thin_scenes_hold_poles_one_to_four_pixels_wide(kind_bursts):
+    burst = kind_bursts["thin"]
+    focal = burst.K[0, 0]
+    poles = [k for k, primitive in enumerate(burst.scene.primitives) if isinstance(primitive, Box)
+             and 2.0 * np.sort(primitive.half_size)[1] * focal / primitive.centre[2] <= 4.0 + 1e-6]
+    widths = [2.0 * np.sort(burst.scene.primitives[k].half_size)[1] * focal / burst.scene.primitives[k].centre[2]
+              for k in poles]
+    assert 4 <= len(poles) <= 8 and min(widths) >= 1.0 - 1e-6
+    assert np.isin(_primitive_index(burst), poles).sum() > 100  # seen at the pixel centres, over their length
+
+
+def test_clutter_has_many_small_objects_at_mixed_depths(kind_bursts):
+    primitives = kind_bursts["clutter"].scene.primitives[1:]
+    assert 8 <= len(primitives) <= 14
+    depths = [primitive.centre[2] for primitive in primitives]
+    assert max(depths) - min(depths) > 1.0
+    assert max(primitive.bounding_radius for primitive in primitives) < 0.5  # objects: up to about 1 m
+
+
+def test_photo_textures_texture_every_surface(photos):
+    arguments = dict(seed=2, n_frames=2, width=128, height=96, sigma=0.0)
+    plain = generate_burst(**arguments)
+    burst = generate_burst(**arguments, photo_textures=photos)
+    assert burst.photo_textured
+    np.testing.assert_array_equal(burst.depth, plain.depth)  # the same geometry
+    candidates = [oriented for photo in photos for oriented in _orientations(photo_albedo(photo))]
+    for primitive, procedural in zip(burst.scene.primitives, plain.scene.primitives):
+        assert any(np.array_equal(primitive.texture.image, c) for c in candidates)
+        assert primitive.texture.texel_size == procedural.texture.texel_size  # a texel per pixel where nearest
+    red, green, blue = np.moveaxis(burst.reference_radiance, -1, 0)
+    assert np.mean((red > green) & (green > blue)) > 0.99  # the photographs' colours (the shading is grey)
+
+
+def test_far_wall_keeps_its_line_texture_with_photos(photos):
+    arguments = dict(seed=2, n_frames=2, width=128, height=96, sigma=0.0, scene_kind="far_wall")
+    plain = generate_burst(**arguments)
+    burst = generate_burst(**arguments, photo_textures=photos)
+    wall, *near = burst.scene.primitives
+    np.testing.assert_array_equal(wall.texture.image, plain.scene.primitives[0].texture.image)
+    candidates = [oriented for photo in photos for oriented in _orientations(photo_albedo(photo))]
+    assert all(any(np.array_equal(p.texture.image, c) for c in candidates) for p in near)
+
+
+def test_photo_albedo_is_linear_and_in_range(photos):
+    albedo = photo_albedo(photos[0])
+    assert albedo.dtype == np.float32 and albedo.shape == photos[0].shape
+    assert 0.05 <= albedo.min() and albedo.max() <= 0.9
+    np.testing.assert_allclose(albedo.mean(), (0.05 + 0.85 * photos[0] ** 2.2).mean(), rtol=1e-3)
+
+
+def test_lens_blur_band_limits_the_images_and_keeps_the_rest():
+    arguments = dict(seed=5, n_frames=2, width=128, height=96, sigma=0.0)
+    sharp = generate_burst(**arguments)
+    blurred = generate_burst(**arguments, lens_blur_px=1.0)
+    np.testing.assert_array_equal(blurred.depth, sharp.depth)
+    np.testing.assert_array_equal(blurred.cam_from_world_t, sharp.cam_from_world_t)
+    expected = cv2.GaussianBlur(sharp.reference_radiance, (9, 9), 1.0)  # a kernel of 4 sigmas' radius
+    np.testing.assert_allclose(blurred.reference_radiance[4:-4, 4:-4], expected[4:-4, 4:-4], atol=1e-5)
+    assert blurred.reference_radiance.mean() == pytest.approx(sharp.reference_radiance.mean(), rel=0.01)
+    for i in range(blurred.n_frames):
+        high = [cv2.Laplacian(burst.clean[i], cv2.CV_32F).var() for burst in (sharp, blurred)]
+        assert high[1] < 0.5 * high[0]
+    np.testing.assert_array_equal(blurred.reference_at_exposure[0], blurred.clean[0])
+    np.testing.assert_array_equal(blurred.frames, np.round(blurred.clean * 255))
+
+
+@pytest.mark.parametrize(("arguments", "message"), [
+    (dict(scene_kind="walls"), "objects, far_wall, thin, clutter"),
+    (dict(lens_blur_px=-0.5), "lens_blur_px"),
+    (dict(lens_blur_px=float("nan")), "lens_blur_px"),
+    (dict(photo_textures=[]), "photo textures"),
+    (dict(photo_textures=np.zeros((2, 16, 16, 3), np.float32)), "photo textures"),
+    (dict(photo_textures=[np.zeros((16, 8, 3), np.float32)]), "square"),
+    (dict(photo_textures=[np.zeros((16, 16, 4), np.float32)]), "square"),
+    (dict(photo_textures=[np.zeros((4, 4, 3), np.float32)]), "square"),
+    (dict(photo_textures=[np.zeros((16, 16, 3))]), "float32"),
+    (dict(photo_textures=[np.full((16, 16, 3), 1.5, np.float32)]), r"\[0, 1\]"),
+])
+def test_bad_scene_arguments_are_refused(arguments, message):
+    with pytest.raises(ValueError, match=message):
+        generate_burst(**SMALL, **arguments)

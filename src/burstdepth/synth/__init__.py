@@ -11,11 +11,12 @@ from .burst import (
     simulate_capture,
     synthetic_intrinsics,
 )
-from .scene import Box, Rectangle, Scene, Sphere, random_scene
+from .scene import SCENE_KINDS, Box, Rectangle, Scene, Sphere, random_scene
 from .textures import Texture, random_texture
 
 __all__ = [
     "EV_CYCLE",
+    "SCENE_KINDS",
     "Box",
     "Rectangle",
     "Scene",

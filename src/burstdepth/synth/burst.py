@@ -1,8 +1,9 @@
 """Synthetic hand-held bursts with exact ground truth.
 
 A random scene (:mod:`.scene`) is ray-cast from a smooth small-motion camera
-path, anti-aliased by supersampling, exposed (optionally bracketed), given
-signal-dependent noise, gamma-encoded and quantised to 8 bits.
+path, anti-aliased by supersampling, optionally blurred as by a lens, exposed
+(optionally bracketed), given signal-dependent noise, gamma-encoded and
+quantised to 8 bits.
 
 Conventions: pixel (x, y), x right, y down, integer coordinates are pixel
 centres; camera x right, y down, z forward; frame 0 is the reference and world is
@@ -12,6 +13,7 @@ camera centres ``C_i = -R_i^T t_i``. Metres, radians, pixels.
 
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +36,7 @@ _BASELINE_Z_M = (0.001, 0.004)  # range of the largest forward/backward excursio
 _ROTATION_RAD = (np.radians(0.25), np.radians(0.5))  # range of the largest rotation
 _PATH_TERMS = 3  # sinusoids summed per coordinate of the camera path
 _U16 = 65535  # scale of the 16-bit images in ground_truth.npz
+_LENS_BLUR_RADIUS = 4.0  # lens blur kernel radius, in sigmas (the render gets a border this wide)
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -52,7 +55,7 @@ class SyntheticBurst:
         reference_at_exposure: (F, H, W, 3) float32 noise-free gamma-encoded render of the
             reference view at frame i's exposure, in [0, 1].
         reference_radiance: (H, W, 3) float32 linear radiance of the reference view
-            (albedo times shading, before exposure and clipping).
+            (albedo times shading, after the lens blur, before exposure and clipping).
         base_gain: linear gain at EV 0: frame i's linear image is
             clip(radiance * base_gain * 2**ev[i], 0, 1). It puts the reference's median
             in MEDIAN_RANGE, as close as that allows to clipping its brightest 0.5 % at +1.5 EV.
@@ -61,6 +64,9 @@ class SyntheticBurst:
         bracketed: whether the exposures cycle through EV_CYCLE (else all 0).
         supersample: sub-pixel rays per pixel along each axis.
         scene: the scene, to cast further rays (see :func:`project_reference_points`).
+        scene_kind: the layout of the scene (one of scene.SCENE_KINDS).
+        photo_textured: whether the textures are photographs.
+        lens_blur_px: sigma of the Gaussian lens blur of the linear radiance, pixels (0: none).
     """
 
     frames: np.ndarray
@@ -78,12 +84,16 @@ class SyntheticBurst:
     bracketed: bool
     supersample: int
     scene: Scene
+    scene_kind: str = "objects"
+    photo_textured: bool = False
+    lens_blur_px: float = 0.0
 
     def __repr__(self) -> str:
         width, height = self.size
         return (
             f"SyntheticBurst(seed={self.seed}, {self.n_frames} frames {width}x{height}, "
-            f"sigma={self.sigma}, bracketed={self.bracketed})"
+            f"sigma={self.sigma}, bracketed={self.bracketed}, scene_kind={self.scene_kind!r}, "
+            f"photo_textured={self.photo_textured}, lens_blur_px={self.lens_blur_px})"
         )
 
     @property
@@ -157,6 +167,9 @@ class SyntheticBurst:
             "sigma": self.sigma,
             "bracketed": self.bracketed,
             "supersample": self.supersample,
+            "scene_kind": self.scene_kind,
+            "photo_textured": self.photo_textured,
+            "lens_blur_px": self.lens_blur_px,
             "base_gain": self.base_gain,
             "width": width,
             "height": height,
@@ -260,6 +273,15 @@ def _render(
     return total * np.float32(1.0 / (s * s))
 
 
+def _lens_blur(radiance: np.ndarray, sigma_px: float, border: int) -> np.ndarray:
+    """(H, W, 3) float32: a (H + 2b, W + 2b, 3) render Gaussian-blurred by sigma_px pixels, its border b cut off."""
+    if sigma_px == 0.0:
+        return radiance
+    size = 2 * border + 1
+    blurred = cv2.GaussianBlur(radiance, (size, size), sigma_px, borderType=cv2.BORDER_REFLECT)
+    return blurred[border:-border, border:-border]
+
+
 def _encode(linear: np.ndarray) -> np.ndarray:
     """Gamma encoding of linear values in [0, 1], float32."""
     return np.power(linear, np.float32(1.0 / GAMMA), dtype=np.float32)
@@ -278,11 +300,15 @@ def generate_burst(
     bracketed: bool = True,
     supersample: int = 2,
     baseline_scale: float = 1.0,
+    scene_kind: str = "objects",
+    photo_textures: Sequence[np.ndarray] | None = None,
+    lens_blur_px: float = 0.0,
 ) -> SyntheticBurst:
     """Render a random hand-held burst with exact ground truth.
 
-    The scene and camera path depend on the seed and the image aspect only (not
-    on sigma, bracketing or supersampling); the noise depends on the seed too.
+    The scene's geometry and the camera path depend on the seed, the scene kind
+    and the image aspect only (not on sigma, bracketing, supersampling, photo
+    textures or lens blur); the noise depends on the seed too.
 
     Args:
         seed: random seed; the same arguments give the same burst.
@@ -294,12 +320,23 @@ def generate_burst(
         supersample: s, rays per pixel along each axis (s * s per pixel, box-averaged).
         baseline_scale: the camera centres' hand-shake path scaled by this (below 1: less parallax; 0: the
             rotation alone); the rotation is kept.
+        scene_kind: the layout, one of scene.SCENE_KINDS: "objects" (the default), "far_wall" (near
+            objects before a large weakly textured wall), "thin" (thin poles) or "clutter" (many small
+            objects); see :func:`~burstdepth.synth.scene.random_scene`.
+        photo_textures: (S, S, 3) float32 RGB photographs in [0, 1], gamma-encoded (S may differ between
+            them), or None (procedural textures). When given, every surface but a far wall is textured by
+            one of them, linearised, its texel about one pixel at the surface's nearest depth.
+        lens_blur_px: sigma of a Gaussian blur of every frame's linear radiance, pixels, as a real lens's
+            band limit (0: none). The noise-free images (clean, reference_at_exposure,
+            reference_radiance) are blurred alike; depth remains the ray cast through pixel centres.
 
     Returns:
         The burst and its ground truth.
 
     Raises:
-        ValueError: fewer than 2 frames, a non-positive size or supersampling, negative sigma or baseline_scale.
+        ValueError: fewer than 2 frames, a non-positive size or supersampling, negative sigma, baseline_scale
+            or lens_blur_px, an unknown scene kind, or photo textures that are not square RGB float32
+            images in [0, 1].
 
     >>> burst = generate_burst(seed=1, n_frames=3, width=64, height=48, sigma=0.0)
     >>> burst.frames.shape, burst.frames.dtype.name
@@ -315,18 +352,28 @@ def generate_burst(
         raise ValueError(f"the noise level sigma must be >= 0, got {sigma}")
     if baseline_scale < 0:
         raise ValueError(f"baseline_scale must be >= 0, got {baseline_scale}")
+    if not (np.isfinite(lens_blur_px) and lens_blur_px >= 0):
+        raise ValueError(f"the lens blur lens_blur_px must be a finite sigma >= 0 in pixels, got {lens_blur_px}")
     scene_seed, camera_seed, noise_seed = np.random.SeedSequence(seed).spawn(3)
     K = synthetic_intrinsics(width, height)
     half_fov = ((width - 1) / 2.0 / K[0, 0], (height - 1) / 2.0 / K[1, 1])
     texture_size = int(np.clip(2 ** np.ceil(np.log2(1.5 * width)), 256, 1024))
-    scene = random_scene(np.random.default_rng(scene_seed), half_fov, 1.0 / K[0, 0], texture_size)
+    scene = random_scene(np.random.default_rng(scene_seed), half_fov, 1.0 / K[0, 0], texture_size, scene_kind,
+                         photo_textures)
     R, t = hand_shake(np.random.default_rng(camera_seed), n_frames)
     t = baseline_scale * t
     ev = exposure_offsets(n_frames, bracketed)
 
-    rays = _sub_pixel_rays(K, width, height, supersample)
-    shape = (height, width, supersample)
-    reference = _render(scene, rays, R[0], t[0], shape)
+    border = int(np.ceil(_LENS_BLUR_RADIUS * lens_blur_px))  # pixels rendered beyond each edge for the blur
+    render_K = K.copy()
+    render_K[:2, 2] += border
+    rays = _sub_pixel_rays(render_K, width + 2 * border, height + 2 * border, supersample)
+    shape = (height + 2 * border, width + 2 * border, supersample)
+
+    def radiance_of(R_i: np.ndarray, t_i: np.ndarray) -> np.ndarray:
+        return _lens_blur(_render(scene, rays, R_i, t_i, shape), float(lens_blur_px), border)
+
+    reference = radiance_of(R[0], t[0])
     depth, _ = scene.intersect(np.zeros(3), _sub_pixel_rays(K, width, height, 1))
     median, highlight = np.quantile(reference, [0.5, _HIGHLIGHT_QUANTILE])
     base_gain = float(np.clip(2.0**-_HIGHLIGHT_EV / highlight, MEDIAN_RANGE[0] / median, MEDIAN_RANGE[1] / median))
@@ -337,7 +384,7 @@ def generate_burst(
     clean = np.empty((n_frames, height, width, 3), np.float32)
     reference_at_exposure = np.empty((n_frames, height, width, 3), np.float32)
     for i, (R_i, t_i, gain) in enumerate(zip(R, t, gains)):
-        radiance = reference if i == 0 else _render(scene, rays, R_i, t_i, shape)
+        radiance = reference if i == 0 else radiance_of(R_i, t_i)
         linear = np.clip(radiance * gain, 0.0, 1.0)
         noise = noise_rng.standard_normal(linear.shape, dtype=np.float32)
         noisy = np.clip(linear + np.float32(sigma) * np.sqrt(linear) * noise, 0.0, 1.0)
@@ -360,6 +407,9 @@ def generate_burst(
         bracketed=bracketed,
         supersample=supersample,
         scene=scene,
+        scene_kind=scene_kind,
+        photo_textured=photo_textures is not None,
+        lens_blur_px=float(lens_blur_px),
     )
 
 

@@ -7,13 +7,18 @@ its edge, so the pattern is fixed to the surface that carries it.
 Textures mix fractal value noise, soft stripes, colour-cell checkers, random
 polygons and ellipses: rich in corners for tracking, and low-pass filtered so
 that no feature is finer than about two texels (no aliasing when a texel is
-rendered at about one pixel).
+rendered at about one pixel). Two other kinds stand in for what real scenes
+hold: a weak texture of sparse thin lines on a nearly flat albedo (a far wall),
+and photographs (crops of real captures, linearised).
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from ..types import GAMMA
 
 ALBEDO_MIN = 0.05  # darkest albedo of any texture
 ALBEDO_MAX = 0.9  # brightest albedo of any texture
@@ -21,6 +26,13 @@ _ANTI_ALIAS_SIGMA = 0.8  # texels, Gaussian low-pass applied to every texture
 _DRAW_SHIFT = 4  # fractional bits of the vertex coordinates given to cv2 drawing
 _MIN_FEATURE = 4  # texels, smallest polygon / ellipse / noise cell
 _REMAP_ROW = 1024  # samples per row of the maps given to cv2.remap
+_PHOTO_PREFILTER_SIGMA = 0.7  # texels, Gaussian low-pass of photographs before their bilinear lookup
+PHOTO_MIN_SIZE = 8  # texels, the smallest photograph accepted as a texture
+_LINE_WALL_GREY = (0.25, 0.6)  # range of the flat albedo of a line texture
+_LINE_WALL_TINT = 0.05  # largest per-channel departure of that albedo from grey
+_LINE_WALL_NOISE = 0.015  # relative amplitude of the faint fractal noise over it
+_LINE_HALF_WIDTH = (0.5, 1.0)  # texels, range of a line's half width (lines 1-2 texels wide)
+_LINE_CONTRAST = ((0.45, 0.75), (1.3, 1.7))  # albedo factor of a dark line, of a light line
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,3 +220,94 @@ def random_texture(rng: np.random.Generator, size: int, texel_size: float) -> Te
     brightness = 0.7 + 0.6 * fractal_noise(rng, size)
     image = cv2.GaussianBlur(image * brightness[..., None], (0, 0), _ANTI_ALIAS_SIGMA)
     return Texture(np.clip(image, ALBEDO_MIN, ALBEDO_MAX).astype(np.float32), float(texel_size))
+
+
+def _segment_mask(size: int, start: np.ndarray, end: np.ndarray, half_width: float) -> np.ndarray:
+    """(S, S) coverage in [0, 1] of a segment (end points in texels, x then y) of ``half_width`` texels: a box
+    profile, anti-aliased."""
+    x, y = _grid(size)
+    direction = end - start
+    along = np.clip(((x - start[0]) * direction[0] + (y - start[1]) * direction[1]) / (direction @ direction), 0, 1)
+    distance = np.hypot(x - start[0] - along * direction[0], y - start[1] - along * direction[1])
+    return np.clip(half_width + 0.5 - distance, 0.0, 1.0)
+
+
+def line_texture(rng: np.random.Generator, size: int, texel_size: float) -> Texture:
+    """A weak texture: a nearly flat albedo, very faint noise and a few sparse thin dark or light lines.
+
+    Most lines cross the whole image (seams, cables), some are shorter segments;
+    all pass near the image centre, where the view sees the surface.
+
+    Args:
+        rng: random generator (the only source of randomness).
+        size: side S of the texture image, texels.
+        texel_size: edge length of one texel, metres.
+
+    Returns:
+        The texture, low-pass filtered as :func:`random_texture` and clipped to [ALBEDO_MIN, ALBEDO_MAX].
+    """
+    grey = rng.uniform(*_LINE_WALL_GREY)
+    base = grey + rng.uniform(-_LINE_WALL_TINT, _LINE_WALL_TINT, 3)
+    noise = 1.0 + _LINE_WALL_NOISE * (2.0 * fractal_noise(rng, size) - 1.0)
+    factor = np.ones((size, size), np.float32)
+    for _ in range(int(rng.integers(3, 9))):
+        middle = size / 2.0 + rng.uniform(-size / 4.0, size / 4.0, 2)
+        angle = rng.uniform(0.0, np.pi)
+        half_length = size if rng.random() < 0.7 else rng.uniform(0.1, 0.3) * size
+        reach = half_length * np.array([np.cos(angle), np.sin(angle)])
+        mask = _segment_mask(size, middle - reach, middle + reach, rng.uniform(*_LINE_HALF_WIDTH))
+        contrast = rng.uniform(*_LINE_CONTRAST[int(rng.integers(2))])
+        factor = factor * (1.0 + (contrast - 1.0) * mask)
+    image = (base * (noise * factor)[..., None]).astype(np.float32)
+    image = cv2.GaussianBlur(image, (0, 0), _ANTI_ALIAS_SIGMA)
+    return Texture(np.clip(image, ALBEDO_MIN, ALBEDO_MAX).astype(np.float32), float(texel_size))
+
+
+def check_photos(photos: Sequence[np.ndarray]) -> None:
+    """Refuse anything but a non-empty sequence of (S, S, 3) float32 RGB images in [0, 1] (S may differ).
+
+    Raises:
+        ValueError: naming the first image that is not one.
+    """
+    if isinstance(photos, np.ndarray) or len(photos) == 0:
+        raise ValueError("photo textures must be a non-empty sequence of (S, S, 3) images")
+    for i, photo in enumerate(photos):
+        if not isinstance(photo, np.ndarray) or photo.dtype != np.float32:
+            raise ValueError(f"photo texture {i} must be a float32 numpy array, got {getattr(photo, 'dtype', photo)}")
+        square = photo.ndim == 3 and photo.shape[0] == photo.shape[1] >= PHOTO_MIN_SIZE
+        if not square or photo.shape[2] != 3:
+            raise ValueError(f"photo texture {i} must be a square RGB image (S, S, 3) with S >= {PHOTO_MIN_SIZE}, "
+                             f"got shape {photo.shape}")
+        if not np.isfinite(photo).all() or photo.min() < 0.0 or photo.max() > 1.0:
+            raise ValueError(f"photo texture {i} must hold gamma-encoded values in [0, 1]")
+
+
+def photo_albedo(photo: np.ndarray) -> np.ndarray:
+    """The albedo a photograph gives a surface: linearised, scaled into [ALBEDO_MIN, ALBEDO_MAX], low-pass filtered.
+
+    The low-pass (a Gaussian of under a texel) keeps the bilinear lookup of a
+    texel rendered at about one pixel from aliasing.
+
+    Args:
+        photo: (S, S, 3) float32 RGB in [0, 1], gamma-encoded (see types.GAMMA).
+
+    Returns:
+        (S, S, 3) float32 linear RGB albedo.
+    """
+    linear = np.power(photo, np.float32(GAMMA), dtype=np.float32)
+    albedo = np.float32(ALBEDO_MIN) + np.float32(ALBEDO_MAX - ALBEDO_MIN) * linear
+    return cv2.GaussianBlur(albedo, (0, 0), _PHOTO_PREFILTER_SIGMA, borderType=cv2.BORDER_REFLECT)
+
+
+def photo_texture(rng: np.random.Generator, albedos: Sequence[np.ndarray], texel_size: float) -> Texture:
+    """One of the photographs' albedos, picked at random, randomly rotated by a multiple of 90 degrees and flipped.
+
+    Args:
+        rng: random generator.
+        albedos: (S, S, 3) float32 images from :func:`photo_albedo`.
+        texel_size: edge length of one texel, metres.
+    """
+    image = np.rot90(albedos[int(rng.integers(len(albedos)))], int(rng.integers(4)))
+    if rng.random() < 0.5:
+        image = image[:, ::-1]
+    return Texture(np.ascontiguousarray(image), float(texel_size))
