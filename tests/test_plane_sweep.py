@@ -131,7 +131,7 @@ def test_run_with_the_plane_sweep_writes_depth_and_photographs(tmp_path, tiny_bu
     out = tmp_path / "out"
     assert main(["run", str(tmp_path / "burst" / "frames"), "--intrinsics", str(tmp_path / "burst" / "intrinsics.json"),
                  "--out", str(out), "--method", "planesweep", "--labels", "16", "--scale", "1"]) == 0
-    assert "sweeping 16 planes at scale 1" in capsys.readouterr().err
+    assert "sweeping" not in capsys.readouterr().err  # the stages show on a terminal only (progress.Progress)
     timings = json.loads((out / "timings.json").read_text())
     assert timings["method"] == "planesweep" and {"plane_sweep", "align", "merge"} <= set(timings["seconds"])
     assert np.load(out / "depth.npy").shape == np.load(out / "confidence.npy").shape == (120, 160)

@@ -4,6 +4,7 @@ Every error a user can provoke is printed on one line with a non-zero exit.
 """
 
 import argparse
+import contextlib
 import dataclasses
 import signal
 import sys
@@ -11,7 +12,7 @@ import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import cv2
 import numpy as np
@@ -21,6 +22,7 @@ from .depth.baselines.plane_sweep import MAX_LABELS, PlaneSweepConfig
 from .depth.refine import RefineConfig
 from .errors import BurstDepthError, BurstInputError
 from .evaluation import depth_errors, motion_errors, psnr_db
+from .exports import write_colmap_model, write_float_depth
 from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, read_intrinsics, write_json
 from .motion.bundle_adjust import ROTATION_MODELS, BundleAdjustConfig
 from .motion.track import EQUALIZATIONS, TrackConfig
@@ -36,14 +38,39 @@ from .outputs import (
     write_point_cloud,
 )
 from .pipeline import CALIBRATIONS, METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
+from .progress import Progress
 from .types import Burst
 
 EXIT_ERROR = 1
 PLY_MIN_CONFIDENCE = 0.3  # points.ply leaves out pixels of lower confidence
 
 
+_STAGES: list[Progress] = []  # the running command's progress line (progress.Progress), if it has one
+
+
+@contextlib.contextmanager
+def _stage_line(quiet: bool) -> Iterator[None]:
+    """Show the stages of the work inside on one progress line (on a terminal, unless ``quiet``)."""
+    with Progress("burstdepth", quiet=quiet) as line:
+        _STAGES.append(line)
+        try:
+            yield
+        finally:
+            _STAGES.remove(line)
+
+
+def _stage(stage: str) -> None:
+    """Report that a stage starts: on the progress line where there is one (else nothing, as on a pipe)."""
+    if _STAGES:
+        _STAGES[-1].advance(message=f"{stage} ...")
+
+
 def _say(quiet: bool, message: str) -> None:
-    if not quiet:
+    if quiet:
+        return
+    if _STAGES:
+        _STAGES[-1].say(message)
+    else:
         print(message, file=sys.stderr, flush=True)
 
 
@@ -61,10 +88,14 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
 
 
 def _write_results(out: Path, burst: Burst, result: DepthResult) -> None:
-    """Write cameras.json, reconstruction.npz, the depth files and the point cloud into ``out``."""
+    """Write cameras.json, reconstruction.npz, the depth files (depth.pfm and, where OpenCV can, depth.exr too),
+    the point cloud and the COLMAP model (colmap/) into ``out``."""
     result.motion.reconstruction.save(out / "reconstruction.npz")
     write_depth(out, result.inverse_depth, result.confidence, result.reliable, result.warnings, result.motion.notes)
     depth = depth_from_inverse_depth(result.inverse_depth)
+    write_float_depth(out, depth)
+    write_colmap_model(out / "colmap", burst, result.motion.tracks, result.motion.reconstruction,
+                       result.motion.distortion)
     keep = np.ones(depth.shape, bool) if result.confidence is None else result.confidence >= PLY_MIN_CONFIDENCE
     write_point_cloud(out / "points.ply", depth, burst.K, burst.frame(burst.reference), keep)
     write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction, result.motion.distortion,
@@ -90,7 +121,7 @@ def _estimate(burst: Burst, config: PipelineConfig, method: str, quiet: bool, we
 
         predictor = load_weights(weights)
     result = estimate_depth(burst, config, method=method, predictor=predictor,
-                            progress=lambda stage: _say(quiet, f"{stage} ..."))
+                            progress=_stage)
     for note in result.motion.notes:
         _say(False, f"note: {note}")
     for warning in result.warnings:
@@ -117,7 +148,7 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
             depth_written.result()
             return {}
         writes: list[Future] = []
-        made = make_photographs(burst, result, config, progress=lambda stage: _say(quiet, f"{stage} ..."),
+        made = make_photographs(burst, result, config, progress=_stage,
                                 on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, writer)))
         depth_written.result()  # (report.html shows depth_preview.png)
         merged = made.merged
@@ -142,7 +173,8 @@ def _options(args: argparse.Namespace) -> dict:
                    else value) for name, value in vars(args).items() if name not in ("handler", "command")}
 
 
-def _run(args: argparse.Namespace) -> int:
+def run_command(args: argparse.Namespace) -> int:
+    """`burstdepth run`: errors are raised (BurstDepthError, OSError), main prints them."""
     check_output_folder(args.out, args.frames)  # before any work
     if args.weights is not None and not args.weights.is_file():
         raise BurstInputError(f"--weights {args.weights}: no such file")
@@ -160,12 +192,49 @@ def _run(args: argparse.Namespace) -> int:
         _say(False, f"note: {args.frames[0].name} gives only {burst.n_frames} frames at --every {args.video_every}, "
              f"fewer than the {args.video_frames} asked for; using them")
     config = _pipeline_config(args)
-    with staged_output(args.out, "run", args.frames, _options(args)) as folder:
+    with staged_output(args.out, "run", args.frames, _options(args)) as folder, _stage_line(args.quiet):
         _run_into(folder, args, burst, config)
     _say(args.quiet, f"wrote {args.out}" + (" (depth only)" if args.depth_only else "")
          + ": depth.npy, cameras.json, " + ("" if args.depth_only else "denoised.png, fused.png, aligned/, ")
          + "report.html and the rest (manifest.json lists them)")
     return 0
+
+
+def run_arguments(source: Path, out: Path, options: dict) -> argparse.Namespace:
+    """The parsed arguments of ``burstdepth run SOURCE --out OUT --quiet`` with ``options`` (run's option values by
+    destination name, e.g. from a `batch` command line) in place of the defaults."""
+    args = _parser().parse_args(["run", str(source), "--out", str(out), "--quiet"])
+    for name, value in options.items():
+        if name in ("frames", "out", "quiet", "handler", "command"):
+            continue
+        if not hasattr(args, name):
+            raise BurstInputError(f"{name!r} is not an option of `burstdepth run` (use its destination names, "
+                                  "e.g. 'method', 'depth_only', 'intrinsics')")
+        setattr(args, name, Path(value) if name in ("intrinsics", "weights") and value is not None else value)
+    return args
+
+
+def _batch(args: argparse.Namespace) -> int:
+    from .batch import run_batch
+
+    run_names = vars(_parser().parse_args(["run", "frames", "--out", "out"]))
+    options = {name: getattr(args, name) for name in run_names if name not in ("frames", "out", "quiet", "handler",
+                                                                                  "command")}
+    failed = []
+    with Progress("bursts", quiet=args.quiet) as progress:
+        def report(row) -> None:
+            progress.advance(message=f"{row.name}: {row.status}")
+            if row.status == "failed":
+                failed.append(row.name)
+                progress.say(f"burstdepth: {row.name} failed: {row.message}")
+
+        rows = run_batch(args.root, args.out, options, workers=args.workers, scheduler=args.scheduler,
+                         resume=args.resume, on_row=report)
+    done = sum(row.status == "done" for row in rows)
+    complete = sum(row.status == "complete" for row in rows)
+    _say(args.quiet, f"{len(rows)} bursts: {done} run, {complete} already complete, {len(failed)} failed; "
+                     f"wrote {args.out / 'summary.json'} and summary.csv")
+    return EXIT_ERROR if failed else 0
 
 
 def _run_into(folder: Path, args: argparse.Namespace, burst: Burst, config: PipelineConfig) -> None:
@@ -214,7 +283,7 @@ def _demo(args: argparse.Namespace) -> int:
     _say(False, "burstdepth demo: a generated bracketed burst (28 frames, 640x480, noise sigma 0.02) with exact "
          "ground truth; the full pipeline runs on it and is checked against the truth.")
     synthetic = generate_burst(seed=0, n_frames=28, width=640, height=480, sigma=0.02, bracketed=True)
-    with staged_output(args.out, "demo", options=_options(args)) as folder:
+    with staged_output(args.out, "demo", options=_options(args)) as folder, _stage_line(quiet=False):
         synthetic.save(folder / "burst")
         burst = load_burst([folder / "burst" / "frames"], synthetic.K)
         result = _estimate(burst, PipelineConfig(), METHODS[0], quiet=False)
@@ -389,6 +458,51 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+def _add_run_options(parser: argparse.ArgumentParser) -> None:
+    """The options of `run` (all but its frames and --out), also taken by `batch` for every burst."""
+    parser.add_argument("--intrinsics", type=Path,
+                        help="JSON file with fx, fy, cx, cy in pixels (default: from EXIF, else a 60 degree field of view)")
+    parser.add_argument("--calibrate", choices=("auto", *CALIBRATIONS), default="auto",
+                        help="self-calibrate the focal length from the tracks, and with focal+distortion also radial "
+                                "distortion k1, k2 (the outputs are then of the undistorted frames); auto: focal, only "
+                                "without --intrinsics")
+    parser.add_argument("--method", choices=METHODS, default=METHODS[0],
+                        help="dmvs (default): refine with the residual-flow network, the paper's method; "
+                                "propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline); "
+                                "planesweep: plane sweep with a colour-variance cost (the Ha et al. 2016 baseline)")
+    parser.add_argument("--labels", type=_label_count, default=PlaneSweepConfig.labels,
+                        help=f"planesweep: number of planes (default {PlaneSweepConfig.labels}; Ha et al.'s paper: 256)")
+    parser.add_argument("--scale", type=_unit_scale, default=PlaneSweepConfig.scale,
+                        help=f"planesweep: working scale in (0, 1] (default {PlaneSweepConfig.scale}; Ha et al.'s paper: 1)")
+    parser.add_argument("--working-size", type=_non_negative_int, default=PipelineConfig.working_long_side,
+                        help="estimate the depth of larger frames at this long side, then upsample it guided by the "
+                                f"reference (default {PipelineConfig.working_long_side}; 0: at the input resolution); "
+                                "alignment and fusion always run at the input resolution")
+    parser.add_argument("--equalize-input", action="store_true",
+                        help="histogram-equalise every frame before estimating the depth (how the paper fed the "
+                                "baselines bracketed frames; the photographs still use the frames as given)")
+    parser.add_argument("--order", choices=("baseline", "capture"), default="baseline",
+                        help="dmvs frame order: by increasing baseline with fusion (default), or the paper's capture order")
+    parser.add_argument("--transform", choices=("exact", "paper"), default="exact",
+                        help="flow-depth transform: exact per-pixel (default) or the paper's constant-vector form")
+    parser.add_argument("--refine-frames", type=_non_negative_int, default=RefineConfig.max_frames,
+                        help="dmvs refines with this many frames at most, those of the largest baselines "
+                                f"(default {RefineConfig.max_frames}; 0: every frame, as the paper)")
+    parser.add_argument("--weights", type=Path, help="network weights file (default: the shipped weights)")
+    parser.add_argument("--depth-only", action="store_true",
+                        help="stop after the depth: no aligned frames, denoised or fused image")
+    parser.add_argument("--frames", dest="video_frames", type=_positive_int, default=DEFAULT_VIDEO_FRAMES,
+                        help=f"from a video: use at most this many frames (default {DEFAULT_VIDEO_FRAMES})")
+    parser.add_argument("--every", dest="video_every", type=_positive_int, default=1,
+                        help="from a video: use every k-th frame (default 1)")
+    parser.add_argument("--reference", type=int, default=0, help="index of the reference frame (default: 0, the first)")
+    parser.add_argument("--rotation-model", choices=ROTATION_MODELS, default="exact",
+                        help="exact exponential map (default) or the paper's first-order model")
+    parser.add_argument("--equalization", choices=EQUALIZATIONS, default="global",
+                        help="histogram equalisation of the tracking copies (default: global, as the paper)")
+    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="burstdepth", description="Depth, camera motion and better photographs from a hand-held burst.")
     parser.add_argument("--version", action="version", version=f"burstdepth {__version__}")
@@ -397,48 +511,20 @@ def _parser() -> argparse.ArgumentParser:
     run = commands.add_parser("run", help="depth and camera motion of a burst")
     run.add_argument("frames", nargs="+", type=Path, help="a folder of images or camera RAW files (sorted by name), image files in capture order, or one video")
     run.add_argument("--out", type=Path, required=True, help="output folder")
-    run.add_argument("--intrinsics", type=Path,
-                     help="JSON file with fx, fy, cx, cy in pixels (default: from EXIF, else a 60 degree field of view)")
-    run.add_argument("--calibrate", choices=("auto", *CALIBRATIONS), default="auto",
-                     help="self-calibrate the focal length from the tracks, and with focal+distortion also radial "
-                          "distortion k1, k2 (the outputs are then of the undistorted frames); auto: focal, only "
-                          "without --intrinsics")
-    run.add_argument("--method", choices=METHODS, default=METHODS[0],
-                     help="dmvs (default): refine with the residual-flow network, the paper's method; "
-                          "propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline); "
-                          "planesweep: plane sweep with a colour-variance cost (the Ha et al. 2016 baseline)")
-    run.add_argument("--labels", type=_label_count, default=PlaneSweepConfig.labels,
-                     help=f"planesweep: number of planes (default {PlaneSweepConfig.labels}; Ha et al.'s paper: 256)")
-    run.add_argument("--scale", type=_unit_scale, default=PlaneSweepConfig.scale,
-                     help=f"planesweep: working scale in (0, 1] (default {PlaneSweepConfig.scale}; Ha et al.'s paper: 1)")
-    run.add_argument("--working-size", type=_non_negative_int, default=PipelineConfig.working_long_side,
-                     help="estimate the depth of larger frames at this long side, then upsample it guided by the "
-                          f"reference (default {PipelineConfig.working_long_side}; 0: at the input resolution); "
-                          "alignment and fusion always run at the input resolution")
-    run.add_argument("--equalize-input", action="store_true",
-                     help="histogram-equalise every frame before estimating the depth (how the paper fed the "
-                          "baselines bracketed frames; the photographs still use the frames as given)")
-    run.add_argument("--order", choices=("baseline", "capture"), default="baseline",
-                     help="dmvs frame order: by increasing baseline with fusion (default), or the paper's capture order")
-    run.add_argument("--transform", choices=("exact", "paper"), default="exact",
-                     help="flow-depth transform: exact per-pixel (default) or the paper's constant-vector form")
-    run.add_argument("--refine-frames", type=_non_negative_int, default=RefineConfig.max_frames,
-                     help="dmvs refines with this many frames at most, those of the largest baselines "
-                          f"(default {RefineConfig.max_frames}; 0: every frame, as the paper)")
-    run.add_argument("--weights", type=Path, help="network weights file (default: the shipped weights)")
-    run.add_argument("--depth-only", action="store_true",
-                     help="stop after the depth: no aligned frames, denoised or fused image")
-    run.add_argument("--frames", dest="video_frames", type=_positive_int, default=DEFAULT_VIDEO_FRAMES,
-                     help=f"from a video: use at most this many frames (default {DEFAULT_VIDEO_FRAMES})")
-    run.add_argument("--every", dest="video_every", type=_positive_int, default=1,
-                     help="from a video: use every k-th frame (default 1)")
-    run.add_argument("--reference", type=int, default=0, help="index of the reference frame (default: 0, the first)")
-    run.add_argument("--rotation-model", choices=ROTATION_MODELS, default="exact",
-                     help="exact exponential map (default) or the paper's first-order model")
-    run.add_argument("--equalization", choices=EQUALIZATIONS, default="global",
-                     help="histogram equalisation of the tracking copies (default: global, as the paper)")
-    run.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    run.set_defaults(handler=_run)
+    _add_run_options(run)
+    run.set_defaults(handler=run_command)
+
+    batch = commands.add_parser("batch", help="run every burst under a folder, in parallel on Dask")
+    batch.add_argument("root", type=Path, help="a folder whose sub-folders of images and video files are the bursts")
+    batch.add_argument("--out", type=Path, required=True, help="output folder: OUT/NAME/ per burst, and OUT/summary.json, summary.csv")
+    batch.add_argument("--workers", type=_positive_int,
+                       help="worker processes of the local Dask cluster, one thread each (default: one per core)")
+    batch.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://host:8786) to run on instead; "
+                                            "its workers must see ROOT and OUT under the same paths")
+    batch.add_argument("--resume", action="store_true",
+                       help="skip the bursts whose output in OUT is complete (checked against its manifest)")
+    _add_run_options(batch)
+    batch.set_defaults(handler=_batch)
 
     synth = commands.add_parser("synth", help="write a generated burst with exact ground truth")
     synth.add_argument("out", type=Path, help="output folder")

@@ -97,3 +97,26 @@ def first_order_rotation(r: np.ndarray) -> np.ndarray:
 def rotation_angle(R: np.ndarray) -> np.ndarray:
     """Angle of rotation matrices, radians, shape (...)."""
     return np.linalg.norm(so3_log(R), axis=-1)
+
+
+def rotation_to_quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
+    """The unit quaternion (w, x, y, z), w >= 0, of a (3, 3) rotation (Hamilton convention, as COLMAP's).
+
+    >>> [round(q, 6) for q in rotation_to_quaternion(so3_exp(np.array([0.0, 0.0, np.pi / 2])))]
+    [0.707107, 0.0, 0.0, 0.707107]
+    """
+    R = np.asarray(R, np.float64)
+    trace = np.trace(R)
+    candidates = (1.0 + trace, 1.0 + 2.0 * R[0, 0] - trace, 1.0 + 2.0 * R[1, 1] - trace, 1.0 + 2.0 * R[2, 2] - trace)
+    largest = int(np.argmax(candidates))  # the component of largest magnitude: the division below is well posed
+    s = 2.0 * np.sqrt(candidates[largest])
+    if largest == 0:
+        q = (s / 4, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s)
+    elif largest == 1:
+        q = ((R[2, 1] - R[1, 2]) / s, s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s)
+    elif largest == 2:
+        q = ((R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s)
+    else:
+        q = ((R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4)
+    q = np.array(q) / np.linalg.norm(q)
+    return tuple(float(v) for v in (q if q[0] >= 0 else -q))

@@ -30,7 +30,6 @@ Files in the output folder:
 
 import csv
 import dataclasses
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..progress import Progress
 from .data import (
     FINETUNE,
     PRETRAIN,
@@ -151,25 +151,26 @@ class _Batches:
 
 
 class _Progress:
-    """A one-line progress report on stderr, rewritten at most every half second."""
+    """Training progress on one line (progress.Progress), rewritten at most every half second."""
 
     def __init__(self, total: int, start: int, enabled: bool):
-        self.total, self.start, self.enabled = total, start, enabled
+        self.line = Progress("training", total, quiet=not enabled)
+        self.total, self.start = total, start
         self.started = time.perf_counter()
         self.shown = 0.0
 
     def update(self, done: int, stage: str, train_epe: float, val_epe: float, final: bool = False) -> None:
         now = time.perf_counter()
-        if not self.enabled or (not final and now - self.shown < _PROGRESS_INTERVAL_S):
+        if not final and now - self.shown < _PROGRESS_INTERVAL_S:
             return
         self.shown = now
         rate = (done - self.start) / max(now - self.started, 1e-9)
         eta_s = (self.total - done) / rate if rate > 0 else float("inf")
         eta = f"{eta_s / 60:.0f} min" if np.isfinite(eta_s) else "?"
         val = f", validation EPE {val_epe:.3f} px" if np.isfinite(val_epe) else ""
-        line = (f"\r{stage} {done}/{self.total} ({100 * done / self.total:.0f} %), train EPE {train_epe:.3f} px"
-                f"{val}, {rate:.1f} steps/s, ETA {eta}   ")
-        print(line, end="\n" if final else "", file=sys.stderr, flush=True)
+        self.line.update(done, f"{stage}, train EPE {train_epe:.3f} px{val}, {rate:.1f} steps/s, ETA {eta}")
+        if final:
+            self.line.close()
 
 
 def _checkpoints(out_dir: Path) -> list[Path]:
