@@ -1,13 +1,23 @@
-"""The benchmarks' experiments (benchmarks/experiments): the flow pyramid and the rotation-averaged network."""
+"""The benchmarks' experiments (benchmarks/experiments): the flow pyramid, the rotation-averaged network and
+the dense photometric designs."""
 
 import numpy as np
 import pytest
 import torch
 
 from benchmarks.experiments.flow_pyramid import pyramid_levels, refine_flow_pyramid
+from benchmarks.experiments.photometric import (
+    candidate_depth,
+    gauss_newton_depth,
+    linearised,
+    swept_depth,
+    with_noise_levels,
+    working_frames,
+)
 from benchmarks.experiments.rotation_average import RotationAveraged
 from burstdepth.nets import DataConfig, load_default, stack_input, validation_set
 from burstdepth.nets.data import FINETUNE
+from burstdepth.synth import generate_burst
 
 
 def _images(batch, name):
@@ -72,3 +82,36 @@ def test_rotation_averaging_cancels_what_does_not_rotate_and_keeps_what_does():
 
     x = torch.rand(1, 8, 10, 14)
     np.testing.assert_allclose(RotationAveraged(biased)(x).numpy(), x[:, 6:8].numpy(), atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def true_geometry():
+    """A small bracketed burst with its true cameras and inverse depth (metres)."""
+    synthetic = generate_burst(seed=2, n_frames=8, width=128, height=96, sigma=0.01)
+    burst = synthetic.to_burst().as_float()
+    return burst, synthetic.true_reconstruction(), (1.0 / synthetic.depth).astype(np.float32)
+
+
+def test_photometric_cost_is_least_near_the_true_depth(true_geometry):
+    burst, cameras, inverse_depth = true_geometry
+    frames = with_noise_levels(working_frames(burst, cameras, 1.0), inverse_depth)
+    cost_at = {scale: linearised(frames, inverse_depth * np.float32(scale), with_derivatives=False).cost
+               for scale in (0.7, 1.0, 1.4)}
+    assert cost_at[1.0] < min(cost_at[0.7], cost_at[1.4])
+    # the Gauss-Newton normal equations point towards the truth from a depth that is too near
+    normal = linearised(frames, inverse_depth * np.float32(1.4))
+    step = -normal.gradient / np.maximum(normal.hessian, 1e-9)
+    textured = normal.hessian > np.percentile(normal.hessian, 75)
+    assert np.median(step[textured]) < 0
+
+
+def test_photometric_designs_give_positive_depths_at_their_scale(true_geometry):
+    burst, cameras, inverse_depth = true_geometry
+    start = np.full_like(inverse_depth, np.median(inverse_depth))
+    refined, cost_before, cost_after = gauss_newton_depth(burst, cameras, start)
+    assert refined.shape == inverse_depth.shape and cost_after <= cost_before
+    swept = swept_depth(burst, cameras, start, inverse_depth.ravel(), n_labels=8)
+    chosen = candidate_depth(burst, cameras, start)
+    for depth in (refined, swept, chosen):
+        assert np.all(np.isfinite(depth)) and depth.min() > 0
+    assert swept.shape == chosen.shape == (48, 64)

@@ -21,6 +21,7 @@ smoothness and use a tighter colour scale than the paper's (``PropagationConfig.
 whose solution is smoothed across depth edges (docs/init_depth.md, variant "paper").
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -132,6 +133,16 @@ def propagate(
     """
     if len(sparse_xy) == 0:
         raise ReconstructionError("no sparse points to propagate")
+    width = reference.shape[1]
+    return solve_coarse_to_fine(reference, lambda shape: _splat(sparse_xy, sparse_inverse_depth, shape,
+                                                           scale=width / shape[1]), config)
+
+
+def solve_coarse_to_fine(reference: np.ndarray, level_data: Callable[[tuple[int, int]], tuple[np.ndarray, np.ndarray]],
+                         config: PropagationConfig) -> np.ndarray:
+    """Minimise the energy over a pyramid of the (H, W, 3) reference, (H, W) float32; ``level_data(shape)``
+    gives the data weights and values of a level of that (h, w) shape, (h, w) each (the sparse points' count
+    and mean for :func:`propagate`)."""
     height, width = reference.shape[:2]
     levels = 0
     while (height >> (levels + 1)) * (width >> (levels + 1)) >= config.coarsest_pixels:
@@ -141,7 +152,7 @@ def propagate(
     for level in range(levels, -1, -1):
         shape = (height >> level, width >> level)
         image = cv2.resize(reference, shape[::-1], interpolation=cv2.INTER_AREA) if level else reference
-        count, mean = _splat(sparse_xy, sparse_inverse_depth, shape, scale=width / shape[1])
+        count, mean = level_data(shape)
         A, b = _system(image, count, mean, config)
         if solution is None:
             solution = spla.spsolve(A.tocsc(), b)
