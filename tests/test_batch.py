@@ -136,3 +136,11 @@ def test_the_command_passes_run_options_and_sums_up(first_run, bursts, tmp_path,
 def test_an_unknown_run_option_fails_that_burst_in_one_line(bursts, tmp_path):
     row = batch.run_burst(find_bursts(bursts)[0], tmp_path, {"methd": "propagation"})
     assert row.status == "failed" and "'methd' is not an option" in row.message
+
+
+def test_a_result_made_with_other_options_is_run_again(first_run, bursts):
+    out, _ = first_run
+    alpha = find_bursts(bursts)[0]
+    assert is_complete(out / "alpha", batch._recorded_options(alpha, out, OPTIONS))
+    assert not is_complete(out / "alpha", batch._recorded_options(alpha, out, {**OPTIONS, "method": "planesweep"}))
+    assert not is_complete(out / "alpha", batch._recorded_options(alpha, out, {"depth_only": True}))  # dmvs

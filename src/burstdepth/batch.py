@@ -28,6 +28,8 @@ from .output_folder import MANIFEST, read_manifest
 
 SUMMARY_FIELDS = ("name", "status", "frames", "seconds", "tracks", "reprojection_rms_px", "median_confidence",
                   "message")
+_WHERE = ("frames", "out", "quiet")  # options that say where and how verbosely a result was written
+_FILES = ("intrinsics", "weights")  # options that name a file
 _SCHEDULER_TIMEOUT_S = 10  # to connect to an existing scheduler
 _ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
 
@@ -95,14 +97,41 @@ def find_bursts(root: Path) -> list[BurstTask]:
     return sorted(tasks, key=lambda task: task.name)
 
 
-def is_complete(folder: Path) -> bool:
-    """Whether ``folder`` holds a complete result: its manifest, and every file it lists unchanged."""
+def is_complete(folder: Path, options: dict | None = None) -> bool:
+    """Whether ``folder`` holds a complete result: its manifest, every file it lists unchanged and, where
+    ``options`` is given, made with those options (as the manifest records them; where and how verbosely it
+    was written aside)."""
     try:
         manifest = read_manifest(folder, ())
         read_manifest(folder, list(manifest["files"]))
     except BurstInputError:
         return False
-    return True
+    if options is None:
+        return True
+    made_with = manifest.get("options", {})
+    return all(_same_option(name, made_with.get(name), value) for name, value in options.items() if name not in _WHERE)
+
+
+def _same_option(name: str, recorded, wanted) -> bool:
+    """Whether an option recorded in a manifest is the one wanted (files compared by where they resolve to)."""
+    if name in _FILES and recorded is not None and wanted is not None:
+        return Path(recorded).resolve() == Path(wanted).resolve()
+    return recorded == wanted
+
+
+def _recorded_options(task: BurstTask, out_root: Path, run_options: dict) -> dict:
+    """The options a run of ``task`` records in its manifest (cli.run_arguments with the task's intrinsics)."""
+    from .cli import recorded_options, run_arguments
+
+    return recorded_options(run_arguments(task.source, Path(out_root) / task.name, _with_intrinsics(task, run_options)))
+
+
+def _with_intrinsics(task: BurstTask, run_options: dict) -> dict:
+    """The run options, with the intrinsics file found beside the burst where none is given."""
+    options = dict(run_options)
+    if options.get("intrinsics") is None and task.intrinsics is not None:
+        options["intrinsics"] = task.intrinsics
+    return options
 
 
 def row_from_result(name: str, folder: Path, status: str, seconds: float | None, messages: str = "") -> BurstRow:
@@ -143,10 +172,7 @@ def run_burst(task: BurstTask, out_root: Path, run_options: dict) -> BurstRow:
     said = io.StringIO()
     try:
         with contextlib.redirect_stderr(said):
-            options = dict(run_options)
-            if options.get("intrinsics") is None and task.intrinsics is not None:
-                options["intrinsics"] = task.intrinsics
-            run_command(run_arguments(task.source, out, options))
+            run_command(run_arguments(task.source, out, _with_intrinsics(task, run_options)))
     except (BurstDepthError, OSError) as error:
         return BurstRow(task.name, "failed", seconds=time.perf_counter() - start, message=str(error))
     except Exception as error:  # a bug: reported in the row, the other bursts go on
@@ -201,7 +227,7 @@ def _client(scheduler: str | None, workers: int | None):
             raise BurstInputError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({error})") from None
     with dask.config.set({"distributed.nanny.pre-spawn-environ": _ONE_THREAD}):
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=":0")  # any free port: never the 8787 of a cluster already running
     return Client(cluster)
 
 
@@ -216,7 +242,8 @@ def run_batch(root: Path, out: Path, run_options: dict | None = None, workers: i
         run_options: ``run``'s options by destination name (cli.run_arguments; default: run's defaults).
         workers: processes of the LocalCluster (default: one per core); not with ``scheduler``.
         scheduler: address of an existing Dask scheduler ("tcp://host:8786").
-        resume: skip the bursts whose output is complete (checked against its manifest).
+        resume: skip the bursts whose output is complete (checked against its manifest) and was made with the
+            same options; the others run again.
         on_row: called with each burst's row as it is known (skipped ones first).
 
     Returns:
@@ -235,7 +262,7 @@ def run_batch(root: Path, out: Path, run_options: dict | None = None, workers: i
     out.mkdir(parents=True, exist_ok=True)
     rows, pending = [], []
     for task in tasks:
-        if resume and is_complete(out / task.name):
+        if resume and is_complete(out / task.name, _recorded_options(task, out, run_options or {})):
             rows.append(row_from_result(task.name, out / task.name, "complete", None))
             on_row(rows[-1])
         else:

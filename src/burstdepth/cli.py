@@ -167,7 +167,7 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
     return made.timings_s
 
 
-def _options(args: argparse.Namespace) -> dict:
+def recorded_options(args: argparse.Namespace) -> dict:
     """A command's options as the manifest records them (JSON values)."""
     return {name: (str(value) if isinstance(value, Path) else [str(v) for v in value] if isinstance(value, list)
                    else value) for name, value in vars(args).items() if name not in ("handler", "command")}
@@ -192,7 +192,7 @@ def run_command(args: argparse.Namespace) -> int:
         _say(False, f"note: {args.frames[0].name} gives only {burst.n_frames} frames at --every {args.video_every}, "
              f"fewer than the {args.video_frames} asked for; using them")
     config = _pipeline_config(args)
-    with staged_output(args.out, "run", args.frames, _options(args)) as folder, _stage_line(args.quiet):
+    with staged_output(args.out, "run", args.frames, recorded_options(args)) as folder, _stage_line(args.quiet):
         _run_into(folder, args, burst, config)
     _say(args.quiet, f"wrote {args.out}" + (" (depth only)" if args.depth_only else "")
          + ": depth.npy, cameras.json, " + ("" if args.depth_only else "denoised.png, fused.png, aligned/, ")
@@ -269,7 +269,7 @@ def _synth(args: argparse.Namespace) -> int:
         sigma=args.sigma,
         bracketed=not args.constant_exposure,
     )
-    with staged_output(args.out, "synth", options=_options(args)) as folder:
+    with staged_output(args.out, "synth", options=recorded_options(args)) as folder:
         burst.save(folder)
     kind = "constant exposure" if args.constant_exposure else "bracketed"
     _say(args.quiet, f"wrote a {kind} burst of {args.frames} frames (sigma {args.sigma}) to {args.out} "
@@ -283,7 +283,7 @@ def _demo(args: argparse.Namespace) -> int:
     _say(False, "burstdepth demo: a generated bracketed burst (28 frames, 640x480, noise sigma 0.02) with exact "
          "ground truth; the full pipeline runs on it and is checked against the truth.")
     synthetic = generate_burst(seed=0, n_frames=28, width=640, height=480, sigma=0.02, bracketed=True)
-    with staged_output(args.out, "demo", options=_options(args)) as folder, _stage_line(quiet=False):
+    with staged_output(args.out, "demo", options=recorded_options(args)) as folder, _stage_line(quiet=False):
         synthetic.save(folder / "burst")
         burst = load_burst([folder / "burst" / "frames"], synthetic.K)
         result = _estimate(burst, PipelineConfig(), METHODS[0], quiet=False)
@@ -522,7 +522,7 @@ def _parser() -> argparse.ArgumentParser:
     batch.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://host:8786) to run on instead; "
                                             "its workers must see ROOT and OUT under the same paths")
     batch.add_argument("--resume", action="store_true",
-                       help="skip the bursts whose output in OUT is complete (checked against its manifest)")
+                       help="skip the bursts whose output in OUT is complete and of the same options (checked against its manifest)")
     _add_run_options(batch)
     batch.set_defaults(handler=_batch)
 
