@@ -494,9 +494,10 @@ def test_a_frame_of_another_scene_is_left_out(small_burst, tmp_path, capsys):
     assert_complete(out)
 
 
-def test_too_little_parallax_gives_a_flagged_low_confidence_depth():
+@pytest.mark.parametrize("method", ["dmvs", "photometric"])
+def test_too_little_parallax_gives_a_flagged_low_confidence_depth(method):
     small_motion = generate_burst(seed=0, n_frames=12, width=320, height=240, sigma=0.02, baseline_scale=0.3)
-    depth = estimate_depth(small_motion.to_burst())
+    depth = estimate_depth(small_motion.to_burst(), method=method)
     assert depth.motion.depth_parallax_px() < MIN_DEPTH_PARALLAX_PX
     assert not depth.reliable and "too little parallax" in depth.warnings[0]
     assert depth.confidence.max() <= 0.1

@@ -10,11 +10,11 @@ from benchmarks.experiments.photometric import (
     candidate_depth,
     gauss_newton_depth,
     linearised,
+    semi_global_depth,
     swept_depth,
-    with_noise_levels,
-    working_frames,
 )
 from benchmarks.experiments.rotation_average import RotationAveraged
+from burstdepth.depth.photometric import PhotometricConfig, with_noise_levels, working_frames
 from burstdepth.nets import DataConfig, load_default, stack_input, validation_set
 from burstdepth.nets.data import FINETUNE
 from burstdepth.synth import generate_burst
@@ -95,7 +95,7 @@ def true_geometry():
 def test_photometric_cost_is_least_near_the_true_depth(true_geometry):
     burst, cameras, inverse_depth = true_geometry
     frames = with_noise_levels(working_frames(burst, cameras, 1.0), inverse_depth)
-    cost_at = {scale: linearised(frames, inverse_depth * np.float32(scale), with_derivatives=False).cost
+    cost_at = {scale: linearised(frames, inverse_depth * np.float32(scale)).cost
                for scale in (0.7, 1.0, 1.4)}
     assert cost_at[1.0] < min(cost_at[0.7], cost_at[1.4])
     # the Gauss-Newton normal equations point towards the truth from a depth that is too near
@@ -115,3 +115,7 @@ def test_photometric_designs_give_positive_depths_at_their_scale(true_geometry):
     for depth in (refined, swept, chosen):
         assert np.all(np.isfinite(depth)) and depth.min() > 0
     assert swept.shape == chosen.shape == (48, 64)
+    semi_global_result = semi_global_depth(burst, cameras, start, inverse_depth.ravel(), PhotometricConfig(labels=8))
+    assert semi_global_result.shape == (48, 64) and np.all(np.isfinite(semi_global_result))
+    assert semi_global_result.min() >= 0  # labels reach infinity (w = 0)
+

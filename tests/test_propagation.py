@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from burstdepth.depth.propagation import PropagationConfig, _splat, _system, propagate
+from burstdepth.depth.propagation import PropagationConfig, _system, propagate, splat
 from burstdepth.errors import ReconstructionError
 
 
@@ -36,7 +36,7 @@ def test_the_coarse_to_fine_solution_solves_the_full_system():
     xy = _random_points(rng, 60, 128, 96)
     values = rng.uniform(0.3, 1.0, 60)
     config = PropagationConfig(coarsest_pixels=300, relative_tolerance=1e-10, max_iterations=5000)  # 3 levels
-    count, mean = _splat(xy, values, (96, 128), scale=1.0)
+    count, mean = splat(xy, values, (96, 128), scale=1.0)
     A, b = _system(image, count, mean, config)
     w = propagate(image, xy, values, config).astype(np.float64).ravel()
     np.testing.assert_allclose(A @ w, b, atol=1e-4 * np.abs(b).max())

@@ -469,6 +469,7 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", choices=METHODS, default=METHODS[0],
                         help="dmvs (default): refine with the residual-flow network, the paper's method; "
                                 "propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline); "
+                                "photometric: the propagated depth corrected by a semi-global cost volume over every frame; "
                                 "planesweep: plane sweep with a colour-variance cost (the Ha et al. 2016 baseline)")
     parser.add_argument("--labels", type=_label_count, default=PlaneSweepConfig.labels,
                         help=f"planesweep: number of planes (default {PlaneSweepConfig.labels}; Ha et al.'s paper: 256)")

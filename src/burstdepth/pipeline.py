@@ -13,6 +13,7 @@ from .depth.baselines.plane_sweep import PlaneSweepConfig, refine_sweep, sweep, 
 from .depth.derotate import derotate
 from .depth.initial import InitialDepth, InitialDepthConfig, sparse_points
 from .depth.median_filter import weighted_median
+from .depth.photometric import PhotometricConfig, photometric_depth
 from .depth.propagation import propagate
 from .depth.refine import Predictor, RefineConfig, refine
 from .depth.upsample import downscaled_burst, guided_upsample, rescaled_reconstruction, rescaled_tracks, working_size
@@ -30,7 +31,7 @@ from .photo.effects import focus_at, refocus
 from .photo.merge import MergedBurst, merge
 from .types import Burst, Reconstruction, Tracks
 
-Method = Literal["dmvs", "propagation", "planesweep"]
+Method = Literal["dmvs", "propagation", "planesweep", "photometric"]
 METHODS: tuple[str, ...] = get_args(Method)  # the first is the default
 Calibration = Literal["none", "focal", "focal+distortion"]
 CALIBRATIONS: tuple[str, ...] = get_args(Calibration)
@@ -59,6 +60,7 @@ class PipelineConfig:
     refine: RefineConfig = field(default_factory=RefineConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
     plane_sweep: PlaneSweepConfig = field(default_factory=PlaneSweepConfig)
+    photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
     equalize_input: bool = False  # histogram-equalise every frame before the depth (the paper's baselines on brackets)
     working_long_side: int | None = 1024  # larger frames: depth at this long side, then guided upsampling (None: off)
 
@@ -274,6 +276,8 @@ def estimate_depth(
         method: "dmvs" refines the propagated depth with the residual-flow
             network (the paper's method); "propagation" stops after the
             colour-guided propagation of the sparse points (the Im et al. 2015 baseline);
+            "photometric" corrects the propagated depth by a semi-global cost volume over every frame
+            (depth.photometric);
             "planesweep" is the Ha et al. 2016 baseline (depth.baselines.plane_sweep).
         predictor: the residual-flow network; default: the shipped one
             (burstdepth.nets.load_default()), loaded only for "dmvs".
@@ -342,7 +346,7 @@ def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Metho
 def _propagated_or_refined_depth(burst: Burst, motion: MotionResult, config: PipelineConfig, method: Method,
                                  predictor: Predictor | None, progress: Callable[[str], None],
                                  timings_s: dict[str, float]) -> DepthResult:
-    """The dense stages of "propagation" and "dmvs" after structure from small motion."""
+    """The dense stages of "propagation", "photometric" and "dmvs" after structure from small motion."""
     progress("triangulating depth samples and propagating them")
     with _timed(timings_s, "sample_depths"):
         points, n_tracks = sparse_points(burst, motion.reconstruction, config.initial_depth, config.track.equalization)
@@ -353,6 +357,14 @@ def _propagated_or_refined_depth(burst: Burst, motion: MotionResult, config: Pip
     initial = InitialDepth(dense, points, n_tracks)
     if method == "propagation":
         return DepthResult(motion, initial, dense, None, method, timings_s)
+    if method == "photometric":
+        progress(f"refining the depth with every frame over {config.photometric.labels} inverse depths")
+        with _timed(timings_s, "photometric"):
+            refined = photometric_depth(burst, motion.reconstruction, points.xy, points.inverse_depth, dense,
+                                        config.photometric, config.initial_depth.propagation,
+                                        config.initial_depth.median)
+        kept = () if refined.note is None else (refined.note,)
+        return DepthResult(motion, initial, refined.inverse_depth, refined.confidence, method, timings_s, kept)
 
     if predictor is None:
         progress("loading the residual-flow network")

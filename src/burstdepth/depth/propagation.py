@@ -102,7 +102,7 @@ def nearest_pixels(xy: np.ndarray, shape: tuple[int, int], scale: float) -> tupl
     return rows, cols
 
 
-def _splat(xy: np.ndarray, values: np.ndarray, shape: tuple[int, int], scale: float) -> tuple[np.ndarray, np.ndarray]:
+def splat(xy: np.ndarray, values: np.ndarray, shape: tuple[int, int], scale: float) -> tuple[np.ndarray, np.ndarray]:
     """Sparse values at the nearest pixel of a level ``scale`` times smaller: (count, mean), both (H, W)
     (see :func:`nearest_pixels`)."""
     rows, cols = nearest_pixels(xy, shape, scale)
@@ -134,7 +134,7 @@ def propagate(
     if len(sparse_xy) == 0:
         raise ReconstructionError("no sparse points to propagate")
     width = reference.shape[1]
-    return solve_coarse_to_fine(reference, lambda shape: _splat(sparse_xy, sparse_inverse_depth, shape,
+    return solve_coarse_to_fine(reference, lambda shape: splat(sparse_xy, sparse_inverse_depth, shape,
                                                            scale=width / shape[1]), config)
 
 

@@ -1,0 +1,83 @@
+"""The pipeline's method "photometric" against "propagation" on every generated and photo-textured burst (issue 35).
+
+Each burst is one ``estimate_depth(method="photometric")`` run: its propagated depth (DepthResult.initial, what
+``--method propagation`` returns) and its photometric depth share the cameras. Bursts: the 8 generated ones
+of docs/depth.md (polygon textures) and the 15 of benchmarks/photo_textures.py, three per family (crops of
+the real captures in ../shared/data as textures, or weakly textured walls, thin poles and clutter; a lens
+blur of 0.6 px); apart from them, the real kitchen frames of docs/depth.md (simulated noise 0.02 and bracketing,
+the Kinect depth registered to the colour camera as the truth: benchmarks/kinect.py). Bad pixels and RMSE as
+docs/depth.md (burstdepth.evaluation.depth_errors); the confidence split at 0.5; the photometric stage's
+seconds from the pipeline's own timings.
+
+    python -m benchmarks.bench_photometric_families          # docs/photometric_families.md and its JSON
+    python -m benchmarks.bench_photometric_families --quick  # the first burst of each set
+"""
+
+import numpy as np
+
+from burstdepth.evaluation import bad_pixel_mask, depth_errors
+from burstdepth.outputs import depth_from_inverse_depth
+from burstdepth.pipeline import estimate_depth
+from burstdepth.types import Burst
+
+from . import report
+from .common import DEPTH_BURSTS, TARGETS, argument_parser, run_info
+from .kinect import kitchen_burst
+from .photo_textures import PHOTO_BURSTS
+
+CONFIDENT = 0.5  # a pixel of at least this confidence counts as confident
+
+
+def measure(name: str, family: str, burst: Burst, truth: np.ndarray, valid: np.ndarray | None = None) -> dict:
+    """Propagation and photometric depth of one burst, their errors against the (H, W) truth where ``valid``,
+    the confidence split and the seconds."""
+    result = estimate_depth(burst, method="photometric")
+    propagation = depth_errors(depth_from_inverse_depth(result.initial.inverse_depth), truth, valid)
+    photometric = depth_errors(depth_from_inverse_depth(result.inverse_depth), truth, valid)
+    row = {"burst": name, "family": family, "propagation": propagation.bad_pixel_rate,
+           "photometric": photometric.bad_pixel_rate, "rmse_ratio": photometric.rmse / propagation.rmse,
+           "photometric_s": result.timings_s["photometric"], "warnings": list(result.warnings),
+           "confidence_mean": None, "confident_share": None, "bad_among_confident": None}
+    if result.confidence is not None:
+        confident = result.confidence >= CONFIDENT
+        bad = bad_pixel_mask(depth_from_inverse_depth(result.inverse_depth), truth, valid)
+        if valid is not None:
+            confident &= valid
+        row.update(confidence_mean=float(result.confidence.mean()), confident_share=float(confident.mean()),
+                   bad_among_confident=float(bad[confident].mean()) if confident.any() else None)
+    return row
+
+
+def main() -> None:
+    args = argument_parser(__doc__, "the first burst of each set").parse_args()
+    sets = [(burst, "generated (docs/depth.md)") for burst in DEPTH_BURSTS]
+    sets += [(burst, burst.kind) for burst in PHOTO_BURSTS]
+    if args.quick:
+        sets = [sets[0], (PHOTO_BURSTS[0], PHOTO_BURSTS[0].kind)]
+    rows = []
+    for generated, family in sets:
+        synthetic = generated.generate()
+        rows.append(measure(generated.name, family, synthetic.to_burst(), synthetic.depth))
+        print(rows[-1], flush=True)
+    kitchen = measure("kitchen, bracketed σ=0.02", "kitchen", *kitchen_burst(0.02, bracketed=True))
+    print(kitchen, flush=True)
+    families = {}
+    for row in rows:
+        families.setdefault(row["family"], []).append(row)
+    summary = {
+        "families": [{"family": name, "propagation": float(np.median([r["propagation"] for r in members])),
+                      "photometric": float(np.median([r["photometric"] for r in members])),
+                      "rmse_ratio": float(np.median([r["rmse_ratio"] for r in members])), "n": len(members)}
+                     for name, members in families.items()],
+        **{f"{design}_{statistic}": float(function([row[design] for row in rows]))
+           for design in ("propagation", "photometric", "rmse_ratio", "photometric_s")
+           for statistic, function in (("median", np.median), ("worst", np.max))},
+        "better": sum(row["photometric"] < row["propagation"] for row in rows),
+        "rmse_within_target": sum(row["rmse_ratio"] <= TARGETS["depth"]["rmse_ratio"] for row in rows),
+    }
+    report.write("photometric_families", {"run": run_info(__name__), "targets": TARGETS["depth"], "rows": rows,
+                                          "summary": summary, "n_bursts": len(rows), "kitchen": kitchen}, args.docs)
+
+
+if __name__ == "__main__":
+    main()
