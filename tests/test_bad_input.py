@@ -301,6 +301,15 @@ def test_bad_weights_are_refused_before_any_work(small_burst, tmp_path, capsys, 
     assert not (tmp_path / "out").exists()
 
 
+
+def test_weights_with_a_method_that_runs_no_network_are_refused(small_burst, tmp_path, capsys):
+    weights = tmp_path / "weights.pt"
+    weights.write_bytes(b"never read")
+    refused(capsys, ["run", str(small_burst / "frames"), "--weights", str(weights), "--method", "photometric",
+                     "--out", str(tmp_path / "out"), "--depth-only", "--quiet"], "only --method dmvs runs")
+    assert not (tmp_path / "out").exists()
+
+
 # ---- the output folder ------------------------------------------------------------------------------------
 
 

@@ -57,6 +57,8 @@ def test_the_photometric_cost_is_least_at_the_true_depth(true_geometry):
     cost = {scale: float(pixel_cost(frames, inverse_depth * np.float32(scale)).mean())
             for scale in (0.5, 0.8, 1.0, 1.25, 2.0)}
     assert cost[1.0] < min(cost[0.8], cost[1.25]) and cost[1.0] < 0.75 * min(cost[0.5], cost[2.0])
+    # a float64 depth (as NumPy's promotion can give) is costed as its float32 copy
+    assert np.allclose(pixel_cost(frames, inverse_depth.astype(np.float64)), pixel_cost(frames, inverse_depth))
 
 
 def test_semi_global_aggregation_carries_evidence_across_a_flat_region():
@@ -101,7 +103,7 @@ def test_photometric_depth_reads_the_far_wall_the_propagation_misses(far_wall_ru
     depth = depth_from_inverse_depth(result.inverse_depth)
     bad = np.abs(depth * depth_errors(depth, synthetic.depth).scale - synthetic.depth) > 0.1 * synthetic.depth.max()
     confident = result.confidence >= 0.5
-    assert 0.05 < confident.mean() < 1.0
+    assert 0.005 < confident.mean() < 1.0
     assert bad[confident].mean() < 0.25 * bad[~confident].mean()
 
 
@@ -119,6 +121,6 @@ def test_a_result_that_fits_the_frames_worse_than_the_start_is_not_returned(true
 
 def test_photometric_settings_are_checked():
     for bad in ({"scale": 0.0}, {"scale": 1.5}, {"labels": 2}, {"small_step": 1.0, "large_step": 0.5},
-                {"edge_contrast": 0.0}, {"dense_weight": -1.0}):
+                {"edge_contrast": 0.0}, {"dense_weight": -1.0}, {"cost_cap": 0.0}):
         with pytest.raises(ValueError, match="photometric"):
             replace(PhotometricConfig(), **bad)

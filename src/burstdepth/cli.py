@@ -178,6 +178,8 @@ def run_command(args: argparse.Namespace) -> int:
     check_output_folder(args.out, args.frames)  # before any work
     if args.weights is not None and not args.weights.is_file():
         raise BurstInputError(f"--weights {args.weights}: no such file")
+    if args.weights is not None and args.method != "dmvs":
+        raise BurstInputError(f"--weights are the network's, which only --method dmvs runs (not {args.method})")
     K, intrinsics_size = (None, None) if args.intrinsics is None else read_intrinsics(args.intrinsics)
     _say(args.quiet, "reading frames ...")
     burst = load_burst(args.frames, K, reference=args.reference, video_frames=args.video_frames,

@@ -12,7 +12,9 @@ objects), and the propagation spreads the near objects' depth over them. Here th
    geometry.flow_depth puts the reference pixel, composed with the de-rotation (one bilinear interpolation). Each
    sample's residual is taken to the noise-weighted mean of all the frames' samples there (the reference's among
    them: against the reference alone every frame would share its noise), in multiples of the frame's noise,
-   Huber-weighted, and averaged over the frames that see the pixel, then over 3x3 px.
+   Huber-weighted and capped (an occluded sample, far off, then costs no more than one a little off: without
+   the cap the occluded background beside a near object or a thin pole prefers the nearer depth), and averaged
+   over the frames that see the pixel, then over 3x3 px.
 3. Semi-global aggregation of the volume along 8 directions (Hirschmueller 2008, :func:`semi_global`), winner
    takes all, refined by a parabola through the neighbouring labels.
 4. The propagation's energy (depth.propagation) with that depth as a second, dense data term beside the sparse
@@ -55,20 +57,22 @@ _FAR_OUTLIER_SHARE = 0.005  # the result's farthest pixels, this share of them, 
 class PhotometricConfig:
     scale: float = 0.5  # working scale of the cost volume and its aggregation
     labels: int = 64  # fronto-parallel inverse depths
-    small_step: float = 0.2  # P1: a label step of one between neighbours, in units of the per-pixel cost
-    large_step: float = 2.0  # P2: a larger step
+    small_step: float = 0.15  # P1: a label step of one between neighbours, in units of the per-pixel cost
+    large_step: float = 1.5  # P2: a larger step
     edge_contrast: float = 0.04  # colour difference (RGB in [0, 1]) across which P2 is halved
     dense_weight: float = 1.0  # weight of the semi-global depth per pixel in the fused energy (a sparse point: c1)
+    cost_cap: float = 1.0  # a sample's cost at most this (the Huber cost of sqrt(2) noise sigmas)
 
     def __post_init__(self):
         if not 0.0 < self.scale <= 1.0:
             raise ValueError(f"the photometric working scale must be in (0, 1], got {self.scale}")
         if self.labels < 3:
             raise ValueError(f"the photometric refinement needs at least 3 labels, got {self.labels}")
-        if not (0.0 <= self.small_step <= self.large_step and self.edge_contrast > 0 and self.dense_weight > 0):
-            raise ValueError("the photometric penalties need 0 <= P1 <= P2, and a positive edge contrast and dense "
-                             f"weight, got {self.small_step}, {self.large_step}, {self.edge_contrast}, "
-                             f"{self.dense_weight}")
+        if not (0.0 <= self.small_step <= self.large_step and self.edge_contrast > 0 and self.dense_weight > 0
+                and self.cost_cap > 0):
+            raise ValueError("the photometric penalties need 0 <= P1 <= P2, and a positive edge contrast, dense "
+                             f"weight and cost cap, got {self.small_step}, {self.large_step}, {self.edge_contrast}, "
+                             f"{self.dense_weight}, {self.cost_cap}")
 
 
 @dataclass(frozen=True)
@@ -149,6 +153,7 @@ def others_of(frames: Frames) -> list[int]:
 def flow(frames: Frames, i: int, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """De-rotated positions (x, y) of the reference pixels at inverse depths w (h, w) in frame i, and the
     flow's derivative (dx/dw, dy/dw); each (h, w) float32, px."""
+    w = np.asarray(w, np.float32)
     height, width = w.shape
     tx, ty, tz = (np.float32(c) for c in frames.translations[i])
     K = frames.K.astype(np.float32)
@@ -220,10 +225,10 @@ def huber(magnitude: np.ndarray) -> np.ndarray:
     return 0.5 * inner**2 + HUBER * (magnitude - inner)
 
 
-def pixel_cost(frames: Frames, w: np.ndarray | float) -> np.ndarray:
-    """(h, w) float32 the mean Huber cost over the frames that see each reference pixel at inverse depths w
-    ((h, w), or one for every pixel): each sample's residual to the noise-weighted mean of all the samples there,
-    the reference's among them, in units of its frame's noise."""
+def pixel_cost(frames: Frames, w: np.ndarray | float, cap: float = np.inf) -> np.ndarray:
+    """(h, w) float32 the mean Huber cost, each sample's at most ``cap``, over the frames that see each reference
+    pixel at inverse depths w ((h, w), or one for every pixel): each sample's residual to the noise-weighted mean
+    of all the samples there, the reference's among them, in units of its frame's noise."""
     reference = frames.reference
     samples = [(frames.encoded[reference], frames.usable[reference], frames.noise[reference])]
     samples += [(*sample_frame(frames, i, w), frames.noise[i]) for i in others_of(frames)]
@@ -237,7 +242,7 @@ def pixel_cost(frames: Frames, w: np.ndarray | float) -> np.ndarray:
     cost = np.zeros_like(weighted_sum)
     seen = np.zeros_like(weighted_sum)
     for value, usable, noise in samples:
-        cost += huber(np.abs(value - mean) * np.float32(1.0 / noise)) * usable
+        cost += np.minimum(huber(np.abs(value - mean) * np.float32(1.0 / noise)), np.float32(cap)) * usable
         seen += usable
     return cost / np.maximum(seen, np.float32(1.0))
 
@@ -343,7 +348,7 @@ def aggregated_costs(burst: Burst, reconstruction: Reconstruction, sparse_invers
     labels = np.linspace(0.0, near + _LABEL_MARGIN * (near - far), config.labels)
 
     def pooled_cost(label: float) -> np.ndarray:
-        return cv2.blur(pixel_cost(frames, label), (_POOL_PX, _POOL_PX), borderType=cv2.BORDER_REFLECT)
+        return cv2.blur(pixel_cost(frames, label, config.cost_cap), (_POOL_PX, _POOL_PX), borderType=cv2.BORDER_REFLECT)
 
     with ThreadPoolExecutor(max_workers=_THREADS) as pool:  # NumPy and OpenCV release the GIL
         volume = np.stack(list(pool.map(pooled_cost, labels)), axis=-1)
@@ -382,11 +387,13 @@ def photometric_depth(burst: Burst, reconstruction: Reconstruction, sparse_xy: n
     winner = sub_label_winner(aggregated, labels)
     reference = burst.frame(burst.reference)
     fused = fused_depth(reference, sparse_xy, sparse_inverse_depth, winner, config.dense_weight, propagation, median)
-    fused = np.maximum(fused, max(float(np.quantile(fused, _FAR_OUTLIER_SHARE)), labels[1]))  # no depth near infinity
+    nearest_far = max(float(np.quantile(fused, _FAR_OUTLIER_SHARE)), float(labels[1]))
+    fused = np.maximum(fused, np.float32(nearest_far))  # no depth near infinity
 
     working_fused = cv2.resize(fused, frames.size, interpolation=cv2.INTER_AREA)
-    cost_fused = float(pixel_cost(frames, working_fused).mean())
-    cost_initial = float(pixel_cost(frames, cv2.resize(initial, frames.size, interpolation=cv2.INTER_AREA)).mean())
+    cost_fused = float(pixel_cost(frames, working_fused, config.cost_cap).mean())
+    working_initial = cv2.resize(initial, frames.size, interpolation=cv2.INTER_AREA)
+    cost_initial = float(pixel_cost(frames, working_initial, config.cost_cap).mean())
     if not cost_fused <= cost_initial:
         note = (f"the photometric refinement did not lower the frames' disagreement ({cost_fused:.3g} against "
                 f"{cost_initial:.3g} for the propagated depth), so the propagated depth is kept")
