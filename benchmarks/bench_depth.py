@@ -41,6 +41,7 @@ from burstdepth.types import Burst
 
 from . import report
 from .common import (
+    CONFIDENT,
     DEPTH_BURSTS,
     FIRST_RUN,
     FLOWER,
@@ -65,7 +66,6 @@ ABLATIONS = {  # name: what it changes (the refinement's settings, the weights, 
     "rotation averaging": {"rotation_averaged": True},
     "all frames": {"refine": RefineConfig(max_frames=None)},
 }
-CONFIDENT = 0.5  # the confidence split reported beside the errors
 
 
 def _confidence_split(inverse_depth, confidence, truth, valid=None) -> dict:

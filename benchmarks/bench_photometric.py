@@ -42,11 +42,9 @@ from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.pipeline import estimate_depth
 
 from . import report
-from .common import DEPTH_BURSTS, TARGETS, argument_parser, run_info
+from .common import CONFIDENT, DEPTH_BURSTS, TARGETS, argument_parser, run_info
 from .experiments.photometric import candidate_depth, gauss_newton_depth, semi_global_depth, swept_depth
 from .photo_textures import LENS_BLUR_PX, PHOTO_BURSTS
-
-CONFIDENT = 0.5  # a pixel of at least this confidence counts as confident
 
 
 def bad_pixel_rate(inverse_depth: np.ndarray, true_depth: np.ndarray) -> float:

@@ -21,11 +21,9 @@ from burstdepth.pipeline import estimate_depth
 from burstdepth.types import Burst
 
 from . import report
-from .common import DEPTH_BURSTS, TARGETS, argument_parser, run_info
+from .common import CONFIDENT, DEPTH_BURSTS, TARGETS, argument_parser, run_info
 from .kinect import kitchen_burst
 from .photo_textures import PHOTO_BURSTS
-
-CONFIDENT = 0.5  # a pixel of at least this confidence counts as confident
 
 
 def measure(name: str, family: str, burst: Burst, truth: np.ndarray, valid: np.ndarray | None = None) -> dict:

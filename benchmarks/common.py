@@ -77,6 +77,8 @@ ALIGN_BURSTS = _bursts(((0, 1), 0.02, True), ((9, 10), 0.05, False))  # brackete
 CALIBRATION_BURSTS = _bursts(((0, 1, 2), 0.02, True), ((6, 7), 0.02, False))
 CAPTURE_BURSTS = _bursts(((0,), 0.02, True), ((3,), 0.05, True), ((6,), 0.02, False))  # one of three kinds
 
+CONFIDENT = 0.5  # the depth benchmarks count a pixel of at least this confidence as confident
+
 TARGETS = {  # what the issues ask for, per report
     "sfsm": {"rms_px": 0.3, "rotation_deg": 0.02, "translation_deg": 3.0, "inverse_depth_pct": 3.0, "tracks": 500,
              "time_s": 1.0},

@@ -27,7 +27,7 @@ from burstdepth.depth.photometric import (
     Frames,
     PhotometricConfig,
     aggregated_costs,
-    flow,
+    flow_coefficients,
     huber,
     others_of,
     pixel_cost,
@@ -75,6 +75,14 @@ def normalised_residuals(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return (values - mean) * np.sqrt(weights)
 
 
+def flow_derivative(frames: Frames, i: int, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(dx/dw, dy/dw) of frame i's de-rotated flow at inverse depths w (h, w); each (h, w) float32, px."""
+    w = np.asarray(w, np.float32)
+    ax, ay, tz = flow_coefficients(frames, i, w.shape)
+    squared = (1.0 + tz * w) ** 2
+    return ax / squared, ay / squared
+
+
 def linearised(frames: Frames, w: np.ndarray) -> Linearised:
     """The cost of inverse depths w (h, w) against the frames and its Gauss-Newton linearisation."""
     values, weights = sampled(frames, w)
@@ -82,7 +90,7 @@ def linearised(frames: Frames, w: np.ndarray) -> Linearised:
     reference_gradient = _gradients(values[0])
     for k, i in enumerate(others_of(frames), start=1):
         gx, gy = _gradients(values[k])
-        _, _, dx, dy = flow(frames, i, w)
+        dx, dy = flow_derivative(frames, i, w)
         jacobians[k] = 0.5 * ((gx + reference_gradient[0]) * dx + (gy + reference_gradient[1]) * dy)
     seen = weights > 0
     residuals = normalised_residuals(values, weights)
@@ -150,7 +158,7 @@ def _widest_flow_derivative(frames: Frames, w: np.ndarray) -> np.ndarray:
     """(h, w) the largest |d flow / dw| over the frames, px per unit inverse depth."""
     widest = np.zeros_like(w)
     for i in others_of(frames):
-        _, _, dx, dy = flow(frames, i, w)
+        dx, dy = flow_derivative(frames, i, w)
         np.maximum(widest, np.hypot(dx, dy), out=widest)
     return widest
 

@@ -202,12 +202,15 @@ def run_command(args: argparse.Namespace) -> int:
     return 0
 
 
+_NOT_PASSED_ON = ("frames", "out", "quiet", "handler", "command")  # run's arguments that `batch` sets per burst
+
+
 def run_arguments(source: Path, out: Path, options: dict) -> argparse.Namespace:
     """The parsed arguments of ``burstdepth run SOURCE --out OUT --quiet`` with ``options`` (run's option values by
     destination name, e.g. from a `batch` command line) in place of the defaults."""
     args = _parser().parse_args(["run", str(source), "--out", str(out), "--quiet"])
     for name, value in options.items():
-        if name in ("frames", "out", "quiet", "handler", "command"):
+        if name in _NOT_PASSED_ON:
             continue
         if not hasattr(args, name):
             raise BurstInputError(f"{name!r} is not an option of `burstdepth run` (use its destination names, "
@@ -220,8 +223,7 @@ def _batch(args: argparse.Namespace) -> int:
     from .batch import run_batch
 
     run_names = vars(_parser().parse_args(["run", "frames", "--out", "out"]))
-    options = {name: getattr(args, name) for name in run_names if name not in ("frames", "out", "quiet", "handler",
-                                                                                  "command")}
+    options = {name: getattr(args, name) for name in run_names if name not in _NOT_PASSED_ON}
     failed = []
     with Progress("bursts", quiet=args.quiet) as progress:
         def report(row) -> None:

@@ -150,25 +150,33 @@ def others_of(frames: Frames) -> list[int]:
     return [i for i in range(len(frames.encoded)) if i != frames.reference]
 
 
-def flow(frames: Frames, i: int, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """De-rotated positions (x, y) of the reference pixels at inverse depths w (h, w) in frame i, and the
-    flow's derivative (dx/dw, dy/dw); each (h, w) float32, px."""
-    w = np.asarray(w, np.float32)
-    height, width = w.shape
+def flow_coefficients(frames: Frames, i: int, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.float32]:
+    """The terms of the de-rotated flow of frame i over the reference pixels of an (h, w) ``shape``: at inverse
+    depth w a pixel (x, y) moves to ``(x + w ax / (1 + tz w), y + w ay / (1 + tz w))``; (ax (1, w), ay (h, 1),
+    tz), float32, px."""
+    height, width = shape
     tx, ty, tz = (np.float32(c) for c in frames.translations[i])
     K = frames.K.astype(np.float32)
-    x = np.arange(width, dtype=np.float32)[None, :]
-    y = np.arange(height, dtype=np.float32)[:, None]
-    ax = K[0, 0] * tx + (K[0, 2] - x) * tz
-    ay = K[1, 1] * ty + (K[1, 2] - y) * tz
+    ax = K[0, 0] * tx + (K[0, 2] - np.arange(width, dtype=np.float32)[None, :]) * tz
+    ay = K[1, 1] * ty + (K[1, 2] - np.arange(height, dtype=np.float32)[:, None]) * tz
+    return ax, ay, tz
+
+
+def derotated_positions(frames: Frames, i: int, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """De-rotated positions (x, y) of the reference pixels at inverse depths w (h, w) in frame i; each (h, w)
+    float32, px."""
+    w = np.asarray(w, np.float32)
+    ax, ay, tz = flow_coefficients(frames, i, w.shape)
     denominator = 1.0 + tz * w
-    return x + w * ax / denominator, y + w * ay / denominator, ax / denominator**2, ay / denominator**2
+    x = np.arange(w.shape[1], dtype=np.float32)[None, :]
+    y = np.arange(w.shape[0], dtype=np.float32)[:, None]
+    return x + w * ax / denominator, y + w * ay / denominator
 
 
 def warped(frames: Frames, i: int, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Frame i sampled where inverse depths w (h, w) put the reference pixels: value (h, w) and usability
     (h, w), 1 where usable in both the frame and the reference."""
-    derotated_x, derotated_y, _, _ = flow(frames, i, w)
+    derotated_x, derotated_y = derotated_positions(frames, i, w)
     H = frames.derotations[i].astype(np.float32)
     projective = H[2, 0] * derotated_x + H[2, 1] * derotated_y + H[2, 2]
     map_x = (H[0, 0] * derotated_x + H[0, 1] * derotated_y + H[0, 2]) / projective
@@ -198,7 +206,7 @@ def with_noise_levels(frames: Frames, w: np.ndarray) -> Frames:
 
 def plane_homography(frames: Frames, i: int, w: float) -> np.ndarray:
     """(3, 3) the map from reference pixels to frame i's pixels of the fronto-parallel plane at inverse depth w:
-    the de-rotated flow of :func:`flow` at a constant w is a scaling and a shift, composed with the de-rotation."""
+    the de-rotated flow of :func:`flow_coefficients` at a constant w is a scaling and a shift, composed with the de-rotation."""
     tx, ty, tz = frames.translations[i]
     (fx, _, cx), (_, fy, cy), _ = frames.K
     s = 1.0 / (1.0 + tz * w)
