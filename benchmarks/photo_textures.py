@@ -9,13 +9,14 @@ generated scenes, through a small lens blur, beside scene layouts that reproduce
     burst = PHOTO_BURSTS[0].generate()
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from burstdepth.synth import SyntheticBurst, generate_burst
+from burstdepth.synth import SyntheticBurst, generate_burst, simulate_capture
+from burstdepth.types import GAMMA
 
 from .common import DATA, FLOWER, KITCHEN, SAMSUNG_BRACKET
 
@@ -183,3 +184,70 @@ PHOTO_BURSTS = (
     *_family((109, 110, 111), 0.02, False, "thin", photo=False),
     *_family((112, 113, 114), 0.05, True, "clutter", photo=False),
 )
+
+
+MOVING_RADIUS = 0.1  # the moving object's radius, share of the image height
+MOVING_STEP_PX = 3.0  # how far it moves between frames, pixels
+
+
+@dataclass(frozen=True)
+class MovingObject:
+    """A burst with an object moving across it (issue 33's ghost test) and where that object is.
+
+    Attributes:
+        burst: the burst, re-noised after the object was drawn into every frame (its depth, poses and
+            reference_radiance are the static scene's; clean and reference_at_exposure show the object).
+        region: (H, W) bool, the pixels the object covers in any frame (where a merge could leave a ghost).
+    """
+
+    burst: SyntheticBurst
+    region: np.ndarray
+
+
+def with_moving_object(burst: SyntheticBurst, seed: int) -> MovingObject:
+    """The burst with a photo-textured disc moving in a straight line in front of the scene.
+
+    The disc (radius MOVING_RADIUS of the image height, anti-aliased edge, the same lens blur) crosses the
+    image centre at the reference frame and moves MOVING_STEP_PX pixels per frame in a random direction.
+    It is drawn into every frame's noise-free linear image at that frame's exposure, then the frames get
+    the generator's noise again. The noise-free reference at every exposure shows the disc where the
+    reference frame has it: a merge that keeps it there leaves no ghost.
+    """
+    rng = np.random.default_rng(seed)
+    n_frames, height, width = burst.frames.shape[:3]
+    radius = MOVING_RADIUS * height
+    side = int(np.ceil(2 * radius)) + 8
+    texture = real_photo_crops(1, size=side, seed=seed)[0] ** GAMMA
+    radiance = texture * np.float32(np.median(burst.reference_radiance) / max(np.median(texture), 1e-6))
+    angle = rng.uniform(0.0, 2.0 * np.pi)
+    step = MOVING_STEP_PX * np.array([np.cos(angle), np.sin(angle)])
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
+
+    def drawn(i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame i's disc: its (H, W) coverage and (H, W, 3) radiance."""
+        cx, cy = np.array([(width - 1) / 2.0, (height - 1) / 2.0]) + i * step
+        coverage = np.clip(radius + 0.5 - np.hypot(xs - cx, ys - cy), 0.0, 1.0)
+        shift = np.float32([[1, 0, cx - side / 2.0], [0, 1, cy - side / 2.0]])
+        placed = cv2.warpAffine(radiance, shift, (width, height), flags=cv2.INTER_CUBIC,
+                                borderMode=cv2.BORDER_REFLECT)
+        if burst.lens_blur_px > 0:
+            coverage = cv2.GaussianBlur(coverage, (0, 0), burst.lens_blur_px)
+            placed = cv2.GaussianBlur(placed, (0, 0), burst.lens_blur_px)
+        return coverage, np.maximum(placed, 0.0)
+
+    gains = burst.base_gain * burst.exposure_gain
+    reference_coverage, reference_object = drawn(0)
+    clean = np.empty_like(burst.clean)
+    at_exposure = np.empty_like(burst.reference_at_exposure)
+    region = np.zeros((height, width), bool)
+    for i in range(n_frames):
+        coverage, placed = drawn(i)
+        region |= coverage > 0
+        for target, source, cover, light in ((clean, burst.clean, coverage, placed),
+                                             (at_exposure, burst.reference_at_exposure, reference_coverage,
+                                              reference_object)):
+            linear = source[i] ** GAMMA
+            over = np.clip(light * np.float32(gains[i]), 0.0, 1.0)
+            target[i] = (linear * (1 - cover[..., None]) + over * cover[..., None]) ** (1.0 / GAMMA)
+    frames = simulate_capture(clean, np.zeros(n_frames), burst.sigma, seed=seed)
+    return MovingObject(replace(burst, frames=frames, clean=clean, reference_at_exposure=at_exposure), region)

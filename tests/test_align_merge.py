@@ -6,6 +6,7 @@ import pytest
 from burstdepth.evaluation import psnr_db
 from burstdepth.photo.align import align
 from burstdepth.photo.merge import exposure_levels, merge
+from burstdepth.synth import generate_burst
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +54,57 @@ def test_occluding_garbage_in_one_frame_is_rejected(bracketed_burst, truly_align
     patch = np.zeros(clean.shape[:2], bool)
     patch[50:100, 50:100] = True
     assert psnr_db(merge(spoiled).denoised, clean, patch) > psnr_db(merge(truly_aligned).denoised, clean, patch) - 1.0
+
+
+def test_an_object_in_most_frames_but_not_the_reference_leaves_no_ghost(bracketed_burst, truly_aligned):
+    # what a person walking through the burst shows: the reference sees the background, the other frames
+    # something else there; a majority vote would paint it in, the merge keeps the reference
+    codes = truly_aligned.codes.copy()
+    codes[1:, 60:120, 80:160] = codes[1:, 60:120, 80:160] // 3
+    moved = type(truly_aligned)(codes, truly_aligned.seen, truly_aligned.reference)
+    clean = bracketed_burst.reference_at_exposure[0]
+    patch = np.zeros(clean.shape[:2], bool)
+    patch[60:120, 80:160] = True
+    reference = bracketed_burst.frames[0].astype(np.float32) / 255.0
+    denoised = merge(moved).denoised
+    assert psnr_db(denoised, clean, patch) > psnr_db(reference, clean, patch) - 0.05  # all there is to trust there
+    assert np.abs(denoised - reference)[patch].mean() < 0.01  # the reference: no trace of the darker object
+    elsewhere = ~patch
+    elsewhere[50:130, 70:170] = False
+    assert psnr_db(merge(moved).denoised, clean, elsewhere) > psnr_db(reference, clean, elsewhere) + 4.0
+
+
+def test_the_tile_merge_denoises_and_leaves_no_ghost(bracketed_burst, truly_aligned):
+    clean = bracketed_burst.reference_at_exposure[0]
+    reference = bracketed_burst.frames[0].astype(np.float32) / 255.0
+    assert psnr_db(merge(truly_aligned, method="tiles").denoised, clean) > psnr_db(reference, clean) + 4.0
+    codes = truly_aligned.codes.copy()
+    codes[1:, 60:120, 80:160] = codes[1:, 60:120, 80:160] // 3
+    moved = type(truly_aligned)(codes, truly_aligned.seen, truly_aligned.reference)
+    patch = np.zeros(clean.shape[:2], bool)
+    patch[60:120, 80:160] = True
+    assert psnr_db(merge(moved, method="tiles").denoised, clean, patch) > psnr_db(reference, clean, patch) - 0.05
+    with pytest.raises(ValueError, match="unknown merge method"):
+        merge(truly_aligned, method="median")
+
+
+def test_the_noise_model_is_the_bursts_own():
+    sigma = 0.04
+    burst = generate_burst(seed=12, n_frames=6, width=160, height=120, sigma=sigma, bracketed=False)
+    aligned = align(burst.to_burst(), burst.true_reconstruction(), burst.depth)
+    noise = merge(aligned).noise
+    # shot noise sigma^2 N; the bicubic warp smooths the aligned frames' noise somewhat
+    assert 0.5 * sigma**2 < noise.shot < 1.2 * sigma**2
+
+
+def test_frames_denoise_where_the_depth_is_not_trusted(bracketed_burst):
+    truth = bracketed_burst.true_reconstruction()
+    untrusting = align(bracketed_burst.to_burst(), truth, bracketed_burst.depth,
+                       np.zeros(bracketed_burst.depth.shape, np.float32))
+    assert untrusting.seen[1:].mean() > 0.9 and untrusting.frame_valid(1).mean() < 0.1  # valid: clipped only
+    clean = bracketed_burst.reference_at_exposure[0]
+    reference = bracketed_burst.frames[0].astype(np.float32) / 255.0
+    assert psnr_db(merge(untrusting).denoised, clean) > psnr_db(reference, clean) + 4.0
 
 
 def test_exposure_levels_cluster_nearby_gains():

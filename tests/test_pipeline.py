@@ -65,6 +65,7 @@ def test_an_unknown_method_is_refused(burst):
     (lambda: PlaneSweepConfig(range_percentile=60.0), "percentile"),
     (lambda: PipelineConfig(calibrate="lens"), "calibration"),
     (lambda: PipelineConfig(working_long_side=0), "working size"),
+    (lambda: PipelineConfig(merge="median"), "merge method"),
     (lambda: DataConfig(zoom=(2.0, 1.0)), "zoom"),
     (lambda: DataConfig(wrong_patch_probability=1.5), "probability"),
 ])

@@ -37,6 +37,7 @@ from .outputs import (
     write_png,
     write_point_cloud,
 )
+from .photo.merge import MERGE_METHODS
 from .pipeline import CALIBRATIONS, METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
 from .progress import Progress
 from .types import Burst
@@ -84,6 +85,7 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
         plane_sweep=PlaneSweepConfig(labels=args.labels, scale=args.scale),
         equalize_input=args.equalize_input,
         working_long_side=args.working_size or None,
+        merge=args.merge,
     )
 
 
@@ -494,6 +496,10 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
                         help="dmvs refines with this many frames at most, those of the largest baselines "
                                 f"(default {RefineConfig.max_frames}; 0: every frame, as the paper)")
     parser.add_argument("--weights", type=Path, help="network weights file (default: the shipped weights)")
+    parser.add_argument("--merge", choices=MERGE_METHODS, default=PipelineConfig.merge,
+                        help="denoising: pixels (default) merges each pixel's frames that agree with the reference; "
+                                "tiles also keeps each frame's coarse detail where it is slightly misaligned "
+                                "(finer detail, several times slower; docs/merge.md)")
     parser.add_argument("--depth-only", action="store_true",
                         help="stop after the depth: no aligned frames, denoised or fused image")
     parser.add_argument("--frames", dest="video_frames", type=_positive_int, default=DEFAULT_VIDEO_FRAMES,

@@ -132,7 +132,7 @@ def submit_aligned_frames(out: Path, aligned: AlignedBurst, pool: Executor) -> l
 
     def write_aligned(index: int) -> None:
         bgra = cv2.cvtColor(aligned.codes[index], cv2.COLOR_RGB2BGRA)
-        bgra[..., 3] = aligned.valid[index] * aligned.codes.dtype.type(aligned.peak)
+        bgra[..., 3] = aligned.frame_valid(index) * aligned.codes.dtype.type(aligned.peak)
         write_png(folder / f"{index:03d}.png", bgra)
 
     return [pool.submit(write_aligned, index) for index in range(aligned.n_frames)]

@@ -28,7 +28,7 @@ from .motion.track import MIN_TRACKS_PER_FRAME, TrackConfig, equalized_frames, t
 from .outputs import depth_from_inverse_depth
 from .photo.align import AlignConfig, AlignedBurst, align
 from .photo.effects import focus_at, refocus
-from .photo.merge import MergedBurst, merge
+from .photo.merge import MERGE_METHODS, MergedBurst, merge
 from .types import Burst, Reconstruction, Tracks
 
 Method = Literal["dmvs", "propagation", "planesweep", "photometric"]
@@ -59,6 +59,7 @@ class PipelineConfig:
     initial_depth: InitialDepthConfig = field(default_factory=InitialDepthConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
+    merge: str = "pixels"  # photo.merge.MERGE_METHODS: pixel by pixel, or tile by tile (finer, slower)
     plane_sweep: PlaneSweepConfig = field(default_factory=PlaneSweepConfig)
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
     equalize_input: bool = False  # histogram-equalise every frame before the depth (the paper's baselines on brackets)
@@ -67,6 +68,8 @@ class PipelineConfig:
     def __post_init__(self):
         if self.calibrate not in CALIBRATIONS:
             raise ValueError(f"unknown calibration {self.calibrate!r}: use one of {', '.join(CALIBRATIONS)}")
+        if self.merge not in MERGE_METHODS:
+            raise ValueError(f"unknown merge method {self.merge!r}: use one of {', '.join(MERGE_METHODS)}")
         if self.working_long_side is not None and self.working_long_side < 1:
             raise ValueError(f"the working size must be at least 1 px (or None: no limit), got {self.working_long_side}")
 
@@ -477,6 +480,7 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
         refocusing: list[Future] = []
         with _timed(timings_s, "merge"):
             merged = merge(aligned, burst.exposure_times_s,
-                           on_denoised=lambda denoised: refocusing.append(pool.submit(refocus_timed, denoised)))
+                           on_denoised=lambda denoised: refocusing.append(pool.submit(refocus_timed, denoised)),
+                           method=config.merge)
         refocused = refocusing[0].result()
     return Photographs(aligned, merged, refocused, timings_s)

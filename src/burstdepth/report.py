@@ -74,7 +74,7 @@ def _aligned_mean(aligned) -> np.ndarray:
     """
     total = weights = 0.0
     for i in range(aligned.n_frames):
-        share = _small(aligned.valid[i].astype(np.float32))[..., None]
+        share = _small(aligned.frame_valid(i).astype(np.float32))[..., None]
         total = total + _small(aligned.codes[i]).astype(np.float32) * share
         weights = weights + share
     return total / np.maximum(weights, 1e-6) / aligned.peak

@@ -7,13 +7,16 @@ does not break it. With the inverse depth w = 1/z this is the plane-induced form
 ``x_i ~ H_i p + e_i w`` (H_i = K R_i K^-1, e_i = K t_i), a few float32 passes per
 frame.
 
-A pixel of an aligned frame is invalid where x_i falls outside frame i, where
-the depth is unknown, where the depth's confidence is low (except where the
-reference itself clips: there the confidence is 0 by construction), or where
-it is occluded in frame i: a nearer reference pixel lands on the same pixel of
-frame i (a z-buffer of the reference's own points; the parts of frame i that
-the reference does not see cannot occlude and are not tested). The robust
-merge (photo.merge) down-weights what these tests miss.
+A pixel of an aligned frame is unseen where x_i falls outside frame i, where
+the depth is unknown, or where it is occluded in frame i: a nearer reference
+pixel lands on the same pixel of frame i (a z-buffer of the reference's own
+points; the parts of frame i that the reference does not see cannot occlude
+and are not tested). It is valid where it is seen and the depth is trusted
+there: its confidence is not low (or the reference itself clips: there the
+confidence is 0 by construction). The merge (photo.merge) takes every pixel
+seen, as its own test of each frame against the reference rejects what a
+wrong depth misaligns: a depth of low confidence is often right, and there the
+frames still denoise the reference; aligned/NNN.png's alpha is the validity.
 
 Aligned frames are stored as the input's integer codes (8 or 16 bit): what is
 merged is exactly what is written to aligned/NNN.png, and a 12-megapixel burst
@@ -49,13 +52,26 @@ class AlignedBurst:
     Attributes:
         codes: (F, H, W, 3) uint8 or uint16 RGB codes, gamma-encoded as the input (``code / peak`` in [0, 1]);
             the reference is the input frame itself.
-        valid: (F, H, W) bool, True where frame i saw the reference pixel; the reference all True.
+        seen: (F, H, W) bool, True where frame i saw the reference pixel at its depth; the reference all True.
         reference: index of the reference frame.
+        trusted: (H, W) bool, where the depth is trusted, or None: everywhere.
     """
 
     codes: np.ndarray
-    valid: np.ndarray
+    seen: np.ndarray
     reference: int
+    trusted: np.ndarray | None = None
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(F, H, W) bool: seen where the depth is trusted (the reference all True)."""
+        return np.stack([self.frame_valid(i) for i in range(self.n_frames)])
+
+    def frame_valid(self, i: int) -> np.ndarray:
+        """(H, W) bool: where frame i saw the reference pixel at a trusted depth."""
+        if self.trusted is None or i == self.reference:
+            return self.seen[i]
+        return self.seen[i] & self.trusted
 
     @property
     def n_frames(self) -> int:
@@ -109,11 +125,11 @@ class _WarpBuffers:
         self.nearest = np.empty(height * width + 1, np.float32)
 
 
-def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndarray, trusted: np.ndarray,
-               config: AlignConfig, buffers: _WarpBuffers, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Frame i's remap coordinates map_x, map_y (H, W) float32 (in ``buffers``); its validity into ``valid``.
+def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndarray, known: np.ndarray,
+               config: AlignConfig, buffers: _WarpBuffers, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Frame i's remap coordinates map_x, map_y (H, W) float32 (in ``buffers``); where it is seen into ``seen``.
 
-    Valid: trusted, landing inside frame i (by the margin), in front of it and not occluded there. The
+    Seen: of known depth, landing inside frame i (by the margin), in front of it and not occluded there. The
     occlusion test is a z-buffer of the reference's own points: a pixel is hidden when its z-depth in
     frame i exceeds the nearest z-depth landing on the same (rounded) pixel by the tolerance.
     """
@@ -129,14 +145,14 @@ def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.nd
             d = _landing(homography, epipole, w, top, u, v)
             landing = np.rint(v).astype(np.int32) * width + np.rint(u).astype(np.int32)
         inside = (u >= m) & (u <= width - 1 - m) & (v >= m) & (v <= height - 1 - m)
-        valid[rows] = candidates = trusted[rows] & inside & (d > 0)
+        seen[rows] = candidates = known[rows] & inside & (d > 0)
         z[rows] = np.divide(d, w, out=np.full_like(d, np.inf), where=candidates)
         cells[rows] = np.where(candidates, landing, height * width)
     nearest.fill(np.inf)
     np.minimum.at(nearest, cells.ravel(), z.ravel())
     for top in range(0, height, rows_per_band):
         rows = slice(top, top + rows_per_band)
-        valid[rows] &= z[rows] <= nearest[cells[rows]] * np.float32(1.0 + config.occlusion_tolerance)
+        seen[rows] &= z[rows] <= nearest[cells[rows]] * np.float32(1.0 + config.occlusion_tolerance)
     return map_x, map_y
 
 
@@ -152,20 +168,21 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         confidence: (H, W) in [0, 1], or None (all trusted).
     """
     n_frames, height, width, _ = burst.images.shape
-    trusted = depth > 0
+    known = depth > 0
     inverse_depth = np.zeros(depth.shape, np.float32)
-    inverse_depth[trusted] = 1.0 / depth[trusted]
+    inverse_depth[known] = 1.0 / depth[known]
     reference = burst.frame(burst.reference)
+    trusted = None
     if confidence is not None:
         # where the reference clips, the confidence is 0 for lack of evidence, not for evidence against the
         # depth; the other exposures are all there is to see there, so the depth is used as it is
         clipped = np.any((reference <= CLIP_LEVEL) | (reference >= 1.0 - CLIP_LEVEL), axis=-1)
-        trusted &= (confidence >= _MIN_CONFIDENCE) | clipped
+        trusted = (confidence >= _MIN_CONFIDENCE) | clipped
     codes = np.empty(burst.images.shape, np.uint8 if burst.bit_depth == 8 else np.uint16)
-    valid = np.empty((n_frames, height, width), bool)
+    seen = np.empty((n_frames, height, width), bool)
     warp_codes = burst.images.dtype == codes.dtype  # else float frames, warped and then quantised
     codes[burst.reference] = burst.images[burst.reference] if warp_codes else to_codes(reference, burst.bit_depth)
-    valid[burst.reference] = True
+    seen[burst.reference] = True
     K_inverse = np.linalg.inv(burst.K)
     local = threading.local()
 
@@ -173,8 +190,8 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         if not hasattr(local, "buffers"):
             local.buffers = _WarpBuffers(height, width)
         homography = burst.K @ reconstruction.cam_from_world_R[i] @ K_inverse
-        map_x, map_y = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i], inverse_depth, trusted,
-                                  config, local.buffers, valid[i])
+        map_x, map_y = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i], inverse_depth, known,
+                                  config, local.buffers, seen[i])
         if warp_codes:  # OpenCV saturates the bicubic overshoot of integer images
             cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, dst=codes[i], borderMode=cv2.BORDER_REPLICATE)
         else:
@@ -184,7 +201,7 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     # two frames at a time: NumPy works on one core per call and releases the interpreter meanwhile
     with ThreadPoolExecutor(max_workers=2) as pool:
         list(pool.map(align_frame, [i for i in range(n_frames) if i != burst.reference]))
-    return AlignedBurst(codes, valid, burst.reference)
+    return AlignedBurst(codes, seen, burst.reference, trusted)
 
 
 def valid_mean(images: np.ndarray, valid: np.ndarray) -> np.ndarray:

@@ -9,21 +9,34 @@ misaligned or occluded pixels). With exposure times, the denoised linear image
 divided by the reference's exposure time is a radiance map (beyond the paper). Normalised frames ``N_i = I_i**GAMMA / g_i``
 then all show the reference exposure.
 
-Denoising: a robust, per-pixel weighted mean of the N_i (in the spirit of Liu
-et al. 2014). Under signal-dependent noise, Var(N_i) is proportional to N / g_i,
-so frame i weighs g_i; clipped and invalid pixels weigh 0; a pixel far from the
-current mean, in units of its expected noise, is down-weighted (Cauchy), which
-removes occlusions and the remaining misalignments.
+Noise: the variance of a normalised value N of frame i is ``(shot * N + floor) / g_i``, both numbers
+fitted to the frames' differences to the reference (estimate_noise), so the merge needs no camera profile.
 
-The frames are merged a band of rows at a time, so that a 12-megapixel burst
-needs no float copy of all its frames. The robust scale of each round (the
-median scaled residual) is a whole-image statistic: it is taken from a sample
-grid (every 4th pixel of every 4th row, sparser above 1 megapixel) before the
-bands are merged, and the bands use it.
+Denoising: a merge anchored on the reference (in the spirit of Liu et al. 2014's consistent pixels). A
+frame's pixel that disagrees with the reference more than its noise explains, over a small window (an
+occluded, moving or misaligned pixel, a wrong depth), is left out; where nothing agrees, the reference is
+kept, so an object moving in front of the scene stays where the reference shows it. Where the reference
+clips, a frame agrees with any value beyond that clipping (a darker frame's highlight), so the merge
+recovers what the other exposures saw there. Two passes: the mean of the frames that agree with the
+reference, then the mean of those that agree with that first merge (less noisy than the reference, so the
+second test tells noise from misalignment better).
 
-Exposure fusion: frames of one exposure level are denoised together first
-(their robust mean with the weights of the denoising), then the levels are fused by Mertens et al.'s method (noise-free exposure fusion,
-as the paper's Fig. 10). OpenCV's MergeMertens wants 8-bit input and has the
+``method="tiles"`` (beyond the paper) merges tile by tile in the frequency domain instead (in the spirit of
+Hasinoff et al. 2016, "HDR+"), after the same per-pixel test. In each tile (_TILE pixels square,
+overlapping by half, raised-cosine windows), every frame weighs g_i at the spatial frequencies where it
+agrees with the anchor and less where it differs by more than its noise: a frame misaligned by a fraction
+of a pixel still averages its coarse detail, while the fine texture that it would blur comes from the
+frames that agree. Its first pass merges the frames' grey against the reference's, the second the colour
+frames against that grey merge. It keeps finer detail, at several times the cost (docs/merge.md).
+
+The image is merged a band of rows at a time, so that a 12-megapixel burst needs no float copy of all its
+frames. The gains and the noise model are whole-image statistics taken from a sample grid (_SAMPLE_STRIDE,
+sparser for large images) before the bands are merged.
+
+Exposure fusion: the merged linear image shown at every exposure level of the burst (frames whose gains
+are close form one level), fused by Mertens et al.'s method (noise-free exposure fusion, as the paper's
+Fig. 10); as the levels come from one merge, the fusion is as free of noise and ghosts as the merge.
+OpenCV's MergeMertens wants 8-bit input and has the
 well-exposedness weight off by default (see ../shared/NOTES.md); both are set here.
 """
 
@@ -38,11 +51,20 @@ import torch
 from ..types import CLIP_LEVEL, GAMMA
 from .align import AlignedBurst
 
-_SAMPLE_STRIDE = 4  # px: gains and robust scales are taken from every 4th pixel of every 4th row ...
+_SAMPLE_STRIDE = 4  # px: gains and the noise model are taken from every 4th pixel of every 4th row ...
 _SAMPLE_PIXELS = 2**16  # ... or a sparser grid of about this many pixels per frame
-_BAND_VALUES = 2**22  # frame-pixel-channel values merged at a time (16 MB of float32 per array: cache-friendly)
-_ROBUST_SCALE = 3.0  # Cauchy scale of the residuals, in units of their expected noise
-_ROUNDS = 2  # robust re-weighting rounds
+_NOISE_BINS = 16  # brightness bins of the noise model's fit ...
+_NOISE_SAMPLES = 2**18  # ... of about this many differences
+_CHI2_MEDIAN = 0.4549  # median of a chi-square variable of one degree of freedom (its mean is 1)
+_CONSISTENT = 3.0  # a frame agrees with the anchor up to this mean squared difference, in noise units ...
+_CONSISTENCY_WINDOW = 3  # ... over a square of this side, pixels
+_TILE = 16  # px: side of the merge's tiles, which overlap by half
+_WIENER = 32.0  # a frequency's difference to the anchor weighs a frame down from this many times its noise
+_EMPTY_WEIGHT = 1e-6  # the anchor's own weight in a tile: what is kept where every frame is left out
+_BAND_VALUES = 2**23  # values merged at a time (frames x channels x pixels, or x tile pixels: 32 MB of float32)
+_BLACK = 1e-6  # linear light below which a colour has no hue to keep
+_MARGIN_ROWS = 2 * _CONSISTENCY_WINDOW  # rows around a band of the pixel merge: its two consistency windows
+MERGE_METHODS = ("pixels", "tiles")
 _LEVEL_GAP_EV = 0.25  # sorted gains further apart than this (stops) start a new exposure level
 
 
@@ -56,6 +78,7 @@ class MergedBurst:
         gain_source: "exif" (the frames' exposure times) or "estimated".
         radiance: (H, W, 3) float32 linear radiance (linear value per second of exposure, under the
             assumed response), not clipped; None unless the exposure times are known.
+        noise: the noise model estimated from the frames.
     """
 
     gains: np.ndarray
@@ -64,6 +87,7 @@ class MergedBurst:
     levels_ev: tuple[float, ...]
     gain_source: str
     radiance: np.ndarray | None
+    noise: "NoiseModel"
 
 
 def _linear_table(peak: int) -> np.ndarray:
@@ -92,7 +116,7 @@ def _normalised(linear: torch.Tensor, gains: np.ndarray) -> torch.Tensor:
 
 
 def _usable(codes: np.ndarray, valid: np.ndarray, level: float, peak: int) -> torch.Tensor:
-    """(F, ...) bool: valid and no channel clipped (within ``level`` of 0 or 1).
+    """(F, ...) bool: seen (``valid``) and no channel clipped (within ``level`` of 0 or 1).
 
     One OpenCV range test of all three channels (faster than NumPy's channel minimum and maximum).
     """
@@ -108,7 +132,7 @@ def exposure_gains(linear: torch.Tensor, usable: torch.Tensor, reference: int) -
 
     Args:
         linear: (F, 3, H, W) aligned frames in linear light (a sample of their pixels will do).
-        usable: (F, H, W) bool, valid and unclipped.
+        usable: (F, H, W) bool, seen and unclipped.
         reference: index of the reference frame.
 
     A frame with too few pixels usable in both it and the reference (under 1 %)
@@ -126,6 +150,57 @@ def exposure_gains(linear: torch.Tensor, usable: torch.Tensor, reference: int) -
     for i in np.flatnonzero(~np.isfinite(gains)):
         gains[i] = gains[known[np.argmin(np.abs(known - i))]]
     return gains
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """The burst's noise, estimated from its own frames: a normalised linear value N of a frame of exposure gain
+    g has the variance ``(shot * N + floor) / g`` (shot noise, and a floor of read and quantisation noise)."""
+
+    shot: float
+    floor: float
+
+    def variance(self, level: torch.Tensor, gain: torch.Tensor | float) -> torch.Tensor:
+        """The variance of normalised values ``level`` (any shape) of frames of this gain (broadcast)."""
+        return (level.clamp(min=0.0) * self.shot + self.floor) / gain
+
+
+def estimate_noise(normalised: torch.Tensor, usable: torch.Tensor, gains: np.ndarray, reference: int,
+                   peak: int) -> NoiseModel:
+    """The noise model of the frames, from their differences to the reference.
+
+    Args:
+        normalised: (F, 3, H, W) normalised linear frames (a sample of their pixels will do).
+        usable: (F, H, W) bool, seen and unclipped.
+        gains: (F,) exposure gains.
+        reference: index of the reference frame.
+        peak: the code of full scale (the floor is at least one code's quantisation noise at mid-grey).
+
+    Where a frame and the reference are both usable, their difference has the variance of both. Its median
+    in each of _NOISE_BINS brightness bins (robust to misaligned and moving pixels) is fitted by
+    ``shot * N + floor``, least squares, neither below its least value.
+    """
+    least_floor = (GAMMA * 0.5 ** (GAMMA - 1.0) / peak) ** 2 / 12.0
+    levels, scaled = [], []
+    for i in range(len(normalised)):
+        both = usable[i] & usable[reference]
+        if i != reference and both.any():
+            difference = normalised[i][:, both] - normalised[reference][:, both]
+            levels.append(normalised[reference][:, both].reshape(-1))
+            scaled.append(difference.square().reshape(-1) / float(1.0 / gains[i] + 1.0))
+    if not levels:
+        return NoiseModel(0.0, least_floor)
+    level, value = torch.cat(levels), torch.cat(scaled) / _CHI2_MEDIAN
+    stride = max(1, level.numel() // _NOISE_SAMPLES)
+    level, value = level[::stride], value[::stride]
+    order = torch.argsort(level)
+    bins = [chunk for chunk in torch.tensor_split(order, _NOISE_BINS) if chunk.numel() > 0]
+    centres = np.array([float(level[chunk].median()) for chunk in bins])
+    variances = np.array([float(value[chunk].median()) for chunk in bins])
+    if len(bins) < 2 or np.ptp(centres) <= 0:
+        return NoiseModel(float(max(np.median(variances / np.maximum(centres, 1e-6)), 0.0)), least_floor)
+    shot, floor = np.linalg.lstsq(np.stack([centres, np.ones_like(centres)], axis=1), variances, rcond=None)[0]
+    return NoiseModel(float(max(shot, 0.0)), float(max(floor, least_floor)))
 
 
 def _weighted_sum(weights: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
@@ -146,40 +221,193 @@ def _weighted_mean(weights: torch.Tensor, normalised: torch.Tensor) -> tuple[tor
     return _weighted_sum(weights, normalised).div_(total.clamp(min=1e-12)), total
 
 
-def _squared_residuals(normalised: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
-    """(F, ...) squared distance of every frame's colour (F, 3, ...) to the mean (3, ...), summed a channel at
-    a time (its temporaries stay in cache: faster than differencing all channels at once)."""
-    squared = torch.zeros(normalised.shape[:1] + normalised.shape[2:])
-    for channel, channel_mean in zip(normalised.unbind(1), mean):
-        difference = channel - channel_mean
-        squared.addcmul_(difference, difference)
-    return squared
+def _consistent(normalised: torch.Tensor, gains: np.ndarray, anchor: torch.Tensor, anchor_share: float,
+                noise: NoiseModel) -> torch.Tensor:
+    """(F, H, W) bool: where each of the (F, 3, H, W) normalised frames agrees with the anchor (3, H, W).
+
+    Agrees: the squared difference in units of its expected variance (the frame's, and the anchor's as
+    ``anchor_share`` of a reference frame's), averaged over the channels and a _CONSISTENCY_WINDOW square,
+    is at most _CONSISTENT. Both are clamped to the reference's unclipped range first, so that a clipped
+    anchor agrees with any value beyond its clipping (a darker frame's highlight) and with nothing inside
+    its range (an object moving in front of it).
+    """
+    low, high = CLIP_LEVEL**GAMMA, (1.0 - CLIP_LEVEL) ** GAMMA
+    anchor_variance = noise.variance(anchor, 1.0).mul_(anchor_share)
+    clamped_anchor = anchor.clamp(low, high)
+    scores = torch.empty(normalised.shape[:1] + normalised.shape[2:])
+    for i, frame in enumerate(normalised):
+        difference = frame.clamp(low, high) - clamped_anchor
+        scores[i] = (difference.square_() / (noise.variance(frame, float(gains[i])) + anchor_variance)).mean(dim=0)
+    window = (_CONSISTENCY_WINDOW, _CONSISTENCY_WINDOW)
+    for score in scores.numpy():  # OpenCV's box filter: several times faster than torch's average pooling
+        cv2.blur(score, window, dst=score, borderType=cv2.BORDER_REPLICATE)
+    return scores <= _CONSISTENT
 
 
-def _robust_weights(normalised: torch.Tensor, weights: torch.Tensor, gains: np.ndarray,
-                    scales: tuple[float, ...] | None = None) -> tuple[torch.Tensor, tuple[float, ...]]:
-    """The robust weights (F, H, W) of the frames' last round, and the robust scale of every round.
+def _tile_window() -> torch.Tensor:
+    """(T, T) raised-cosine window of a _TILE-pixel tile; tiles overlapping by half sum to 1."""
+    ramp = 0.5 - 0.5 * torch.cos(2.0 * math.pi * (torch.arange(_TILE, dtype=torch.float32) + 0.5) / _TILE)
+    return ramp[:, None] * ramp[None, :]
+
+
+def _squared_difference(spectra: torch.Tensor, anchor_spectra: torch.Tensor) -> torch.Tensor:
+    """(F, rows, columns, T, T // 2 + 1) squared magnitude of every frame's spectral difference to the anchor,
+    summed over the channels, of spectra (F, 3, rows, columns, T, T // 2 + 1) and (3, ...); a frame at a time
+    (real and imaginary parts squared apart: several times faster than a sum over a view of both)."""
+    distance = torch.empty(spectra.shape[:1] + spectra.shape[2:])
+    for frame, out in zip(spectra, distance):
+        difference = frame - anchor_spectra
+        torch.sum(difference.real.square() + difference.imag.square(), dim=0, out=out)
+    return distance
+
+
+@dataclass
+class _Band:
+    """A band of rows of the frames, ready to merge: which image rows it holds (replicated beyond the image's
+    edges), the normalised frames, where they are usable, the first anchor and the per-pixel first merge."""
+
+    rows: np.ndarray  # (h,) image rows of the band's pixels
+    normalised: torch.Tensor  # (F, 3, h, w) normalised linear frames
+    unclipped: torch.Tensor  # (F, h, w) bool: seen and unclipped
+    usable: torch.Tensor  # (F, h, w) bool: seen, unclipped and consistent with the reference
+    anchor: torch.Tensor  # (3, h, w): the reference, or where it is unusable the mean
+    mean: torch.Tensor  # (3, h, w): the usable frames' mean (weights g_i), the reference where none is usable
+
+
+def _tiles(image: torch.Tensor) -> torch.Tensor:
+    """(..., rows, columns, T, T) view of the tiles of (..., h, w) images, overlapping by half."""
+    half = _TILE // 2
+    return image.unfold(-2, _TILE, half).unfold(-2, _TILE, half)
+
+
+def _band(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: NoiseModel, rows: np.ndarray,
+          columns: np.ndarray) -> _Band:
+    """The band of the aligned frames at these image rows and columns (indices, replicated at the edges)."""
+    codes = np.take(np.take(aligned.codes, rows, axis=1), columns, axis=2)  # C-contiguous, as cv2 wants
+    normalised = _normalised(_linear(codes, table), gains)
+    unclipped = _usable(codes, np.take(np.take(aligned.seen, rows, axis=1), columns, axis=2), CLIP_LEVEL,
+                        aligned.peak)
+    reference = normalised[aligned.reference]
+    consistent = _consistent(normalised, gains, reference, 1.0, noise)
+    consistent[aligned.reference] = True
+    usable = unclipped & consistent
+    mean, total = _weighted_mean(usable * _per_frame(gains, 3), normalised)
+    mean = torch.where(total > 0, mean, reference)
+    anchor = torch.where(usable[aligned.reference][None], reference, mean)
+    return _Band(rows, normalised, unclipped, usable, anchor, mean)
+
+
+def _pixel_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: NoiseModel) -> torch.Tensor:
+    """The frames merged pixel by pixel, (3, H, W) normalised linear light, in two passes.
+
+    First the mean of the frames consistent with the reference (the band's mean), then the mean of the frames
+    consistent with that first merge (its noise about 1 / sum(g_i) of the reference's, so this test tells
+    noise from misalignment better); the reference is always in where usable. A band of rows at a time,
+    each with _MARGIN_ROWS rows around it for the consistency windows.
+    """
+    n_frames, height, width = aligned.seen.shape
+    columns = np.arange(width)
+    merged = torch.empty(3, height, width)
+    share = 1.0 / float(np.sum(gains))
+    rows_per_band = max(1, _BAND_VALUES // (n_frames * 3 * width))
+    for top in range(0, height, rows_per_band):
+        bottom = min(height, top + rows_per_band)
+        rows = np.clip(np.arange(top - _MARGIN_ROWS, bottom + _MARGIN_ROWS), 0, height - 1)
+        band = _band(aligned, table, gains, noise, rows, columns)
+        agree = band.unclipped & _consistent(band.normalised, gains, band.mean, share, noise)
+        agree[aligned.reference] = band.unclipped[aligned.reference]
+        mean, total = _weighted_mean(agree * _per_frame(gains, 3), band.normalised)
+        own = slice(_MARGIN_ROWS, _MARGIN_ROWS + bottom - top)
+        merged[:, top:bottom] = torch.where(total > 0, mean, band.mean)[:, own]
+    return merged
+
+
+def _wiener_tiles(frames: torch.Tensor, usable_share: torch.Tensor, anchor: torch.Tensor, gains: np.ndarray,
+                  noise: NoiseModel, anchor_share: float, channel_noise: float) -> torch.Tensor:
+    """Frames merged tile by tile against an anchor: (C, h, w), the tiles' overlap-added sum.
 
     Args:
-        normalised: (F, 3, H, W) normalised linear frames.
-        weights: (F, H, W) prior weights (g_i where usable, else 0).
-        gains: (F,) exposure gains (for each frame's expected noise).
-        scales: the robust scale of every round, or None: each the median scaled residual of these pixels.
+        frames: (F, C, h, w) normalised linear frames (colour or grey), showing the anchor where not usable;
+            h and w are whole numbers of half tiles.
+        usable_share: (F, rows, columns): the share of each frame's tile that is usable.
+        anchor: (C, h, w) what the frames are compared with (the first anchor, or the first merge).
+        gains: (F,) exposure gains (a frame's weight, and its noise).
+        anchor_share: the anchor's noise variance as a share of a reference frame's.
+        channel_noise: the noise variance of the C channels together, in units of one colour channel's.
+
+    In each windowed tile, a frame's weight at a spatial frequency is g_i times the share of its usable
+    pixels times ``a / (|D|^2 + a)``: |D|^2 is the frame's squared difference to the anchor there, summed
+    over the channels, and a is _WIENER times the expected noise energy of that difference. Frequencies
+    where a frame is misaligned or moves are left out of its contribution; where every frame is left out,
+    the anchor's own spectrum is kept.
     """
-    gains_column = _per_frame(gains, weights.ndim)
-    robust, used = weights, []
-    for round_index in range(_ROUNDS):
-        mean, _ = _weighted_mean(robust, normalised)
-        # squared residual in units of the expected shot-noise variance N / g_i, up to the unknown sigma^2
-        variance = mean.mean(dim=0).clamp_(min=1e-4)  # (H, W), for g = 1
-        squared = _squared_residuals(normalised, mean).mul_(gains_column).div_(variance)  # (F, H, W)
-        if scales is None:
-            sample = squared[weights > 0]  # the median of the scaled residuals is the root of this median
-            used.append(float(sample.median().sqrt()) if sample.numel() else 1.0)
-        else:
-            used.append(scales[round_index])
-        robust = weights / squared.div_((_ROBUST_SCALE * max(used[-1], 1e-12)) ** 2).add_(1.0)
-    return robust, tuple(used)
+    window = _tile_window()
+    spectra = torch.fft.rfft2(_tiles(frames) * window)  # (F, C, rows, columns, T, T // 2 + 1)
+    anchor_tiles = _tiles(anchor)  # (C, rows, columns, T, T)
+    anchor_spectra = torch.fft.rfft2(anchor_tiles * window)
+    level = anchor_tiles.mean(dim=(0, -2, -1))  # (rows, columns)
+    gains_column = _per_frame(gains, 3)
+    noise_energy = (noise.variance(level, gains_column) + anchor_share * noise.variance(level, 1.0)) * float(
+        channel_noise * window.square().sum())  # (F, rows, columns), of the difference, in the window's spectrum
+    allowed = (_WIENER * noise_energy)[..., None, None]
+    weights = _squared_difference(spectra, anchor_spectra).add_(allowed)  # |D|^2 + a, then a / (|D|^2 + a) ...
+    torch.div(allowed, weights, out=weights).mul_((gains_column * usable_share)[..., None, None])  # ... g_i, share
+    weights = weights[:, None, ..., None]  # (F, 1, rows, columns, T, T // 2 + 1, 1): the same for every channel
+    merged = _weighted_sum(weights, torch.view_as_real(spectra)).add_(torch.view_as_real(anchor_spectra),
+                                                                     alpha=_EMPTY_WEIGHT)
+    merged = torch.view_as_complex(merged.div_(weights.sum(dim=0).add_(_EMPTY_WEIGHT)))
+    tiles = torch.fft.irfft2(merged, s=(_TILE, _TILE))  # (C, rows, columns, T, T)
+    rows, columns = tiles.shape[1:3]
+    blocks = tiles.permute(0, 3, 4, 1, 2).reshape(1, -1, rows * columns)
+    return torch.nn.functional.fold(blocks, anchor.shape[-2:], _TILE, stride=_TILE // 2)[0]
+
+
+def _coloured(grey: torch.Tensor, colour: torch.Tensor) -> torch.Tensor:
+    """(3, h, w): the colour (3, h, w) brought to the grey level (1, h, w) (channel mean); grey where it is black."""
+    colour_grey = colour.mean(dim=0, keepdim=True)
+    return torch.where(colour_grey > _BLACK, colour * grey / colour_grey.clamp(min=_BLACK), grey)
+
+
+def _tile_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: NoiseModel) -> torch.Tensor:
+    """The frames merged, (3, H, W) normalised linear light, in two passes.
+
+    First, the frames' grey (channel mean) against the reference's (the first anchor); then the colour frames
+    against that grey merge, coloured by the usable frames' mean. Each pass goes a band of tile rows at a
+    time, each band with half a tile of the image around it (replicated beyond the image's edges); a band's
+    second pass waits for the next band's first (the first merge of its rows is complete only then).
+    """
+    n_frames, height, width = aligned.seen.shape
+    half = _TILE // 2
+    tile_rows, tile_columns = (height - 1) // half + 2, (width - 1) // half + 2  # every pixel in two tiles
+    padded_shape = ((tile_rows + 1) * half, (tile_columns + 1) * half)
+    columns = np.clip(np.arange(-half, padded_shape[1] - half), 0, width - 1)
+    first, second = torch.zeros((1, *padded_shape)), torch.zeros((3, *padded_shape))
+    first_image = first[:, half: half + height, half: half + width]  # a view: complete once its bands are in
+    second_share = 1.0 / float(np.sum(gains))  # the first merge's noise as a share of the reference's (about)
+
+    def first_pass(band: _Band, tile_rows: slice, usable_share: torch.Tensor) -> None:
+        frames = torch.where(band.usable[:, None], band.normalised, band.anchor[None]).mean(dim=1, keepdim=True)
+        first[:, tile_rows] += _wiener_tiles(frames, usable_share, band.anchor.mean(dim=0, keepdim=True), gains,
+                                             noise, 1.0, 1.0 / 3.0)
+
+    def second_pass(band: _Band, tile_rows: slice, usable_share: torch.Tensor) -> None:
+        anchor = _coloured(first_image[:, band.rows][:, :, columns], band.mean)
+        frames = torch.where(band.usable[:, None], band.normalised, anchor[None])
+        second[:, tile_rows] += _wiener_tiles(frames, usable_share, anchor, gains, noise, second_share, 3.0)
+
+    rows_per_band = max(1, _BAND_VALUES // (n_frames * 3 * tile_columns * _TILE * _TILE))
+    waiting = None
+    for start in range(0, tile_rows, rows_per_band):
+        end = min(tile_rows, start + rows_per_band)
+        rows = np.clip(np.arange((start - 1) * half, end * half), 0, height - 1)
+        band = _band(aligned, table, gains, noise, rows, columns)
+        tiled = (band, slice(start * half, (end + 1) * half), _tiles(band.usable.float()).mean(dim=(-2, -1)))
+        first_pass(*tiled)
+        if waiting is not None:
+            second_pass(*waiting)
+        waiting = tiled
+    second_pass(*waiting)
+    return second[:, half: half + height, half: half + width]
 
 
 def exposure_levels(gains: np.ndarray, gap_ev: float) -> np.ndarray:
@@ -200,91 +428,50 @@ def exposure_levels(gains: np.ndarray, gap_ev: float) -> np.ndarray:
     return levels
 
 
-def _level_image(summed: torch.Tensor, total: torch.Tensor, normalised: torch.Tensor, seen: torch.Tensor,
-                 reference_linear: torch.Tensor, level_ev: float) -> torch.Tensor:
-    """One exposure level's members merged and shown at the level's exposure, (H, W, 3) uint8 gamma-encoded.
-
-    Args:
-        summed, total: the members' robustly weighted sum (3, H, W) and their weights' sum (H, W).
-        normalised, seen: the members' normalised frames (F_l, 3, H, W) and where they are valid (F_l, H, W).
-        reference_linear: (3, H, W).
-
-    Its clipped pixels stay clipped; where no member is unclipped: the members' mean where they saw the
-    pixel, else the reference.
-    """
-    merged = summed / total.clamp(min=1e-12)
-    unmerged = total == 0
-    if unmerged.any():
-        seen_mean, seen_count = _weighted_mean(seen[:, unmerged].float(), normalised[:, :, unmerged])
-        merged[:, unmerged] = torch.where(seen_count > 0, seen_mean, reference_linear[:, unmerged])
-    image = merged.mul_(2.0**level_ev).clamp_(0.0, 1.0).pow_(1.0 / GAMMA)
-    return image.mul_(255.0).round_().to(torch.uint8).movedim(0, -1)
-
-
 def merge(aligned: AlignedBurst, exposure_times_s: tuple[float, ...] | None = None,
-          on_denoised: Callable[[np.ndarray], None] = lambda denoised: None) -> MergedBurst:
-    """Exposure gains, the denoised reference, the exposure fusion and (with exposure times) the radiance.
+          on_denoised: Callable[[np.ndarray], None] = lambda denoised: None, method: str = "pixels") -> MergedBurst:
+    """Exposure gains, the noise model, the denoised reference, the exposure fusion and (with exposure times)
+    the radiance.
 
     Args:
         aligned: the aligned frames.
         exposure_times_s: every frame's exposure time (EXIF), or None: the gains are then estimated.
         on_denoised: called with the denoised image (H, W, 3) as soon as it is made, before the fusion
             (e.g. to start work on it beside the fusion).
+        method: "pixels" (each pixel's frames merged, two passes) or "tiles" (tile by tile and frequency by
+            frequency: finer detail where frames are misaligned by a fraction of a pixel, several times slower).
     """
-    n_frames, height, width = aligned.valid.shape
+    if method not in MERGE_METHODS:
+        raise ValueError(f"unknown merge method {method!r}: use one of {', '.join(MERGE_METHODS)}")
+    n_frames, height, width = aligned.seen.shape
     peak, reference = aligned.peak, aligned.reference
     table = _linear_table(peak)
 
     stride = max(_SAMPLE_STRIDE, int(np.ceil(np.sqrt(height * width / _SAMPLE_PIXELS))))
     sample = (slice(None), slice(None, None, stride), slice(None, None, stride))
-    sample_codes, sample_valid = np.ascontiguousarray(aligned.codes[sample]), aligned.valid[sample]
+    sample_codes, sample_seen = np.ascontiguousarray(aligned.codes[sample]), aligned.seen[sample]
     sample_linear = _linear(sample_codes, table)
-    sample_usable = _usable(sample_codes, sample_valid, CLIP_LEVEL, peak)
+    sample_usable = _usable(sample_codes, sample_seen, CLIP_LEVEL, peak)
     if exposure_times_s is not None:
         times = np.asarray(exposure_times_s, np.float64)
         gains, gain_source = times / times[reference], "exif"
     else:
         gains, gain_source = exposure_gains(sample_linear.movedim(-1, 1), sample_usable, reference), "estimated"
-    _, scales = _robust_weights(_normalised(sample_linear, gains), sample_usable * _per_frame(gains, 3), gains)
+    noise = estimate_noise(_normalised(sample_linear, gains), sample_usable, gains, reference, peak)
 
-    level_of = exposure_levels(gains, _LEVEL_GAP_EV)
-    levels = sorted(set(level_of.tolist()))
-    # the bands hold the frames grouped by exposure level (each level a slice), so that the levels' sums are
-    # views and add up to the denoising's sum
-    order = np.argsort(level_of, kind="stable")
-    starts = np.cumsum([0] + [np.count_nonzero(level_of == level) for level in levels])
-    level_slices = [slice(start, end) for start, end in zip(starts[:-1], starts[1:])]
-    reference_at = int(np.flatnonzero(order == reference)[0])
-    ordered_gains = gains[order]
-    ordered_gains_column = _per_frame(ordered_gains, 3)
-    fusing = len(levels) > 1  # one exposure level: the fusion is the denoised image
-    denoised_linear = np.empty((height, width, 3), np.float32)
-    denoised = np.empty((height, width, 3), np.float32)
-    level_images = np.empty((len(levels) if fusing else 0, height, width, 3), np.uint8)
-    rows_per_band = max(1, _BAND_VALUES // (n_frames * width * 3))
-    for top in range(0, height, rows_per_band):
-        rows = slice(top, top + rows_per_band)
-        codes, valid = aligned.codes[order, rows], aligned.valid[order, rows]
-        normalised = _normalised(_linear(codes, table), ordered_gains)  # the reference's: its linear light (g = 1)
-        weights = _usable(codes, valid, CLIP_LEVEL, peak) * ordered_gains_column
-        robust, _ = _robust_weights(normalised, weights, ordered_gains, scales)
-        sums = [_weighted_sum(robust[members], normalised[members]) for members in level_slices]
-        totals = [robust[members].sum(dim=0) for members in level_slices]
-        total = sum(totals)
-        mean = torch.where(total > 0, sum(sums) / total.clamp(min=1e-12), normalised[reference_at])
-        # back to channels last: torch's copy transposes several times faster than NumPy's assignment
-        torch.from_numpy(denoised_linear[rows]).copy_(mean.movedim(0, -1))
-        torch.from_numpy(denoised[rows]).copy_(mean.clamp_(0.0, 1.0).pow_(1.0 / GAMMA).movedim(0, -1))
-        seen = torch.from_numpy(valid)
-        for index, (level, members) in enumerate(zip(levels, level_slices) if fusing else ()):
-            torch.from_numpy(level_images[index, rows]).copy_(_level_image(
-                sums[index], totals[index], normalised[members], seen[members], normalised[reference_at], level))
+    merged = (_pixel_merge if method == "pixels" else _tile_merge)(aligned, table, gains, noise)
+    linear = merged.movedim(0, -1).contiguous()  # (H, W, 3)
+    denoised = linear.clamp(0.0, 1.0).pow_(1.0 / GAMMA).numpy()
     on_denoised(denoised)
     radiance = None
     if exposure_times_s is not None:
-        radiance = denoised_linear / np.float32(exposure_times_s[reference])
-    if not fusing:
-        return MergedBurst(gains, denoised, denoised, (0.0,), gain_source, radiance)
+        radiance = linear.numpy() / np.float32(exposure_times_s[reference])
+    levels = tuple(sorted(set(exposure_levels(gains, _LEVEL_GAP_EV).tolist())))
+    if len(levels) == 1:  # one exposure level: the fusion is the denoised image
+        return MergedBurst(gains, denoised, denoised, levels, gain_source, radiance, noise)
+    # the merged radiance shown at every level's exposure: as noise-free as the merge, and ghost-free with it
+    level_images = [linear.mul(2.0**level).clamp_(0.0, 1.0).pow_(1.0 / GAMMA).mul_(255.0).round_()
+                    .to(torch.uint8).numpy() for level in levels]
     mertens = cv2.createMergeMertens(contrast_weight=1.0, saturation_weight=1.0, exposure_weight=1.0)
-    fused = np.clip(mertens.process(list(level_images)), 0.0, 1.0).astype(np.float32)
-    return MergedBurst(gains, denoised, fused, tuple(levels), gain_source, radiance)
+    fused = np.clip(mertens.process(level_images), 0.0, 1.0).astype(np.float32)
+    return MergedBurst(gains, denoised, fused, levels, gain_source, radiance, noise)
