@@ -21,6 +21,7 @@ bracket and clip of ../shared/data: reference, denoised, fused.
     python -m benchmarks.bench_align --install-hugin   # writes docs/align.md, docs/align_results.json, docs/align_*.png
 """
 
+import argparse
 import dataclasses
 import json
 import shutil
@@ -176,14 +177,21 @@ def summarise(rows: list[dict]) -> dict:
                                              for row in rows)}
 
 
-def main() -> None:
-    parser = argument_parser(__doc__, "one burst, no real data (a smoke run)")
+def hugin_arguments(doc: str, quick_help: str) -> argparse.Namespace:
+    """A benchmark's command line that compares with Hugin: argument_parser's and ``--install-hugin`` (Hugin is
+    installed first when asked); the docs folder is made."""
+    parser = argument_parser(doc, quick_help)
     parser.add_argument("--install-hugin", action="store_true",
                         help="apt-get install hugin-tools and enfuse first (root), for the comparison columns")
     args = parser.parse_args()
     if args.install_hugin:
         install_hugin()
     args.docs.mkdir(parents=True, exist_ok=True)
+    return args
+
+
+def main() -> None:
+    args = hugin_arguments(__doc__, "one burst, no real data (a smoke run)")
     rows = []
     for spec in ALIGN_BURSTS[:1] if args.quick else ALIGN_BURSTS:
         row, pictures = measure(spec)

@@ -46,8 +46,8 @@ from burstdepth.photo.merge import exposure_levels, merge
 from burstdepth.pipeline import estimate_depth, make_photographs
 
 from . import report
-from .bench_align import REAL, central, hugin_align_and_fuse, hugin_available, install_hugin
-from .common import argument_parser, run_info
+from .bench_align import REAL, central, hugin_align_and_fuse, hugin_arguments, hugin_available
+from .common import run_info
 from .photo_textures import PhotoBurst, with_moving_object
 
 # seeds apart from the other benchmarks' (0-10, 100-114)
@@ -219,13 +219,7 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def main() -> None:
-    parser = argument_parser(__doc__, "two bursts and the moving object, no real data (a smoke run)")
-    parser.add_argument("--install-hugin", action="store_true",
-                        help="apt-get install hugin-tools and enfuse first (root), for the comparison columns")
-    args = parser.parse_args()
-    if args.install_hugin:
-        install_hugin()
-    args.docs.mkdir(parents=True, exist_ok=True)
+    args = hugin_arguments(__doc__, "two bursts and the moving object, no real data (a smoke run)")
     rows = []
     for spec, moving in [(spec, False) for spec in (MERGE_BURSTS[:2] if args.quick else MERGE_BURSTS)] + [
             (MOVING_BURST, True)]:
