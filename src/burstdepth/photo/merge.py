@@ -27,7 +27,8 @@ overlapping by half, raised-cosine windows), every frame weighs g_i at the spati
 agrees with the anchor and less where it differs by more than its noise: a frame misaligned by a fraction
 of a pixel still averages its coarse detail, while the fine texture that it would blur comes from the
 frames that agree. Its first pass merges the frames' grey against the reference's, the second the colour
-frames against that grey merge. It keeps finer detail, at several times the cost (docs/merge.md).
+frames against that grey merge. It keeps finer detail, at several times the cost (docs/merge.md; the
+designs measured: docs/findings.md).
 
 The image is merged a band of rows at a time, so that a 12-megapixel burst needs no float copy of all its
 frames. The gains and the noise model are whole-image statistics taken from a sample grid (_SAMPLE_STRIDE,
