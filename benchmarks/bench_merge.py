@@ -2,8 +2,8 @@
 
 Issue 33's set: generated 28-frame VGA bursts whose surfaces are crops of the real captures in
 ../shared/data (benchmarks.photo_textures), through a small lens blur; σ 0.02 and 0.05, bracketed and
-constant; scenes of objects, a weakly textured far wall behind near objects, and clutter; and one burst
-with an object moving across it (photo_textures.with_moving_object).
+constant; scenes of objects, a weakly textured far wall behind near objects, and clutter; and two bursts
+with an object moving across them (photo_textures.with_moving_object).
 
 For each burst, against the generator's noise-free reference view (central crop, bench_align's):
 
@@ -17,8 +17,9 @@ For each burst, against the generator's noise-free reference view (central crop,
   settings) of the noise-free reference view at every exposure level; beside it enfuse on
   align_image_stack's frames, and our Mertens on align_image_stack's frames (each level the mean of its
   aligned frames), when Hugin is installed;
-- *moving object*: the PSNR inside the region the object covers in any frame, denoised against the
-  reference frame's;
+- *moving objects* (one constant, one bracketed): inside the region the object covers in any frame, the
+  PSNR of the denoised reference beside the reference frame's, and of the fusion against the noise-free
+  fusion beside enfuse's;
 - *time*: align + merge + fuse (`make_photographs` without the refocus) beside align_image_stack +
   enfuse, same run.
 
@@ -63,7 +64,7 @@ MERGE_BURSTS = (
     PhotoBurst(209, 0.05, True, "clutter", photo=True),
     PhotoBurst(210, 0.02, False, "clutter", photo=True),
 )
-MOVING_BURST = PhotoBurst(206, 0.02, False, "objects", photo=True)
+MOVING_BURSTS = (PhotoBurst(206, 0.02, False, "objects", photo=True), PhotoBurst(211, 0.05, True, "objects", photo=True))
 TARGETS = {"denoise_gain_db": 6.0, "never_below_db": 0.0, "below_bound_db": 0.3, "seconds": 1.5}
 _SSIM_SIGMA = 1.5  # px: the Gaussian window of SSIM (Wang et al. 2004)
 _CROP = (120, 160)  # px: the real captures' crops (rows, columns), shown at 200 %
@@ -143,7 +144,9 @@ def measure(spec: PhotoBurst, moving: bool) -> tuple[dict, dict]:
         row["region_reference_db"] = psnr_db(reference, truth[0], region)
         row["region_denoised_db"] = psnr_db(photographs.merged.denoised, truth[0], region)
         row["region_tiles_denoised_db"] = psnr_db(tiles.denoised, truth[0], region)
-    hugin, pictures = {}, {"truth": truth[0], "reference": reference, "denoised": photographs.merged.denoised}
+        row["region_fused_db"] = psnr_db(photographs.merged.fused, fused_truth, region)
+    hugin, pictures = {}, {"truth": truth[0], "reference": reference, "denoised": photographs.merged.denoised,
+                           "fused": photographs.merged.fused}
     if hugin_available():
         with tempfile.TemporaryDirectory() as folder:
             h_aligned, h_masks, h_fused, hugin = hugin_align_and_fuse(burst.images, Path(folder))
@@ -155,7 +158,7 @@ def measure(spec: PhotoBurst, moving: bool) -> tuple[dict, dict]:
                      aligned_db=float(np.median([psnr_db(h_aligned[i], truth[i], crop & h_masks[i] & bound.valid[i])
                                                  for i in range(1, burst.n_frames)])))
         if region is not None:
-            hugin["region_enfuse_db"] = psnr_db(h_fused, truth[0], region)
+            hugin["region_enfuse_db"] = psnr_db(h_fused, fused_truth, region)
         pictures["enfuse"] = h_fused
     row["hugin"] = hugin
     if region is not None:
@@ -222,12 +225,12 @@ def main() -> None:
     args = hugin_arguments(__doc__, "two bursts and the moving object, no real data (a smoke run)")
     rows = []
     for spec, moving in [(spec, False) for spec in (MERGE_BURSTS[:2] if args.quick else MERGE_BURSTS)] + [
-            (MOVING_BURST, True)]:
+            (spec, True) for spec in MOVING_BURSTS]:
         row, pictures = measure(spec, moving)
         rows.append(row)
         if moving:
-            names = [name for name in ("truth", "reference", "denoised", "enfuse") if name in pictures]
-            cv2.imwrite(str(args.docs / "merge_moving.png"),
+            names = [name for name in ("truth", "reference", "denoised", "fused", "enfuse") if name in pictures]
+            cv2.imwrite(str(args.docs / f"merge_moving_{spec.seed}.png"),
                         enlarged_row([pictures[name] for name in names], pictures["window"]))
         print(json.dumps(row), flush=True)
     real = {} if args.quick else {name: real_crops(name, frames, args.docs) for name, frames in REAL.items()
