@@ -37,7 +37,8 @@ from burstdepth.evaluation import psnr_db
 from burstdepth.io import load_burst
 from burstdepth.outputs import depth_from_inverse_depth, encode_image
 from burstdepth.photo.align import align, valid_mean
-from burstdepth.pipeline import PipelineConfig, estimate_depth, make_photographs
+from burstdepth.pipeline import DepthResult, Photographs, PipelineConfig, estimate_depth, make_photographs
+from burstdepth.types import Burst
 
 from . import report
 from .common import ALIGN_BURSTS, FLOWER, SAMSUNG_BRACKET, TARGETS, GeneratedBurst, argument_parser, run_info
@@ -113,13 +114,18 @@ def hugin_align_and_fuse(images: np.ndarray, folder: Path) -> tuple[np.ndarray, 
     return np.stack(aligned), np.stack(masks), fused, {"align_image_stack_s": align_s, "enfuse_s": enfuse_s}
 
 
-def measure(spec: GeneratedBurst) -> tuple[dict, dict]:
-    synthetic = spec.generate()
-    burst = synthetic.to_burst()
+def timed_photographs(burst: Burst) -> tuple[DepthResult, Photographs, float]:
+    """The burst's depth, its photographs (default settings) and the photographs' wall seconds."""
     depth = estimate_depth(burst)
     start = time.perf_counter()
     photographs = make_photographs(burst, depth)
-    seconds = time.perf_counter() - start
+    return depth, photographs, time.perf_counter() - start
+
+
+def measure(spec: GeneratedBurst) -> tuple[dict, dict]:
+    synthetic = spec.generate()
+    burst = synthetic.to_burst()
+    depth, photographs, seconds = timed_photographs(burst)
     aligned = photographs.aligned
     homography = homography_align(burst, depth.motion.tracks)
     # the same warps applied to the noise-free frames: the alignment error alone, without the frames' noise

@@ -47,7 +47,7 @@ from burstdepth.photo.merge import exposure_levels, merge
 from burstdepth.pipeline import estimate_depth, make_photographs
 
 from . import report
-from .bench_align import REAL, central, hugin_align_and_fuse, hugin_arguments, hugin_available
+from .bench_align import REAL, central, hugin_align_and_fuse, hugin_arguments, hugin_available, timed_photographs
 from .common import run_info
 from .photo_textures import PhotoBurst, with_moving_object
 
@@ -103,10 +103,7 @@ def measure(spec: PhotoBurst, moving: bool) -> tuple[dict, dict]:
         with_object = with_moving_object(synthetic, spec.seed)
         synthetic, region = with_object.burst, with_object.region
     burst = synthetic.to_burst()
-    depth = estimate_depth(burst)
-    start = time.perf_counter()
-    photographs = make_photographs(burst, depth)
-    seconds = time.perf_counter() - start
+    depth, photographs, seconds = timed_photographs(burst)
     aligned = photographs.aligned
     bound = align(dataclasses.replace(burst, K=depth.motion.K), synthetic.true_reconstruction(), synthetic.depth)
     truth = synthetic.reference_at_exposure

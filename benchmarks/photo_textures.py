@@ -233,7 +233,7 @@ def with_moving_object(burst: SyntheticBurst, seed: int) -> MovingObject:
         if burst.lens_blur_px > 0:
             coverage = cv2.GaussianBlur(coverage, (0, 0), burst.lens_blur_px)
             placed = cv2.GaussianBlur(placed, (0, 0), burst.lens_blur_px)
-        return coverage, np.maximum(placed, 0.0)
+        return np.clip(coverage, 0.0, 1.0), np.maximum(placed, 0.0)  # the blur's rounding: no share below 0
 
     gains = burst.base_gain * burst.exposure_gain
     reference_coverage, reference_object = drawn(0)
