@@ -265,13 +265,12 @@ def _squared_difference(spectra: torch.Tensor, anchor_spectra: torch.Tensor) -> 
 @dataclass
 class _Band:
     """A band of rows of the frames, ready to merge: which image rows it holds (replicated beyond the image's
-    edges), the normalised frames, where they are usable, the first anchor and the per-pixel first merge."""
+    edges), the normalised frames, where they are usable and the per-pixel first merge."""
 
     rows: np.ndarray  # (h,) image rows of the band's pixels
     normalised: torch.Tensor  # (F, 3, h, w) normalised linear frames
     unclipped: torch.Tensor  # (F, h, w) bool: seen and unclipped
     usable: torch.Tensor  # (F, h, w) bool: seen, unclipped and consistent with the reference
-    anchor: torch.Tensor  # (3, h, w): the reference, or where it is unusable the mean
     mean: torch.Tensor  # (3, h, w): the usable frames' mean (weights g_i), the reference where none is usable
 
 
@@ -293,9 +292,7 @@ def _band(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: No
     consistent[aligned.reference] = True
     usable = unclipped & consistent
     mean, total = _weighted_mean(usable * _per_frame(gains, 3), normalised)
-    mean = torch.where(total > 0, mean, reference)
-    anchor = torch.where(usable[aligned.reference][None], reference, mean)
-    return _Band(rows, normalised, unclipped, usable, anchor, mean)
+    return _Band(rows, normalised, unclipped, usable, torch.where(total > 0, mean, reference))
 
 
 def _pixel_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: NoiseModel) -> torch.Tensor:
@@ -387,9 +384,11 @@ def _tile_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noi
     second_share = 1.0 / float(np.sum(gains))  # the first merge's noise as a share of the reference's (about)
 
     def first_pass(band: _Band, tile_rows: slice, usable_share: torch.Tensor) -> None:
-        frames = torch.where(band.usable[:, None], band.normalised, band.anchor[None]).mean(dim=1, keepdim=True)
-        first[:, tile_rows] += _wiener_tiles(frames, usable_share, band.anchor.mean(dim=0, keepdim=True), gains,
-                                             noise, 1.0, 1.0 / 3.0)
+        # the first anchor: the reference, or where it is unusable (clipped) the usable frames' mean
+        anchor = torch.where(band.usable[aligned.reference][None], band.normalised[aligned.reference], band.mean)
+        frames = torch.where(band.usable[:, None], band.normalised, anchor[None]).mean(dim=1, keepdim=True)
+        first[:, tile_rows] += _wiener_tiles(frames, usable_share, anchor.mean(dim=0, keepdim=True), gains, noise,
+                                             1.0, 1.0 / 3.0)
 
     def second_pass(band: _Band, tile_rows: slice, usable_share: torch.Tensor) -> None:
         anchor = _coloured(first_image[:, band.rows][:, :, columns], band.mean)
