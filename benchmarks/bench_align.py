@@ -6,12 +6,12 @@ the reference view at each frame's exposure, in a central crop (1/8 of each
 side cut off), ignoring clipped pixels, pixels the alignment marks invalid and
 pixels the true geometry shows occluded in the frame.
 
-- *ours*: `burstdepth run`'s alignment (depth + full pose, bicubic);
+- *ours*: `burstdepth run`'s alignment (depth + full pose, bicubic, with the sub-pixel residual flow);
 - *homography*: one homography per frame fitted (OpenCV, RANSAC 1 px) to the
   pipeline's own feature tracks, bicubic warp: what a homography aligner does;
 - *align_image_stack* (Hugin) when installed; skipped otherwise, with a notice;
-- *true geometry*: our warp with the generator's depth and poses, the bound of
-  any depth-based alignment of the same frames.
+- *true geometry*: our warp with the generator's depth and poses (no residual
+  flow), the bound of any depth-based alignment of the same frames.
 
 Denoised: PSNR of the merged reference against the noise-free render, beside the
 reference frame's own PSNR. Times: alignment + exposure normalisation +
@@ -36,7 +36,7 @@ import numpy as np
 from burstdepth.evaluation import psnr_db
 from burstdepth.io import load_burst
 from burstdepth.outputs import depth_from_inverse_depth, encode_image
-from burstdepth.photo.align import align, valid_mean
+from burstdepth.photo.align import AlignConfig, align, valid_mean
 from burstdepth.pipeline import DepthResult, Photographs, PipelineConfig, estimate_depth, make_photographs
 from burstdepth.types import Burst
 
@@ -128,15 +128,15 @@ def measure(spec: GeneratedBurst) -> tuple[dict, dict]:
     depth, photographs, seconds = timed_photographs(burst)
     aligned = photographs.aligned
     homography = homography_align(burst, depth.motion.tracks)
-    # the same warps applied to the noise-free frames: the alignment error alone, without the frames' noise
+    # the same alignment of the noise-free frames (their residual flow their own): the alignment error alone
     noise_free = dataclasses.replace(burst, images=synthetic.clean)
     aligned_clean = align(noise_free, depth.motion.reconstruction, depth_from_inverse_depth(depth.inverse_depth),
                           depth.confidence)
     homography_clean = homography_align(noise_free, depth.motion.tracks)
     # the same warp with the generator's depth and poses: what a depth-based alignment can reach at best
     truth_geometry = synthetic.true_reconstruction()
-    bound = align(burst, truth_geometry, synthetic.depth)
-    bound_clean = align(noise_free, truth_geometry, synthetic.depth)
+    bound = align(burst, truth_geometry, synthetic.depth, config=AlignConfig(residual_flow=False))
+    bound_clean = align(noise_free, truth_geometry, synthetic.depth, config=AlignConfig(residual_flow=False))
     crop = central(synthetic.depth.shape)
     psnrs = {name: [] for name in ("ours", "baseline", "ours_clean", "baseline_clean", "bound", "bound_clean")}
     for i in range(1, burst.n_frames):

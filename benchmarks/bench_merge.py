@@ -13,6 +13,9 @@ For each burst, against the generator's noise-free reference view (central crop,
   warped with the generator's depth and poses); also over the whole image; and the same for `--merge
   tiles` on the same aligned frames, with its time;
 - *aligned*: bench_align's aligned-frame PSNR (median over frames) and its true-geometry bound;
+- *residual flow*: the same two measures, and the align stage's time, of our depth's warp without the
+  sub-pixel residual flow (photo.align): how much of the denoised image's gap to the true-geometry merge
+  the flow closes;
 - *fused*: PSNR and SSIM of the exposure fusion against the same fusion (OpenCV's Mertens, our
   settings) of the noise-free reference view at every exposure level; beside it enfuse on
   align_image_stack's frames, and our Mertens on align_image_stack's frames (each level the mean of its
@@ -41,8 +44,8 @@ import numpy as np
 
 from burstdepth.evaluation import psnr_db
 from burstdepth.io import load_burst
-from burstdepth.outputs import encode_image
-from burstdepth.photo.align import align, valid_mean
+from burstdepth.outputs import depth_from_inverse_depth, encode_image
+from burstdepth.photo.align import AlignConfig, align, valid_mean
 from burstdepth.photo.merge import exposure_levels, merge
 from burstdepth.pipeline import estimate_depth, make_photographs
 
@@ -105,7 +108,14 @@ def measure(spec: PhotoBurst, moving: bool) -> tuple[dict, dict]:
     burst = synthetic.to_burst()
     depth, photographs, seconds = timed_photographs(burst)
     aligned = photographs.aligned
-    bound = align(dataclasses.replace(burst, K=depth.motion.K), synthetic.true_reconstruction(), synthetic.depth)
+    as_depth_sees = dataclasses.replace(burst, K=depth.motion.K)
+    without_flow = AlignConfig(residual_flow=False)
+    # the bound: the warp of the generator's geometry alone; beside ours, our geometry's warp without the flow
+    bound = align(as_depth_sees, synthetic.true_reconstruction(), synthetic.depth, config=without_flow)
+    start = time.perf_counter()
+    unrefined = align(as_depth_sees, depth.motion.reconstruction, depth_from_inverse_depth(depth.inverse_depth),
+                      depth.confidence, without_flow)
+    unrefined_seconds = time.perf_counter() - start
     truth = synthetic.reference_at_exposure
     crop = central(truth.shape[1:3])
     reference = burst.images[burst.reference]
@@ -124,6 +134,14 @@ def measure(spec: PhotoBurst, moving: bool) -> tuple[dict, dict]:
                                        for i in range(1, burst.n_frames)])),
         "true_geometry_db": float(np.median([psnr_db(bound.image(i), truth[i], crop & aligned.valid[i] & bound.valid[i])
                                              for i in range(1, burst.n_frames)])),
+        "no_flow_denoised_db": psnr_db(merge(unrefined, burst.exposure_times_s).denoised, truth[0], crop),
+        "no_flow_aligned_db": float(np.median([psnr_db(unrefined.image(i), truth[i],
+                                                       crop & unrefined.valid[i] & bound.valid[i])
+                                               for i in range(1, burst.n_frames)])),
+        "no_flow_true_geometry_db": float(np.median([psnr_db(bound.image(i), truth[i],
+                                                             crop & unrefined.valid[i] & bound.valid[i])
+                                                     for i in range(1, burst.n_frames)])),
+        "align_seconds": photographs.timings_s["align"], "no_flow_align_seconds": unrefined_seconds,
         "noise_shot": photographs.merged.noise.shot, "noise_floor": photographs.merged.noise.floor,
         "seconds": photographs.timings_s["align"] + photographs.timings_s["merge"],  # the merge times the fusion
         "photographs_seconds": seconds, "stage_seconds": photographs.timings_s,
@@ -215,6 +233,13 @@ def summarise(rows: list[dict]) -> dict:
             "tiles_gain_db_min": min(tiles), "tiles_gain_db_median": float(np.median(tiles)),
             "tiles_merge_seconds_median": float(np.median([row["tiles_merge_seconds"] for row in rows])),
             "below_bound_db_max": max(row["true_geometry_db"] - row["aligned_db"] for row in rows),
+            "no_flow_below_bound_db_max": max(row["no_flow_true_geometry_db"] - row["no_flow_aligned_db"]
+                                              for row in rows),
+            "flow_gain_db_median": float(np.median([row["denoised_db"] - row["no_flow_denoised_db"] for row in rows])),
+            "no_flow_gap_db_max": max(row["true_geometry_denoised_db"] - row["no_flow_denoised_db"] for row in rows),
+            "flow_gap_db_max": max(row["true_geometry_denoised_db"] - row["denoised_db"] for row in rows),
+            "flow_seconds_median": float(np.median([row["align_seconds"] - row["no_flow_align_seconds"]
+                                                    for row in rows])),
             "seconds_median": float(np.median([row["seconds"] for row in rows]))}
 
 

@@ -1,10 +1,12 @@
 """Alignment with depth and pose, exposure normalisation, denoising and fusion, against the generator's truth."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from burstdepth.evaluation import psnr_db
-from burstdepth.photo.align import align
+from burstdepth.photo.align import AlignConfig, align
 from burstdepth.photo.merge import exposure_levels, merge
 from burstdepth.synth import generate_burst
 
@@ -125,19 +127,51 @@ def test_exposure_times_give_the_gains_and_a_radiance_map(bracketed_burst, truly
     assert np.median(np.abs(ratio[bright] / scale - 1.0)) < 0.03
 
 
-def test_occluded_pixels_are_invalid(bracketed_burst, truly_aligned):
-    from burstdepth.photo.align import AlignConfig
-
+def test_occluded_pixels_are_invalid(bracketed_burst):
     n = bracketed_burst.n_frames
     truth = bracketed_burst.true_reconstruction()
+    tested = align(bracketed_burst.to_burst(), truth, bracketed_burst.depth, config=AlignConfig(residual_flow=False))
     untested = align(bracketed_burst.to_burst(), truth, bracketed_burst.depth,
-                     config=AlignConfig(occlusion_tolerance=np.inf))
-    hidden = untested.valid & ~truly_aligned.valid  # what the occlusion test removed
+                     config=AlignConfig(occlusion_tolerance=np.inf, residual_flow=False))
+    hidden = untested.valid & ~tested.valid  # what the occlusion test removed
     assert 0.0 < hidden[1:].mean() < 0.02  # thin bands at depth edges
     errors_hidden, errors_kept = [], []
     for i in range(1, n):
-        error = np.abs(truly_aligned.image(i) - bracketed_burst.reference_at_exposure[i]).mean(axis=-1)
+        error = np.abs(tested.image(i) - bracketed_burst.reference_at_exposure[i]).mean(axis=-1)
         errors_hidden.append(error[hidden[i]])
-        errors_kept.append(error[truly_aligned.valid[i]])
+        errors_kept.append(error[tested.valid[i]])
     # the removed pixels show something else than the reference saw there (the occluder)
     assert np.median(np.concatenate(errors_hidden)) > 3 * np.median(np.concatenate(errors_kept))
+
+
+def _median_aligned_db(burst, aligned) -> float:
+    return float(np.median([psnr_db(aligned.image(i), burst.reference_at_exposure[i], aligned.valid[i])
+                            for i in range(1, burst.n_frames)]))
+
+
+def test_the_residual_flow_corrects_a_sub_pixel_error_of_the_geometry(bracketed_burst):
+    truth = bracketed_burst.true_reconstruction()
+    burst = bracketed_burst.to_burst()
+    angle = 0.6 / burst.K[0, 0]  # every frame turned by 0.6 px about the vertical axis
+    turn = np.array([[np.cos(angle), 0.0, np.sin(angle)], [0.0, 1.0, 0.0], [-np.sin(angle), 0.0, np.cos(angle)]])
+    rotations = truth.cam_from_world_R.copy()
+    rotations[1:] = turn @ rotations[1:]
+    wrong = dataclasses.replace(truth, cam_from_world_R=rotations)
+    right_db = _median_aligned_db(bracketed_burst, align(burst, truth, bracketed_burst.depth,
+                                                         config=AlignConfig(residual_flow=False)))
+    off_db = _median_aligned_db(bracketed_burst, align(burst, wrong, bracketed_burst.depth,
+                                                       config=AlignConfig(residual_flow=False)))
+    refined = align(burst, wrong, bracketed_burst.depth)
+    assert off_db < right_db - 3.0  # the error shows
+    assert _median_aligned_db(bracketed_burst, refined) > right_db - 0.5
+    assert refined.seen[1:].mean() > 0.95
+
+
+def test_the_residual_flow_leaves_a_right_warp_and_a_textureless_scene_alone(bracketed_burst, truly_aligned):
+    burst = bracketed_burst.to_burst()
+    truth = bracketed_burst.true_reconstruction()
+    plain = align(burst, truth, bracketed_burst.depth, config=AlignConfig(residual_flow=False))
+    assert _median_aligned_db(bracketed_burst, truly_aligned) > _median_aligned_db(bracketed_burst, plain) - 0.1
+    flat = dataclasses.replace(burst, images=np.full_like(burst.images, 128))
+    np.testing.assert_array_equal(align(flat, truth, bracketed_burst.depth).codes,
+                                  align(flat, truth, bracketed_burst.depth, config=AlignConfig(residual_flow=False)).codes)

@@ -118,6 +118,12 @@ def test_refine_frames_reaches_the_refinement():
     assert _pipeline_config(_parser().parse_args(["run", "frames", "--out", "out"])).refine == RefineConfig()
 
 
+def test_no_residual_flow_reaches_the_alignment():
+    assert _pipeline_config(_parser().parse_args(["run", "frames", "--out", "out"])).align.residual_flow
+    parsed = _parser().parse_args(["run", "frames", "--out", "out", "--no-residual-flow"])
+    assert not _pipeline_config(parsed).align.residual_flow
+
+
 @pytest.mark.parametrize("weights, message", [("missing.pt", "missing"), ("corrupt.pt", "corrupt")])
 def test_unusable_network_weights_fail_in_one_line(burst_dir, tmp_path, capsys, weights, message):
     path = tmp_path / weights

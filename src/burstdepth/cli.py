@@ -37,6 +37,7 @@ from .outputs import (
     write_png,
     write_point_cloud,
 )
+from .photo.align import AlignConfig
 from .photo.merge import MERGE_METHODS
 from .pipeline import CALIBRATIONS, METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
 from .progress import Progress
@@ -85,6 +86,7 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
         plane_sweep=PlaneSweepConfig(labels=args.labels, scale=args.scale),
         equalize_input=args.equalize_input,
         working_long_side=args.working_size or None,
+        align=AlignConfig(residual_flow=args.residual_flow),
         merge=args.merge,
     )
 
@@ -500,6 +502,9 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
                         help="denoising: pixels (default) merges each pixel's frames that agree with the reference; "
                                 "tiles also keeps each frame's coarse detail where it is slightly misaligned "
                                 "(finer detail, several times slower; docs/merge.md)")
+    parser.add_argument("--no-residual-flow", dest="residual_flow", action="store_false",
+                        help="align the frames by the depth and cameras alone, without the sub-pixel flow to the "
+                             "reference that corrects a slightly wrong depth (docs/merge.md)")
     parser.add_argument("--depth-only", action="store_true",
                         help="stop after the depth: no aligned frames, denoised or fused image")
     parser.add_argument("--frames", dest="video_frames", type=_positive_int, default=DEFAULT_VIDEO_FRAMES,

@@ -13,6 +13,7 @@ import numpy as np
 
 GAMMA = 2.2  # the assumed response curve: gamma-encoded values are linear light ** (1 / GAMMA), close to sRGB
 CLIP_LEVEL = 0.02  # a gamma-encoded channel within this of 0 or 1 is clipped (image units)
+CHI2_MEDIAN = 0.4549  # median of a chi-square variable of one degree of freedom (its mean is 1): robust variances
 
 
 def to_unit(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:

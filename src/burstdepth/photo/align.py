@@ -18,11 +18,25 @@ seen, as its own test of each frame against the reference rejects what a
 wrong depth misaligns: a depth of low confidence is often right, and there the
 frames still denoise the reference; aligned/NNN.png's alpha is the validity.
 
+Sub-pixel residual flow (beyond the paper): where the depth is slightly wrong, a
+frame warped with it is off by a fraction of a pixel, which the merge either
+rejects (fewer frames averaged) or averages (blur). Each warped frame is
+therefore matched to the reference by a dense Lucas-Kanade flow r (the frame's
+grey, scaled to the reference's exposure, against the reference's; Gaussian
+windows of _FLOW_WINDOW_PX, a zero-mean prior of _FLOW_PRIOR_PX, a few
+Gauss-Newton steps), and the frame is warped once, from the start, with the
+warp composed with r: ``x_i(p + r(p))``. A pixel keeps its flow only where
+it explains the frame's difference to the reference significantly better than
+no flow (the windowed gain in squared difference, in units of its noise, at
+least _FLOW_GATE), so that where the depth is right nothing changes.
+Large images are matched at a reduced resolution (_FLOW_MAX_PIXELS).
+
 Aligned frames are stored as the input's integer codes (8 or 16 bit): what is
 merged is exactly what is written to aligned/NNN.png, and a 12-megapixel burst
 of 28 frames takes 1 GB instead of 4.
 """
 
+import math
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -30,15 +44,23 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..types import CLIP_LEVEL, Burst, Reconstruction, to_codes, to_unit
+from ..types import CHI2_MEDIAN, CLIP_LEVEL, Burst, Reconstruction, to_codes, to_unit
 
 _MIN_CONFIDENCE = 0.1  # pixels of lower depth confidence are invalid in every frame but the reference
 _MARGIN_PX = 1.5  # x_i this close to frame i's border is invalid (the bicubic kernel's reach)
+_FLOW_WINDOW_PX = 2.0  # sigma of the residual flow's Gaussian windows, pixels of the flow's resolution
+_FLOW_PRIOR_PX = 0.25  # standard deviation of the flow's zero-mean prior, pixels of the input
+_FLOW_ITERATIONS = 3  # Gauss-Newton steps of the residual flow
+_FLOW_GATE = 30.0  # noise units by which a flow must lower the windowed squared difference (kept fully at twice)
+_FLOW_MAX_PIXELS = 2**20  # the residual flow is estimated at a resolution of at most this many pixels
+_FLOW_MIN_PIXELS = 1024  # a frame needs this many usable pixels (seen, unclipped) for a residual flow
+_FLOW_NOISE_FLOOR = 1e-6  # least variance of a grey difference (noise-free frames: the 8-bit quantisation)
 
 
 @dataclass(frozen=True)
 class AlignConfig:
     occlusion_tolerance: float = 0.03  # occluded: farther than this share of depth behind the nearest point there
+    residual_flow: bool = True  # refine every frame's warp by a sub-pixel flow to the reference
 
     def __post_init__(self):
         if not self.occlusion_tolerance >= 0:
@@ -123,6 +145,13 @@ class _WarpBuffers:
         self.z = np.empty((height, width), np.float32)
         self.cells = np.empty((height, width), np.int32)  # the rounded landing pixel; height * width where not tested
         self.nearest = np.empty(height * width + 1, np.float32)
+        # the residual flow's: the warped frame's grey, where it is seen (255, else 0), p + r, whether all pixels
+        # around p + r are seen (255), and the composed warp
+        self.grey = np.empty((height, width), np.float32)
+        self.seen_codes = np.empty((height, width), np.uint8)
+        self.grid_x, self.grid_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
+        self.seen_around = np.empty((height, width), np.uint8)
+        self.composed_x, self.composed_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
 
 
 def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndarray, known: np.ndarray,
@@ -156,6 +185,125 @@ def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.nd
     return map_x, map_y
 
 
+def _grey(image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 grey in [0, 1] of an (H, W, 3) RGB image (integer codes or float32 in [0, 1])."""
+    return to_unit(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY))
+
+
+def _downsampled(image: np.ndarray, scale: int) -> np.ndarray:
+    """(H // scale, W // scale) area average of an (H, W) image; the image itself at scale 1."""
+    if scale == 1:
+        return image
+    height, width = image.shape
+    return cv2.resize(image, (width // scale, height // scale), interpolation=cv2.INTER_AREA)
+
+
+@dataclass(frozen=True)
+class _FlowTarget:
+    """The reference as the residual flow matches frames to it, at the flow's resolution (h, w)."""
+
+    grey: np.ndarray  # (h, w) float32 grey in [0, 1]
+    unclipped: np.ndarray  # (h, w) bool
+    gradient_x: np.ndarray  # (h, w) float32, grey per flow pixel
+    gradient_y: np.ndarray
+    scale: int  # input pixels per flow pixel
+
+
+def _flow_target(reference: np.ndarray) -> _FlowTarget:
+    """The residual flow's target from the (H, W, 3) reference frame."""
+    height, width = reference.shape[:2]
+    scale = max(1, math.ceil(math.sqrt(height * width / _FLOW_MAX_PIXELS)))
+    grey = _downsampled(_grey(reference), scale)
+    return _FlowTarget(grey, (grey > CLIP_LEVEL) & (grey < 1.0 - CLIP_LEVEL),
+                       cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+                       cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3, scale=0.125), scale)
+
+
+def _window(values: np.ndarray) -> np.ndarray:
+    """The residual flow's Gaussian-weighted local mean of an (h, w) float32 image."""
+    return cv2.GaussianBlur(values, (0, 0), _FLOW_WINDOW_PX)
+
+
+def _residual_flow(warped_grey: np.ndarray, seen: np.ndarray,
+                   target: _FlowTarget) -> tuple[np.ndarray, np.ndarray] | None:
+    """The flow r, its x and y parts (h, w) float32 in flow pixels, with which a warped frame's grey (h, w) at
+    x + r(x) matches the reference at x; zero where it does not explain the difference significantly better than
+    no flow; None where it is zero everywhere or fewer than _FLOW_MIN_PIXELS pixels are seen (h, w bool) and
+    unclipped.
+
+    Lucas-Kanade with the reference's gradients (fixed, so the normal equations' matrix is built once), each
+    window's equations damped by the prior: ``(A + noise / (n * prior**2)) dr = -b``, n the window's pixels.
+    """
+    usable = seen & target.unclipped & (warped_grey > CLIP_LEVEL) & (warped_grey < 1.0 - CLIP_LEVEL)
+    if np.count_nonzero(usable) < _FLOW_MIN_PIXELS:
+        return None
+    # the frame's exposure relative to the reference's, as a ratio of grey values (gamma-encoded: a gain's power)
+    frame = warped_grey * np.float32(np.median(target.grey[usable] / warped_grey[usable]))
+    weight = usable.astype(np.float32)
+    gradient_x, gradient_y = target.gradient_x, target.gradient_y
+    a_xx = _window(weight * gradient_x * gradient_x)
+    a_xy = _window(weight * gradient_x * gradient_y)
+    a_yy = _window(weight * gradient_y * gradient_y)
+    height, width = frame.shape
+    xs, ys = np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32)[:, None]
+    flow_x, flow_y = np.zeros((height, width), np.float32), np.zeros((height, width), np.float32)
+    window_pixels = 4.0 * math.pi * _FLOW_WINDOW_PX**2  # a normalised Gaussian window's independent samples
+    for step in range(_FLOW_ITERATIONS + 1):
+        moved = frame if step == 0 else cv2.remap(frame, xs + flow_x, ys + flow_y, cv2.INTER_LINEAR,
+                                                   borderMode=cv2.BORDER_REPLICATE)
+        difference = (moved - target.grey) * weight
+        squared = _window(difference * difference)
+        if step == 0:
+            variance = max(float(np.median(np.square(difference[usable]))) / CHI2_MEDIAN, _FLOW_NOISE_FLOOR)
+            damping = np.float32(variance / (window_pixels * (_FLOW_PRIOR_PX / target.scale) ** 2))
+            a_xx += damping
+            a_yy += damping
+            determinant = a_xx * a_yy - a_xy * a_xy
+            squared_without_flow = squared
+        if step == _FLOW_ITERATIONS:
+            break
+        b_x, b_y = _window(gradient_x * difference), _window(gradient_y * difference)
+        flow_x -= (a_yy * b_x - a_xy * b_y) / determinant
+        flow_y -= (a_xx * b_y - a_xy * b_x) / determinant
+    significance = (squared_without_flow - squared) * np.float32(window_pixels / variance)
+    kept = np.clip(significance / np.float32(_FLOW_GATE) - 1.0, 0.0, 1.0) * weight
+    if not kept.any():
+        return None
+    return flow_x * kept, flow_y * kept
+
+
+def _refined_warp(source_grey: np.ndarray, target: _FlowTarget, buffers: _WarpBuffers,
+                  seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Frame i's remap coordinates (H, W) composed with its residual flow, ``x_i(p + r(p))`` (in ``buffers``);
+    ``seen`` (H, W) narrowed to where p + r falls among seen pixels and x_i stays inside the frame. The warp x_i
+    (buffers.map_x, map_y) itself where there is no flow. ``source_grey``: frame i's (H, W) float32 grey.
+    """
+    height, width = seen.shape
+    cv2.remap(source_grey, buffers.map_x, buffers.map_y, cv2.INTER_CUBIC, dst=buffers.grey,
+              borderMode=cv2.BORDER_REPLICATE)
+    scale = target.scale
+    seen_codes = np.multiply(seen.view(np.uint8), np.uint8(255), out=buffers.seen_codes)
+    seen_here = seen if scale == 1 else _downsampled(seen_codes, scale) == 255  # all of its input pixels seen
+    flow = _residual_flow(_downsampled(buffers.grey, scale), seen_here, target)
+    if flow is None:
+        return buffers.map_x, buffers.map_y
+    pixels = (np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32)[:, None])
+    for part, pixel, grid in zip(flow, pixels, (buffers.grid_x, buffers.grid_y)):
+        if scale > 1:
+            part = cv2.resize(part, (width, height), interpolation=cv2.INTER_LINEAR)
+            part *= np.float32(scale)
+        np.add(part, pixel, out=grid)
+    for warp, composed in ((buffers.map_x, buffers.composed_x), (buffers.map_y, buffers.composed_y)):
+        cv2.remap(warp, buffers.grid_x, buffers.grid_y, cv2.INTER_LINEAR, dst=composed,
+                  borderMode=cv2.BORDER_REPLICATE)
+    cv2.remap(seen_codes, buffers.grid_x, buffers.grid_y, cv2.INTER_LINEAR, dst=buffers.seen_around,
+              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    m = _MARGIN_PX
+    x, y = buffers.composed_x, buffers.composed_y
+    seen &= (buffers.seen_around == 255) & (x >= m) & (x <= width - 1 - m) & (y >= m) & (y <= height - 1 - m)
+    return x, y
+
+
 def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confidence: np.ndarray | None = None,
           config: AlignConfig = AlignConfig()) -> AlignedBurst:
     """Warp every frame into the reference view with the depth and the full poses.
@@ -184,6 +332,7 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     codes[burst.reference] = burst.images[burst.reference] if warp_codes else to_codes(reference, burst.bit_depth)
     seen[burst.reference] = True
     K_inverse = np.linalg.inv(burst.K)
+    target = _flow_target(reference) if config.residual_flow else None
     local = threading.local()
 
     def align_frame(i: int) -> None:
@@ -192,6 +341,8 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         homography = burst.K @ reconstruction.cam_from_world_R[i] @ K_inverse
         map_x, map_y = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i], inverse_depth, known,
                                   config, local.buffers, seen[i])
+        if target is not None:
+            map_x, map_y = _refined_warp(_grey(burst.images[i]), target, local.buffers, seen[i])
         if warp_codes:  # OpenCV saturates the bicubic overshoot of integer images
             cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, dst=codes[i], borderMode=cv2.BORDER_REPLICATE)
         else:

@@ -49,14 +49,13 @@ import cv2
 import numpy as np
 import torch
 
-from ..types import CLIP_LEVEL, GAMMA
+from ..types import CHI2_MEDIAN, CLIP_LEVEL, GAMMA
 from .align import AlignedBurst
 
 _SAMPLE_STRIDE = 4  # px: gains and the noise model are taken from every 4th pixel of every 4th row ...
 _SAMPLE_PIXELS = 2**16  # ... or a sparser grid of about this many pixels per frame
 _NOISE_BINS = 16  # brightness bins of the noise model's fit ...
 _NOISE_SAMPLES = 2**18  # ... of about this many differences
-_CHI2_MEDIAN = 0.4549  # median of a chi-square variable of one degree of freedom (its mean is 1)
 _CONSISTENT = 3.0  # a frame agrees with the anchor up to this mean squared difference, in noise units ...
 _CONSISTENCY_WINDOW = 3  # ... over a square of this side, pixels
 _TILE = 16  # px: side of the merge's tiles, which overlap by half
@@ -191,7 +190,7 @@ def estimate_noise(normalised: torch.Tensor, usable: torch.Tensor, gains: np.nda
             scaled.append(difference.square().reshape(-1) / float(1.0 / gains[i] + 1.0))
     if not levels:
         return NoiseModel(0.0, least_floor)
-    level, value = torch.cat(levels), torch.cat(scaled) / _CHI2_MEDIAN
+    level, value = torch.cat(levels), torch.cat(scaled) / CHI2_MEDIAN
     stride = max(1, level.numel() // _NOISE_SAMPLES)
     level, value = level[::stride], value[::stride]
     order = torch.argsort(level)
