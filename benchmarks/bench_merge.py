@@ -100,6 +100,12 @@ def level_members(ev: np.ndarray) -> list[np.ndarray]:
     return [np.flatnonzero(levels == level) for level in sorted(set(levels.tolist()))]
 
 
+def median_aligned_db(frames: np.ndarray, truth: np.ndarray, masks: np.ndarray) -> float:
+    """Median over the frames but the reference (the first) of each (F, H, W, 3) frame's PSNR against its truth
+    (F, H, W, 3) over its mask (F, H, W)."""
+    return float(np.median([psnr_db(frames[i], truth[i], masks[i]) for i in range(1, len(frames))]))
+
+
 def measure(spec: PhotoBurst, moving: bool) -> tuple[dict, dict]:
     synthetic, region = spec.generate(), None
     if moving:
@@ -116,6 +122,7 @@ def measure(spec: PhotoBurst, moving: bool) -> tuple[dict, dict]:
     unrefined = align(as_depth_sees, depth.motion.reconstruction, depth_from_inverse_depth(depth.inverse_depth),
                       depth.confidence, without_flow)
     unrefined_seconds = time.perf_counter() - start
+    bound_images = bound.images()
     truth = synthetic.reference_at_exposure
     crop = central(truth.shape[1:3])
     reference = burst.images[burst.reference]
@@ -130,17 +137,11 @@ def measure(spec: PhotoBurst, moving: bool) -> tuple[dict, dict]:
         "ideal_gain_db": float(ideal),
         "whole_reference_db": psnr_db(reference, truth[0]),
         "whole_denoised_db": psnr_db(photographs.merged.denoised, truth[0]),
-        "aligned_db": float(np.median([psnr_db(aligned.image(i), truth[i], crop & aligned.valid[i] & bound.valid[i])
-                                       for i in range(1, burst.n_frames)])),
-        "true_geometry_db": float(np.median([psnr_db(bound.image(i), truth[i], crop & aligned.valid[i] & bound.valid[i])
-                                             for i in range(1, burst.n_frames)])),
+        "aligned_db": median_aligned_db(aligned.images(), truth, crop & aligned.valid & bound.valid),
+        "true_geometry_db": median_aligned_db(bound_images, truth, crop & aligned.valid & bound.valid),
         "no_flow_denoised_db": psnr_db(merge(unrefined, burst.exposure_times_s).denoised, truth[0], crop),
-        "no_flow_aligned_db": float(np.median([psnr_db(unrefined.image(i), truth[i],
-                                                       crop & unrefined.valid[i] & bound.valid[i])
-                                               for i in range(1, burst.n_frames)])),
-        "no_flow_true_geometry_db": float(np.median([psnr_db(bound.image(i), truth[i],
-                                                             crop & unrefined.valid[i] & bound.valid[i])
-                                                     for i in range(1, burst.n_frames)])),
+        "no_flow_aligned_db": median_aligned_db(unrefined.images(), truth, crop & unrefined.valid & bound.valid),
+        "no_flow_true_geometry_db": median_aligned_db(bound_images, truth, crop & unrefined.valid & bound.valid),
         "align_seconds": photographs.timings_s["align"], "no_flow_align_seconds": unrefined_seconds,
         "noise_shot": photographs.merged.noise.shot, "noise_floor": photographs.merged.noise.floor,
         "seconds": photographs.timings_s["align"] + photographs.timings_s["merge"],  # the merge times the fusion
@@ -170,8 +171,7 @@ def measure(spec: PhotoBurst, moving: bool) -> tuple[dict, dict]:
         hugin.update(enfuse_db=psnr_db(h_fused, fused_truth, crop), enfuse_ssim=ssim(h_fused, fused_truth, crop),
                      mertens_db=psnr_db(h_mertens, fused_truth, crop),
                      mertens_ssim=ssim(h_mertens, fused_truth, crop),
-                     aligned_db=float(np.median([psnr_db(h_aligned[i], truth[i], crop & h_masks[i] & bound.valid[i])
-                                                 for i in range(1, burst.n_frames)])))
+                     aligned_db=median_aligned_db(h_aligned, truth, crop & h_masks & bound.valid))
         if region is not None:
             hugin["region_enfuse_db"] = psnr_db(h_fused, fused_truth, region)
         pictures["enfuse"] = h_fused
