@@ -15,7 +15,7 @@ seconds from the pipeline's own timings.
 
 import numpy as np
 
-from burstdepth.evaluation import bad_pixel_mask, depth_errors
+from burstdepth.evaluation import bad_pixel_mask, depth_errors, pose_errors
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.pipeline import estimate_depth
 from burstdepth.types import Burst
@@ -26,16 +26,32 @@ from .kinect import kitchen_burst
 from .photo_textures import PHOTO_BURSTS
 
 
-def measure(name: str, family: str, burst: Burst, truth: np.ndarray, valid: np.ndarray | None = None) -> dict:
+def camera_errors(reconstruction, true_R: np.ndarray, true_t: np.ndarray) -> dict:
+    """Median and largest rotation and translation-direction errors of the frames, degrees."""
+    rotation, direction = pose_errors(reconstruction, true_R, true_t)
+    return {"rotation_median": float(np.median(rotation)), "rotation_max": float(rotation.max()),
+            "direction_median": float(np.median(direction)), "direction_max": float(direction.max())}
+
+
+def measure(name: str, family: str, burst: Burst, truth: np.ndarray, valid: np.ndarray | None = None,
+            true_cameras: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """Propagation and photometric depth of one burst, their errors against the (H, W) truth where ``valid``,
-    the confidence split and the seconds."""
+    the confidence split, the seconds, and with the (F, 3, 3) rotations and (F, 3) translations of
+    ``true_cameras`` the bundle adjustment's and the refined cameras' errors."""
     result = estimate_depth(burst, method="photometric")
     propagation = depth_errors(depth_from_inverse_depth(result.initial.inverse_depth), truth, valid)
     photometric = depth_errors(depth_from_inverse_depth(result.inverse_depth), truth, valid)
     row = {"burst": name, "family": family, "propagation": propagation.bad_pixel_rate,
            "photometric": photometric.bad_pixel_rate, "rmse_ratio": photometric.rmse / propagation.rmse,
-           "photometric_s": result.timings_s["photometric"], "warnings": list(result.warnings),
+           "photometric_s": result.timings_s["photometric"],
+           "cameras_s": result.timings_s.get("photometric_cameras", 0.0), "warnings": list(result.warnings),
            "confidence_mean": None, "confident_share": None, "bad_among_confident": None}
+    motion = result.motion
+    if true_cameras is not None and motion.frames == tuple(range(burst.n_frames)):
+        row["cameras_refined"] = motion.cameras_refined
+        adjusted = motion.reconstruction if motion.bundle_adjusted is None else motion.bundle_adjusted
+        row["bundle_adjustment"] = camera_errors(adjusted, *true_cameras)
+        row["refined"] = camera_errors(motion.reconstruction, *true_cameras)
     if result.confidence is not None:
         confident = result.confidence >= CONFIDENT
         bad = bad_pixel_mask(depth_from_inverse_depth(result.inverse_depth), truth, valid)
@@ -44,6 +60,25 @@ def measure(name: str, family: str, burst: Burst, truth: np.ndarray, valid: np.n
         row.update(confidence_mean=float(result.confidence.mean()), confident_share=float(confident.mean()),
                    bad_among_confident=float(bad[confident].mean()) if confident.any() else None)
     return row
+
+
+def camera_summary(rows: list[dict]) -> dict:
+    """Over the bursts: the median of each burst's median errors, before and after the refinement (all bursts and
+    those of σ 0.05), and how many bursts the refinement made worse."""
+    def median_of(cameras: str, error: str, subset: list[dict]) -> float:
+        return float(np.median([row[cameras][error] for row in subset]))
+
+    noisy = [row for row in rows if "σ=0.05" in row["burst"]]
+    return {
+        **{f"{error}_{cameras}": median_of(cameras, error, rows) for cameras in ("bundle_adjustment", "refined")
+           for error in ("rotation_median", "direction_median")},
+        **{f"noisy_direction_{cameras}": median_of(cameras, "direction_median", noisy)
+           for cameras in ("bundle_adjustment", "refined")},
+        "n_noisy": len(noisy),
+        **{f"worse_{error}": sum(row["refined"][error] > row["bundle_adjustment"][error] for row in rows)
+           for error in ("rotation_median", "direction_median")},
+        "cameras_s_median": float(np.median([row["cameras_s"] for row in rows])),
+    }
 
 
 def main() -> None:
@@ -55,7 +90,8 @@ def main() -> None:
     rows = []
     for generated, family in sets:
         synthetic = generated.generate()
-        rows.append(measure(generated.name, family, synthetic.to_burst(), synthetic.depth))
+        rows.append(measure(generated.name, family, synthetic.to_burst(), synthetic.depth,
+                            true_cameras=(synthetic.cam_from_world_R, synthetic.cam_from_world_t)))
         print(rows[-1], flush=True)
     kitchen = measure("kitchen, bracketed σ=0.02", "kitchen", *kitchen_burst(0.02, bracketed=True))
     print(kitchen, flush=True)
@@ -72,6 +108,7 @@ def main() -> None:
            for statistic, function in (("median", np.median), ("worst", np.max))},
         "better": sum(row["photometric"] < row["propagation"] for row in rows),
         "rmse_within_target": sum(row["rmse_ratio"] <= TARGETS["depth"]["rmse_ratio"] for row in rows),
+        "cameras": camera_summary([row for row in rows if "refined" in row]),
     }
     report.write("photometric_families", {"run": run_info(__name__), "targets": TARGETS["depth"], "rows": rows,
                                           "summary": summary, "n_bursts": len(rows), "kitchen": kitchen}, args.docs)

@@ -124,6 +124,13 @@ def test_no_residual_flow_reaches_the_alignment():
     assert not _pipeline_config(parsed).align.residual_flow
 
 
+def test_no_camera_refinement_reaches_the_pipeline():
+    default = _pipeline_config(_parser().parse_args(["run", "frames", "--out", "out"]))
+    assert default.photometric_cameras is not None
+    parsed = _parser().parse_args(["run", "frames", "--out", "out", "--no-camera-refinement"])
+    assert _pipeline_config(parsed).photometric_cameras is None
+
+
 @pytest.mark.parametrize("weights, message", [("missing.pt", "missing"), ("corrupt.pt", "corrupt")])
 def test_unusable_network_weights_fail_in_one_line(burst_dir, tmp_path, capsys, weights, message):
     path = tmp_path / weights

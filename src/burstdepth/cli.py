@@ -19,6 +19,7 @@ import numpy as np
 
 from . import __version__
 from .depth.baselines.plane_sweep import MAX_LABELS, PlaneSweepConfig
+from .depth.photometric_cameras import CameraRefineConfig
 from .depth.refine import RefineConfig
 from .errors import BurstDepthError, BurstInputError
 from .evaluation import depth_errors, motion_errors, psnr_db
@@ -88,6 +89,7 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
         working_long_side=args.working_size or None,
         align=AlignConfig(residual_flow=args.residual_flow),
         merge=args.merge,
+        photometric_cameras=CameraRefineConfig() if args.camera_refinement else None,
     )
 
 
@@ -103,7 +105,7 @@ def _write_results(out: Path, burst: Burst, result: DepthResult) -> None:
     keep = np.ones(depth.shape, bool) if result.confidence is None else result.confidence >= PLY_MIN_CONFIDENCE
     write_point_cloud(out / "points.ply", depth, burst.K, burst.frame(burst.reference), keep)
     write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction, result.motion.distortion,
-                                                 result.motion.notes))
+                                                 result.motion.notes, result.motion.cameras_refined))
 
 
 def _write_timings(out: Path, result: DepthResult, photographs_s: dict[str, float]) -> None:
@@ -505,6 +507,9 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-residual-flow", dest="residual_flow", action="store_false",
                         help="align the frames by the depth and cameras alone, without the sub-pixel flow to the "
                              "reference that corrects a slightly wrong depth (docs/merge.md)")
+    parser.add_argument("--no-camera-refinement", dest="camera_refinement", action="store_false",
+                        help="photometric: keep the bundle adjustment's cameras instead of refining them on the "
+                             "photometric depth's pixels (docs/photometric_families.md)")
     parser.add_argument("--depth-only", action="store_true",
                         help="stop after the depth: no aligned frames, denoised or fused image")
     parser.add_argument("--frames", dest="video_frames", type=_positive_int, default=DEFAULT_VIDEO_FRAMES,

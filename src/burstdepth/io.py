@@ -436,10 +436,11 @@ def load_burst(
 
 
 def cameras_json(burst: Burst, reconstruction: Reconstruction, distortion: tuple[float, float] = (0.0, 0.0),
-                 notes: Sequence[str] = ()) -> dict:
+                 notes: Sequence[str] = (), cameras_refined: int = 0) -> dict:
     """The content of ``cameras.json``: frames in input order, ``R``, ``t`` = cam_from_world; the input
     frames' radial distortion when it was calibrated (K and the depth are then the pinhole view's); ``notes``
-    on the frames (those left out)."""
+    on the frames (those left out); where the poses come from (``cameras_refined``: how many frames' poses the
+    photometric refinement moved)."""
     width, height = burst.size
     lens = {}
     if any(distortion):
@@ -455,6 +456,9 @@ def cameras_json(burst: Burst, reconstruction: Reconstruction, distortion: tuple
         **lens,
         "intrinsics_source": burst.intrinsics_source,
         "reference": burst.reference,
+        "poses": "bundle adjustment of the tracks" if not cameras_refined else (
+            f"bundle adjustment of the tracks, then {cameras_refined} frames refined on the tracks and every "
+            "confident pixel of the photometric depth"),
         "frames": [
             {"file": name, "R": R.tolist(), "t": t.tolist()}
             for name, R, t in zip(burst.files, reconstruction.cam_from_world_R, reconstruction.cam_from_world_t)

@@ -14,6 +14,7 @@ from .depth.derotate import derotate
 from .depth.initial import InitialDepth, InitialDepthConfig, sparse_points
 from .depth.median_filter import weighted_median
 from .depth.photometric import PhotometricConfig, photometric_depth
+from .depth.photometric_cameras import CameraRefineConfig, refine_cameras
 from .depth.propagation import propagate
 from .depth.refine import Predictor, RefineConfig, refine
 from .depth.upsample import downscaled_burst, guided_upsample, rescaled_reconstruction, rescaled_tracks, working_size
@@ -62,6 +63,8 @@ class PipelineConfig:
     merge: str = "pixels"  # photo.merge.MERGE_METHODS: pixel by pixel, or tile by tile (finer, slower)
     plane_sweep: PlaneSweepConfig = field(default_factory=PlaneSweepConfig)
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
+    # "photometric" refines the cameras on its depth (depth.photometric_cameras); None: the bundle adjustment's
+    photometric_cameras: CameraRefineConfig | None = field(default_factory=CameraRefineConfig)
     equalize_input: bool = False  # histogram-equalise every frame before the depth (the paper's baselines on brackets)
     working_long_side: int | None = 1024  # larger frames: depth at this long side, then guided upsampling (None: off)
 
@@ -92,6 +95,8 @@ class MotionResult:
     distortion: Distortion = NO_DISTORTION
     frames: tuple[int, ...] | None = None
     notes: tuple[str, ...] = ()
+    cameras_refined: int = 0  # frames whose cameras the photometric refinement moved (depth.photometric_cameras)
+    bundle_adjusted: Reconstruction | None = None  # the bundle adjustment's cameras where that refinement ran
 
     def depth_parallax_px(self) -> float:
         """How far the nearest and farthest sparse points (the 2nd and 98th percentile of their inverse depths)
@@ -323,8 +328,12 @@ def _motion_at_input_resolution(motion: MotionResult, scale: tuple[float, float]
     if calibration is not None:
         calibration = replace(calibration, K=scaled_intrinsics(calibration.K, back),
                               tried_px=tuple(back[0] * f for f in calibration.tried_px))
+    bundle_adjusted = motion.bundle_adjusted
+    if bundle_adjusted is not None:
+        bundle_adjusted = rescaled_reconstruction(bundle_adjusted, back)
     return replace(motion, tracks=rescaled_tracks(motion.tracks, back), K=scaled_intrinsics(motion.K, back),
-                   reconstruction=rescaled_reconstruction(motion.reconstruction, back), calibration=calibration)
+                   reconstruction=rescaled_reconstruction(motion.reconstruction, back), calibration=calibration,
+                   bundle_adjusted=bundle_adjusted)
 
 
 def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Method, predictor: Predictor | None,
@@ -367,6 +376,10 @@ def _propagated_or_refined_depth(burst: Burst, motion: MotionResult, config: Pip
                                         config.photometric, config.initial_depth.propagation,
                                         config.initial_depth.median)
         kept = () if refined.note is None else (refined.note,)
+        if refined.confidence is not None and config.photometric_cameras is not None:
+            progress("refining the cameras on every confident pixel")
+            with _timed(timings_s, "photometric_cameras"):
+                motion = _photometrically_posed(burst, motion, refined, config.photometric_cameras)
         return DepthResult(motion, initial, refined.inverse_depth, refined.confidence, method, timings_s, kept)
 
     if predictor is None:
@@ -388,6 +401,20 @@ def _propagated_or_refined_depth(burst: Burst, motion: MotionResult, config: Pip
     inverse_depth = np.where(known, refined.inverse_depth, 0.0).astype(np.float32)
     confidence = np.where(known, refined.confidence, 0.0).astype(np.float32)
     return DepthResult(motion, initial, inverse_depth, confidence, method, timings_s)
+
+
+def _photometrically_posed(burst: Burst, motion: MotionResult, depth, config: CameraRefineConfig) -> MotionResult:
+    """The motion with its cameras refined on the photometric ``depth`` (depth.photometric.PhotometricDepth) of the
+    burst the depth saw (its tracks, like its frames, in the pinhole image)."""
+    frames = depth.frames
+    small = frames.size
+    refined = refine_cameras(frames, motion.reconstruction, motion.tracks.xy, frames.size[0] / burst.size[0],
+                             cv2.resize(depth.inverse_depth, small, interpolation=cv2.INTER_AREA),
+                             cv2.resize(depth.confidence, small, interpolation=cv2.INTER_AREA), config)
+    if not refined.refined.any():
+        return motion
+    return replace(motion, reconstruction=refined.reconstruction, cameras_refined=int(refined.refined.sum()),
+                   bundle_adjusted=motion.reconstruction)
 
 
 def _judged(depth: DepthResult) -> DepthResult:

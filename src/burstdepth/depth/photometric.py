@@ -371,11 +371,13 @@ class PhotometricDepth:
         inverse_depth: (H, W) float32, the reference's resolution (the propagated depth where it was kept).
         confidence: (H, W) float32 in [0, 1]; None where the propagated depth was kept (it has none).
         note: one sentence where the propagated depth was kept, else None.
+        frames: the working frames the depth was read from (noise levels at the propagated depth).
     """
 
     inverse_depth: np.ndarray
     confidence: np.ndarray | None
-    note: str | None = None
+    note: str | None
+    frames: Frames
 
 
 def photometric_depth(burst: Burst, reconstruction: Reconstruction, sparse_xy: np.ndarray,
@@ -405,8 +407,8 @@ def photometric_depth(burst: Burst, reconstruction: Reconstruction, sparse_xy: n
     if not cost_fused <= cost_initial:
         note = (f"the photometric refinement did not lower the frames' disagreement ({cost_fused:.3g} against "
                 f"{cost_initial:.3g} for the propagated depth), so the propagated depth is kept")
-        return PhotometricDepth(initial, None, note)
+        return PhotometricDepth(initial, None, note, frames)
     apart = (working_fused - winner) / (_AGREEMENT_LABELS * (labels[1] - labels[0]))
     confidence = distinctness(aggregated) * np.exp(-0.5 * apart**2)
     confidence = cv2.resize(confidence.astype(np.float32), burst.size, interpolation=cv2.INTER_LINEAR)
-    return PhotometricDepth(fused, np.clip(confidence, 0.0, 1.0), None)
+    return PhotometricDepth(fused, np.clip(confidence, 0.0, 1.0), None, frames)
