@@ -7,7 +7,8 @@ the real captures in ../shared/data as textures, or weakly textured walls, thin 
 blur of 0.6 px); apart from them, the real kitchen frames of docs/depth.md (simulated noise 0.02 and bracketing,
 the Kinect depth registered to the colour camera as the truth: benchmarks/kinect.py). Bad pixels and RMSE as
 docs/depth.md (burstdepth.evaluation.depth_errors); the confidence split at 0.5; the photometric stage's
-seconds from the pipeline's own timings.
+seconds from the pipeline's own timings; on the generated bursts, the bundle adjustment's and the photometrically
+refined cameras' errors against the generator's (burstdepth.evaluation.pose_errors).
 
     python -m benchmarks.bench_photometric_families          # docs/photometric_families.md and its JSON
     python -m benchmarks.bench_photometric_families --quick  # the first burst of each set
