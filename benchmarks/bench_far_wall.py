@@ -4,8 +4,9 @@ On the far_wall bursts of benchmarks/photo_textures.py the photometric depth is 
 (docs/photometric_families.md). This asks whether any aggregation of the photometric stage's per-pixel cost
 (burstdepth.depth.photometric.pixel_cost, pooled over 3x3 px as the stage pools it) could read the wall, and
 whether the cameras are what stops it. The wall's pixels are given by the truth (depth beyond WALL_DEPTH_M), and
-for each of three inputs — our cameras and the noisy frames, the generator's cameras and the noisy frames, the
-generator's cameras and the noise-free frames — it measures the share of wall pixels whose least-cost label is
+for each of four inputs — our cameras (the bundle adjustment's, and as --method photometric refines them) and the
+noisy frames, the generator's cameras and the noisy frames, the generator's cameras and the noise-free frames — it
+measures the share of wall pixels whose least-cost label is
 within 10 % of the true inverse depth, per pixel and after a box of BOX_PX px, and the best single plane over the
 whole wall (inverse depth affine in the pixel coordinates, the truth's own form), searched over the cost volume:
 its median relative error on the wall. Labels: LABELS inverse depths from 0 to 1.15 times the nearest true one,
@@ -71,9 +72,9 @@ def measure(burst_spec) -> dict:
     synthetic = burst_spec.generate()
     burst = synthetic.to_burst()
     truth = (1.0 / synthetic.depth).astype(np.float32)
-    ours = estimate_depth(burst, method="propagation")
+    ours = estimate_depth(burst, method="photometric")
     assert ours.motion.frames is None or len(ours.motion.frames) == burst.n_frames, "a frame was left out"
-    reconstruction = ours.motion.reconstruction
+    reconstruction = ours.motion.bundle_adjusted
     xy = np.round(reconstruction.reference_xy).astype(int)
     in_front = reconstruction.inverse_depth > 0
     gauge = float(np.median(truth[xy[in_front, 1].clip(0, truth.shape[0] - 1), xy[in_front, 0].clip(0, truth.shape[1] - 1)]
@@ -81,6 +82,7 @@ def measure(burst_spec) -> dict:
     labels = np.linspace(0.0, 1.15 * float(truth.max()), LABELS)  # truth's units
     noise_free = replace(burst, images=synthetic.clean.astype(np.float32))
     inputs = {"our cameras, noisy frames": (burst, reconstruction, ours.inverse_depth, gauge),
+              "our cameras refined, noisy frames": (burst, ours.motion.reconstruction, ours.inverse_depth, gauge),
               "true cameras, noisy frames": (burst, synthetic.true_reconstruction(), truth, 1.0),
               "true cameras, noise-free frames": (noise_free, synthetic.true_reconstruction(), truth, 1.0)}
     row = {"burst": burst_spec.name, "wall_share": float((synthetic.depth > WALL_DEPTH_M).mean()), "inputs": []}
