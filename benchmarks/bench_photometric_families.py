@@ -8,7 +8,8 @@ blur of 0.6 px); apart from them, the real kitchen frames of docs/depth.md (simu
 the Kinect depth registered to the colour camera as the truth: benchmarks/kinect.py). Bad pixels and RMSE as
 docs/depth.md (burstdepth.evaluation.depth_errors); the confidence split at 0.5; the photometric stage's
 seconds from the pipeline's own timings; on the generated bursts, the bundle adjustment's and the photometrically
-refined cameras' errors against the generator's (burstdepth.evaluation.pose_errors).
+refined cameras' errors against the generator's (burstdepth.evaluation.pose_errors); and where an object moves
+across two bursts of docs/merge.md, the confidence there.
 
     python -m benchmarks.bench_photometric_families          # docs/photometric_families.md and its JSON
     python -m benchmarks.bench_photometric_families --quick  # the first burst of each set
@@ -22,9 +23,10 @@ from burstdepth.pipeline import estimate_depth
 from burstdepth.types import Burst
 
 from . import report
+from .bench_merge import MOVING_BURSTS
 from .common import CONFIDENT, DEPTH_BURSTS, TARGETS, argument_parser, run_info
 from .kinect import kitchen_burst
-from .photo_textures import PHOTO_BURSTS
+from .photo_textures import PHOTO_BURSTS, with_moving_object
 
 
 def camera_errors(reconstruction, true_R: np.ndarray, true_t: np.ndarray) -> dict:
@@ -82,6 +84,19 @@ def camera_summary(rows: list[dict]) -> dict:
     }
 
 
+def moving_object_confidence(spec) -> dict:
+    """Where an object moves across the burst (benchmarks.photo_textures.with_moving_object): the photometric
+    confidence in the pixels it covers in any frame and elsewhere, and the share of its pixels of confidence at
+    least CONFIDENT (the depth there is the scene's behind it in all but one frame: no depth of it can be right)."""
+    moving = with_moving_object(spec.generate(), spec.seed)
+    result = estimate_depth(moving.burst.to_burst(), method="photometric")
+    region, confidence = moving.region, result.confidence
+    return {"burst": f"{spec.name} + moving object", "region_share": float(region.mean()),
+            "region_confidence": float(confidence[region].mean()),
+            "elsewhere_confidence": float(confidence[~region].mean()),
+            "region_confident_share": float((confidence[region] >= CONFIDENT).mean())}
+
+
 def main() -> None:
     args = argument_parser(__doc__, "the first burst of each set").parse_args()
     sets = [(burst, "generated (docs/depth.md)") for burst in DEPTH_BURSTS]
@@ -96,6 +111,8 @@ def main() -> None:
         print(rows[-1], flush=True)
     kitchen = measure("kitchen, bracketed σ=0.02", "kitchen", *kitchen_burst(0.02, bracketed=True))
     print(kitchen, flush=True)
+    moving = [moving_object_confidence(spec) for spec in MOVING_BURSTS]
+    print(moving, flush=True)
     families = {}
     for row in rows:
         families.setdefault(row["family"], []).append(row)
@@ -112,7 +129,8 @@ def main() -> None:
         "cameras": camera_summary([row for row in rows if "refined" in row]),
     }
     report.write("photometric_families", {"run": run_info(__name__), "targets": TARGETS["depth"], "rows": rows,
-                                          "summary": summary, "n_bursts": len(rows), "kitchen": kitchen}, args.docs)
+                                          "summary": summary, "n_bursts": len(rows), "kitchen": kitchen,
+                                          "moving": moving}, args.docs)
 
 
 if __name__ == "__main__":

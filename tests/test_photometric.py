@@ -124,3 +124,20 @@ def test_photometric_settings_are_checked():
                 {"edge_contrast": 0.0}, {"dense_weight": -1.0}, {"cost_cap": 0.0}):
         with pytest.raises(ValueError, match="photometric"):
             replace(PhotometricConfig(), **bad)
+
+
+def test_a_moving_object_gets_low_confidence():
+    """The photometric model cannot hold where an object moves: no depth of it fits every frame."""
+    synthetic = generate_burst(seed=0, n_frames=12, width=320, height=240, sigma=0.02, bracketed=False)
+    rng = np.random.default_rng(5)
+    patch = (rng.uniform(0, 255, (12, 12, 3)).repeat(4, 0).repeat(4, 1)).astype(np.uint8)  # 48 px, blocky texture
+    frames = synthetic.frames.copy()
+    region = np.zeros(frames.shape[1:3], bool)
+    for i in range(len(frames)):
+        x, y = 120 + 3 * i, 96 + 2 * i  # 3.6 px per frame from the reference, frame 0
+        frames[i, y:y + 48, x:x + 48] = patch
+        region[y:y + 48, x:x + 48] = True
+    burst = replace(synthetic, frames=frames).to_burst()
+    confidence = estimate_depth(burst, method="photometric").confidence
+    assert confidence[region].mean() < 0.5 * confidence[~region].mean()
+    assert np.mean(confidence[region] >= 0.5) < 0.1
