@@ -147,9 +147,9 @@ class _Frame:
         Q, depth, u, v = _projected(self.K, R, t, self.tracks.rays, self.tracks.inverse_depth)
         return Q, depth, (np.stack([u, v], axis=1) - self.tracks.xy) / np.float32(self.tracks.sigma)
 
-    def evaluate(self, R: np.ndarray, t: np.ndarray, gain: float, offset: float, jacobian: bool):
-        """The robust cost, dense_weight times the evidence pixels' plus the tracks'; with ``jacobian``, also the
-        (8, 8) normal matrix and (8,) gradient of the IRLS step in (dtheta, dt, da, db). inf with too few pixels."""
+    def evaluate(self, R: np.ndarray, t: np.ndarray, gain: float, offset: float):
+        """The robust cost, dense_weight times the evidence pixels' plus the tracks', and the (8, 8) normal matrix
+        and (8,) gradient of the IRLS step in (dtheta, dt, da, db); (inf, None, None) with too few pixels."""
         Q, depth, u, v = _projected(self.K, R, t, self.rays, self.w)
         usable = (_sampled(self.sample_mask, u, v, cv2.INTER_NEAREST) == 255) & (Q[2] > 1e-6)
         if usable.sum() < _MIN_PIXELS:
@@ -165,8 +165,6 @@ class _Frame:
         # the frame sums fewer of them but does not fit better
         per_pixel = np.float32(self.dense_weight * len(self.w) / len(u))
         total = float(per_pixel * cost.sum()) + float(track_cost.sum())
-        if not jacobian:
-            return total, None, None
         scale = np.float32(gain) / self.noise
         gx, gy = _sampled(self.gradient_x, u, v, cv2.INTER_LINEAR), _sampled(self.gradient_y, u, v, cv2.INTER_LINEAR)
         J = np.concatenate([_pose_jacobian(self.K, Q[:, usable], depth[usable], self.w[usable], scale * gx, scale * gy),
@@ -187,7 +185,7 @@ class _Frame:
 def _fit(frame: _Frame, R: np.ndarray, t: np.ndarray, config: CameraRefineConfig):
     """Levenberg-Marquardt on one frame from (R, t, gain 1, offset 0): (R, t, cost before, cost after)."""
     gain, offset = 1.0, 0.0
-    before, normal, gradient = frame.evaluate(R, t, gain, offset, jacobian=True)
+    before, normal, gradient = frame.evaluate(R, t, gain, offset)
     cost, damping = before, config.damping
     if not np.isfinite(before):
         return R, t, before, before
@@ -199,7 +197,7 @@ def _fit(frame: _Frame, R: np.ndarray, t: np.ndarray, config: CameraRefineConfig
             break
         turn = so3_exp(step[:3])
         candidate = (turn @ R, turn @ t + step[3:6], gain + step[6], offset + step[7])
-        new_cost, new_normal, new_gradient = frame.evaluate(*candidate, jacobian=True)
+        new_cost, new_normal, new_gradient = frame.evaluate(*candidate)
         if new_cost < cost:
             (R, t, gain, offset), cost = candidate, new_cost
             normal, gradient, damping = new_normal, new_gradient, damping * 0.3
