@@ -200,7 +200,6 @@ FRAME_CASES = [
     (frames_flat, "too little texture"),
     (frames_saturated, "100 % of it is saturated or black"),
     (frames_black, "100 % of it is saturated or black"),
-    (frames_identical, "barely moved"),
     (frames_half_another_scene, "could be tracked through the burst .* frames of a different scene"),
     (frames_not_a_video, "cannot open .*frames.mp4 as a video"),
     (frames_empty_video, "frames.avi"),
@@ -501,6 +500,29 @@ def test_a_frame_of_another_scene_is_left_out(small_burst, tmp_path, capsys):
     assert [Path(frame["file"]).name for frame in cameras["frames"]] == [f"{i:03d}.png" for i in range(8) if i != 5]
     assert "005.png" in cameras["notes"][0] and len(list((out / "aligned").iterdir())) == 7
     assert_complete(out)
+
+
+def test_a_tripod_burst_gives_the_photographs_and_a_flagged_flat_depth(small_burst, tmp_path, capsys):
+    frames = _copy(small_burst, tmp_path)
+    frames_identical(frames)  # no camera motion at all
+    out = tmp_path / "out"
+    assert main(["run", str(frames), "--intrinsics", str(small_burst / "intrinsics.json"), "--out", str(out),
+                 "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "too little parallax for depth" in err and "no depth was read" in err
+    assert json.loads((out / "depth.json").read_text())["reliable"] is False
+    assert np.load(out / "confidence.npy").max() == 0.0
+    assert (out / "denoised.png").exists() and (out / "fused.png").exists()
+    assert_complete(out)
+
+
+def test_a_sub_millimetre_burst_is_flagged_with_no_confident_depth():
+    burst = generate_burst(seed=0, n_frames=12, width=320, height=240, sigma=0.02, baseline_scale=0.1)
+    assert np.linalg.norm(burst.cam_from_world_t, axis=1).max() < 1e-3  # metres
+    depth = estimate_depth(burst.to_burst(), method="photometric")
+    assert not depth.reliable and not depth.motion.sees_depth
+    assert "too little parallax for depth" in depth.warnings[0]
+    assert depth.confidence.mean() < 0.2
 
 
 @pytest.mark.parametrize("method", ["dmvs", "photometric"])

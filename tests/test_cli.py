@@ -180,12 +180,6 @@ def _bad_flat(frames):
         cv2.imwrite(str(path), np.full((240, 320, 3), 128, np.uint8))
 
 
-def _bad_static(frames):
-    first = cv2.imread(str(frames / "000.png"))
-    for path in frames.iterdir():
-        cv2.imwrite(str(path), first)
-
-
 def _bad_size(frames):
     cv2.imwrite(str(frames / "003.png"), np.zeros((100, 100, 3), np.uint8))
 
@@ -205,7 +199,6 @@ def _bad_saturated(frames):
         (_bad_size, None, "differ in size"),
         (_bad_file, None, "cannot read .*005.png"),
         (_bad_flat, None, "too little texture"),
-        (_bad_static, None, "barely moved"),
     ],
 )
 def test_bad_bursts_fail_in_one_line_and_write_nothing(burst_dir, tmp_path, capsys, spoil, count, message):

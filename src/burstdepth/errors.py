@@ -17,3 +17,16 @@ class BurstInputError(BurstDepthError, ValueError):
 class ReconstructionError(BurstDepthError, RuntimeError):
     """The burst was read, but the geometry cannot be estimated from it:
     no texture to track, no camera motion, a degenerate bundle adjustment."""
+
+
+class TooLittleParallaxError(ReconstructionError):
+    """The cameras were solved but barely translate: no depth can be seen (a tripod, a pure rotation).
+
+    Attributes:
+        reconstruction: the bundle adjustment's solution (types.Reconstruction): its rotations hold, its
+            translations and sparse depths are noise.
+    """
+
+    def __init__(self, message: str, reconstruction):
+        super().__init__(message)
+        self.reconstruction = reconstruction

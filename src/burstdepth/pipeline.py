@@ -18,7 +18,7 @@ from .depth.photometric_cameras import CameraRefineConfig, refine_cameras
 from .depth.propagation import propagate
 from .depth.refine import Predictor, RefineConfig, refine
 from .depth.upsample import downscaled_burst, guided_upsample, rescaled_reconstruction, rescaled_tracks, working_size
-from .errors import ReconstructionError
+from .errors import ReconstructionError, TooLittleParallaxError
 from .geometry.camera import pixel_rays, project, scaled_intrinsics
 from .geometry.distortion import NO_DISTORTION, Distortion, undistort_frames
 from .geometry.flow_depth import derotated_translation, flow_basis_at
@@ -43,6 +43,8 @@ _MIN_CONFIDENT_SHARE = 0.2  # ... and a depth map with fewer is reported as unre
 MIN_DEPTH_PARALLAX_PX = 0.5
 # the confidence of a depth the tracks barely show, at most: as much as photo.align still uses (its _MIN_CONFIDENCE)
 _UNRELIABLE_CONFIDENCE = 0.1
+FLAT_DEPTH_NOTE = ("the cameras barely translate (a tripod or a pure rotation?), so no depth was read: the depth map "
+                   "is a plane at one distance, and the frames are aligned by their rotations")
 # the motion the depth explains beyond a homography per frame must be this many times the tracks' noise
 # (MotionResult.depth_signal_to_noise) for the depth to be seen in them: the usual three-sigma detection
 MIN_DEPTH_SIGNAL_TO_NOISE = 3.0
@@ -97,6 +99,7 @@ class MotionResult:
     notes: tuple[str, ...] = ()
     cameras_refined: int = 0  # frames whose cameras the photometric refinement moved (depth.photometric_cameras)
     bundle_adjusted: Reconstruction | None = None  # the bundle adjustment's cameras where that refinement ran
+    sees_depth: bool = True  # False: the cameras barely translate (a tripod, a pure rotation), no depth is read
 
     def depth_parallax_px(self) -> float:
         """How far the nearest and farthest sparse points (the 2nd and 98th percentile of their inverse depths)
@@ -227,16 +230,25 @@ def _structure_from_small_motion(burst: Burst, config: PipelineConfig, timings_s
     if weak_frames(tracks):  # not posed: the frames are left out first (structure_from_small_motion)
         return MotionResult(tracks, None, timings_s, burst.K)
     K, calibration, distortion = burst.K, None, NO_DISTORTION
-    if config.calibrate in ("focal", "focal+distortion"):
-        with _timed(timings_s, "calibrate"):
-            calibration = calibrate_focal(tracks, burst.K, config.bundle_adjust)
-        K = calibration.K
-    with _timed(timings_s, "bundle_adjust"):
-        if config.calibrate == "focal+distortion":
-            reconstruction, K, distortion = bundle_adjust_lens(tracks, K, config.bundle_adjust)
-            tracks = undistorted_tracks(tracks, K, distortion)
-        else:
-            reconstruction = bundle_adjust(tracks, K, config.bundle_adjust)
+    try:
+        if config.calibrate in ("focal", "focal+distortion"):
+            with _timed(timings_s, "calibrate"):
+                calibration = calibrate_focal(tracks, burst.K, config.bundle_adjust)
+            K = calibration.K
+        with _timed(timings_s, "bundle_adjust"):
+            if config.calibrate == "focal+distortion":
+                reconstruction, K, distortion = bundle_adjust_lens(tracks, K, config.bundle_adjust)
+                tracks = undistorted_tracks(tracks, K, distortion)
+            else:
+                reconstruction = bundle_adjust(tracks, K, config.bundle_adjust)
+    except TooLittleParallaxError:  # a tripod or a pure rotation: the rotations still align the frames
+        K, calibration, distortion = burst.K, None, NO_DISTORTION  # no focal length can be told without parallax
+        with _timed(timings_s, "bundle_adjust"):
+            try:
+                reconstruction = bundle_adjust(tracks, K, config.bundle_adjust)
+            except TooLittleParallaxError as at_given_focal:
+                reconstruction = at_given_focal.reconstruction
+        return MotionResult(tracks, reconstruction, timings_s, K, sees_depth=False)
     return MotionResult(tracks, reconstruction, timings_s, K, calibration, distortion)
 
 
@@ -348,7 +360,13 @@ def _estimate_depth_as_given(burst: Burst, config: PipelineConfig, method: Metho
         progress("undistorting the frames")
         with _timed(timings_s, "undistort"):
             burst = replace(burst, images=undistort_frames(burst.images, motion.K, motion.distortion))
-    if method == "planesweep":
+    if not motion.sees_depth:
+        # no depth to read: a plane at the sparse points' median depth (the gauge's unit), confidence 0; the frames
+        # align by their rotations (_judged says why)
+        width, height = burst.size
+        depth = DepthResult(motion, None, np.ones((height, width), np.float32), np.zeros((height, width), np.float32),
+                            method, timings_s)
+    elif method == "planesweep":
         depth = _plane_sweep_depth(burst, motion, config, timings_s, progress)
     else:
         depth = _propagated_or_refined_depth(burst, motion, config, method, predictor, progress, timings_s)
@@ -435,6 +453,8 @@ def _judged(depth: DepthResult) -> DepthResult:
             f"the tracks move only {signal_to_noise:.1f} times their noise (need {MIN_DEPTH_SIGNAL_TO_NOISE:g})"
         )
     warnings = [f"{why}; move the camera more (sideways) or take more frames" for why in unseen]
+    if not depth.motion.sees_depth:
+        warnings.append(FLAT_DEPTH_NOTE)
     if unseen and confidence is not None:
         confidence = np.minimum(confidence, _UNRELIABLE_CONFIDENCE)
     elif confidence is not None:

@@ -45,7 +45,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..errors import ReconstructionError
+from ..errors import ReconstructionError, TooLittleParallaxError
 from ..geometry.camera import pixel_rays, project
 from ..geometry.distortion import NO_DISTORTION, Distortion, undistort_pixels
 from ..geometry.rotation import first_order_rotation, skew, so3_exp, so3_log
@@ -494,12 +494,6 @@ def _bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig, ca
     moved = rotated + inverse_depths[None, :, None] * translations[:, None, :]
     parallax_px = np.linalg.norm(project(K_solved, moved) - project(K_solved, rotated), axis=-1)
     largest_parallax_px = float(np.max(np.median(parallax_px, axis=1)))
-    if largest_parallax_px < _MIN_PARALLAX_PX:
-        raise ReconstructionError(
-            f"the camera barely moved (largest parallax {largest_parallax_px:.2f} px, need {_MIN_PARALLAX_PX}): "
-            "depth cannot be seen from this burst; hand-held motion is needed, a tripod or a pure rotation gives none"
-        )
-
     reconstruction = Reconstruction(
         # first-order rotation vectors are reported as the rotations they approximate
         cam_from_world_R=rotation_matrices(state.rotation_vectors, "exact"),
@@ -511,4 +505,9 @@ def _bundle_adjust(tracks: Tracks, K: np.ndarray, config: BundleAdjustConfig, ca
         reprojection_rms_px=reprojection_rms_px,
         reference=ref,
     )
+    if largest_parallax_px < _MIN_PARALLAX_PX:
+        raise TooLittleParallaxError(
+            f"the camera barely moved (largest parallax {largest_parallax_px:.2f} px, need {_MIN_PARALLAX_PX}): "
+            "depth cannot be seen from this burst; hand-held motion is needed, a tripod or a pure rotation gives none",
+            reconstruction)
     return reconstruction, K_solved, distortion
