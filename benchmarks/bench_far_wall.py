@@ -15,13 +15,18 @@ in the truth's units (our cameras' gauge scaled by the sparse points' median rat
     python -m benchmarks.bench_far_wall    # docs/far_wall.md and its JSON
 """
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import cv2
 import numpy as np
 
-from burstdepth.depth.photometric import pixel_cost, sub_label_winner, with_noise_levels, working_frames
+from burstdepth.depth.photometric import (
+    PhotometricConfig,
+    pooled_costs,
+    sub_label_winner,
+    with_noise_levels,
+    working_frames,
+)
 from burstdepth.pipeline import estimate_depth
 
 from . import report
@@ -35,15 +40,6 @@ PLANE_PIXELS = 20000  # wall pixels the plane search evaluates (a fixed random s
 SLOPES = np.linspace(-0.3, 0.3, 13)  # plane slopes tried, inverse depth per image width
 OFFSET_STEPS = np.linspace(-3.0, 3.0, 13)  # plane offsets tried around the best fronto-parallel one, label steps
 WITHIN = 0.1  # a label within this share of the true inverse depth is right
-
-
-def cost_volume(frames, labels: np.ndarray) -> np.ndarray:
-    """(h, w, L) the photometric stage's pooled per-pixel cost at each label (its own pooling, 3x3 px)."""
-    def pooled(label: float) -> np.ndarray:
-        return cv2.blur(pixel_cost(frames, float(label), 1.0), (3, 3), borderType=cv2.BORDER_REFLECT)
-
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        return np.stack(list(pool.map(pooled, labels)), axis=-1)
 
 
 def best_plane(volume: np.ndarray, labels: np.ndarray, wall: np.ndarray) -> np.ndarray:
@@ -90,7 +86,7 @@ def measure(burst_spec) -> dict:
         frames = working_frames(frames_of, cameras, 0.5)
         frames = with_noise_levels(frames, cv2.resize(start.astype(np.float32), frames.size,
                                                       interpolation=cv2.INTER_AREA))
-        volume = cost_volume(frames, labels / to_truth)
+        volume = pooled_costs(frames, labels / to_truth, PhotometricConfig().cost_cap)
         true_small = cv2.resize(truth, frames.size, interpolation=cv2.INTER_AREA)
         wall = cv2.resize((synthetic.depth > WALL_DEPTH_M).astype(np.uint8), frames.size,
                           interpolation=cv2.INTER_NEAREST) > 0

@@ -97,9 +97,18 @@ class MotionResult:
     distortion: Distortion = NO_DISTORTION
     frames: tuple[int, ...] | None = None
     notes: tuple[str, ...] = ()
-    cameras_refined: int = 0  # frames whose cameras the photometric refinement moved (depth.photometric_cameras)
-    bundle_adjusted: Reconstruction | None = None  # the bundle adjustment's cameras where that refinement ran
+    bundle_adjusted: Reconstruction | None = None  # the bundle adjustment's cameras where the photometric
+    # refinement (depth.photometric_cameras) moved some
     sees_depth: bool = True  # False: the cameras barely translate (a tripod, a pure rotation), no depth is read
+
+    @property
+    def cameras_refined(self) -> int:
+        """How many frames' cameras the photometric refinement moved (0 where it did not run)."""
+        if self.bundle_adjusted is None:
+            return 0
+        before, after = self.bundle_adjusted, self.reconstruction
+        moved = np.any(before.cam_from_world_R != after.cam_from_world_R, axis=(1, 2))
+        return int(np.sum(moved | np.any(before.cam_from_world_t != after.cam_from_world_t, axis=1)))
 
     def depth_parallax_px(self) -> float:
         """How far the nearest and farthest sparse points (the 2nd and 98th percentile of their inverse depths)
@@ -241,14 +250,15 @@ def _structure_from_small_motion(burst: Burst, config: PipelineConfig, timings_s
                 tracks = undistorted_tracks(tracks, K, distortion)
             else:
                 reconstruction = bundle_adjust(tracks, K, config.bundle_adjust)
-    except TooLittleParallaxError:  # a tripod or a pure rotation: the rotations still align the frames
-        K, calibration, distortion = burst.K, None, NO_DISTORTION  # no focal length can be told without parallax
-        with _timed(timings_s, "bundle_adjust"):
-            try:
-                reconstruction = bundle_adjust(tracks, K, config.bundle_adjust)
-            except TooLittleParallaxError as at_given_focal:
-                reconstruction = at_given_focal.reconstruction
-        return MotionResult(tracks, reconstruction, timings_s, K, sees_depth=False)
+    except TooLittleParallaxError as error:  # a tripod or a pure rotation: the rotations still align the frames
+        reconstruction = error.reconstruction
+        if config.calibrate != "none":  # refused while calibrating: no focal length can be told without parallax
+            with _timed(timings_s, "bundle_adjust"):
+                try:
+                    reconstruction = bundle_adjust(tracks, burst.K, config.bundle_adjust)
+                except TooLittleParallaxError as at_given_focal:
+                    reconstruction = at_given_focal.reconstruction
+        return MotionResult(tracks, reconstruction, timings_s, burst.K, sees_depth=False)
     return MotionResult(tracks, reconstruction, timings_s, K, calibration, distortion)
 
 
@@ -431,8 +441,7 @@ def _photometrically_posed(burst: Burst, motion: MotionResult, depth, config: Ca
                              cv2.resize(depth.confidence, small, interpolation=cv2.INTER_AREA), config)
     if not refined.refined.any():
         return motion
-    return replace(motion, reconstruction=refined.reconstruction, cameras_refined=int(refined.refined.sum()),
-                   bundle_adjusted=motion.reconstruction)
+    return replace(motion, reconstruction=refined.reconstruction, bundle_adjusted=motion.reconstruction)
 
 
 def _judged(depth: DepthResult) -> DepthResult:

@@ -355,12 +355,16 @@ def aggregated_costs(burst: Burst, reconstruction: Reconstruction, sparse_invers
     far, near = np.percentile(sparse_inverse_depth[sparse_inverse_depth > 0], [1, 99])
     labels = np.linspace(0.0, near + _LABEL_MARGIN * (near - far), config.labels)
 
+    return frames, labels, semi_global(pooled_costs(frames, labels, config.cost_cap), guide, config)
+
+
+def pooled_costs(frames: Frames, labels: np.ndarray, cap: float) -> np.ndarray:
+    """(h, w, L) :func:`pixel_cost` at each of the (L,) inverse-depth labels, box-averaged over _POOL_PX."""
     def pooled_cost(label: float) -> np.ndarray:
-        return cv2.blur(pixel_cost(frames, label, config.cost_cap), (_POOL_PX, _POOL_PX), borderType=cv2.BORDER_REFLECT)
+        return cv2.blur(pixel_cost(frames, float(label), cap), (_POOL_PX, _POOL_PX), borderType=cv2.BORDER_REFLECT)
 
     with ThreadPoolExecutor(max_workers=_THREADS) as pool:  # NumPy and OpenCV release the GIL
-        volume = np.stack(list(pool.map(pooled_cost, labels)), axis=-1)
-    return frames, labels, semi_global(volume, guide, config)
+        return np.stack(list(pool.map(pooled_cost, labels)), axis=-1)
 
 
 @dataclass(frozen=True)
