@@ -12,67 +12,22 @@ at the input resolution.
 """
 
 import json
-import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from burstdepth.evaluation import depth_errors
 from burstdepth.pipeline import PipelineConfig
 
 from . import report
-from .common import OUT, GeneratedBurst, argument_parser, run_info
+from .common import OUT, GeneratedBurst, argument_parser, cached_burst, run_cli, run_info
 
 SIZES = ((640, 480), (1280, 960), (1920, 1440), (4000, 3000))
 SEED = 5
 SIGMA = 0.02  # signal-dependent noise level
 MAX_INPUT_RESOLUTION_DEPTH = 1920  # px: the depth stages at a larger input size take minutes (skipped)
 PHOTOGRAPHIC = ("align", "merge", "refocus")  # the stages of the photographs; the others make the depth
-# runs the command as users run it (burstdepth.__main__: its process options, then the command line from sys.argv)
-# in a fresh interpreter and prints its peak resident memory (kB) last: VmHWM, the high-water mark of the
-# interpreter's own address space. Not ru_maxrss: Linux carries that over fork and exec from this process, so
-# after generating a 12 MP burst here it reported 12.1 GiB for a run that peaks at 5.8 GiB
-_RUNNER = ("import sys; from burstdepth.__main__ import main; code = main(); "
-           "print(next(line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM:'))); "
-           "sys.exit(code)")
-
-
-def run_cli(frames: Path, intrinsics: Path, out: Path, working_size: int | None) -> dict:
-    """Wall seconds, peak resident memory (GiB, 2**30 bytes) and stage seconds of one ``burstdepth run``."""
-    command = [sys.executable, "-c", _RUNNER, "run", str(frames), "--intrinsics", str(intrinsics),
-               "--out", str(out), "--quiet"]
-    if working_size is not None:
-        command += ["--working-size", str(working_size)]
-    start = time.perf_counter()
-    completed = subprocess.run(command, capture_output=True, text=True, check=True)
-    wall = time.perf_counter() - start
-    peak_kb = int(completed.stdout.strip().splitlines()[-1])
-    return {"wall_s": wall, "peak_gb": peak_kb / 1024**2,
-            "stages_s": json.loads((out / "timings.json").read_text())["seconds"]}
-
-
-def cached_burst(width: int, height: int, cache: Path) -> Path:
-    """The folder of the generated burst of this size (frames/, intrinsics.json, depth.npy), generated once."""
-    folder = cache / f"{width}x{height}"
-    if not (folder / "depth.npy").exists():
-        start = time.perf_counter()
-        synthetic = GeneratedBurst(SEED, SIGMA, bracketed=True).generate(width=width, height=height)
-        frames = folder / "frames"
-        frames.mkdir(parents=True, exist_ok=True)
-        for index, frame in enumerate(synthetic.frames):
-            cv2.imwrite(str(frames / f"{index:03d}.png"), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
-        K = synthetic.K
-        (folder / "intrinsics.json").write_text(json.dumps(
-            {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": width, "height": height}))
-        np.save(folder / "depth.npy", synthetic.depth)
-        print(f"{width}x{height}: generated in {time.perf_counter() - start:.0f} s", flush=True)
-    return folder
-
-
 def summarise(rows: list[dict]) -> dict:
     """Per row, the seconds of the depth stages and of the photographs' (PHOTOGRAPHIC); every stage's name."""
     photographs = [sum(row["stages_s"].get(name, 0.0) for name in PHOTOGRAPHIC) for row in rows]
@@ -93,15 +48,18 @@ def main() -> None:
     sizes, repeats = (SIZES[:1], 1) if args.quick else (SIZES, args.repeats)
     rows = []
     for width, height in sizes:
-        folder = cached_burst(width, height, args.cache)
+        folder = cached_burst(GeneratedBurst(SEED, SIGMA, bracketed=True), args.cache / f"{width}x{height}",
+                              width=width, height=height)
         truth = np.load(folder / "depth.npy")
         with tempfile.TemporaryDirectory() as out_folder:
             for label, working_size in (("working size 1024", None), ("input resolution", 0)):
                 if label == "input resolution" and not 1024 < max(width, height) <= MAX_INPUT_RESOLUTION_DEPTH:
                     continue  # the same run as the default, or beyond what the depth stages can do at full size
                 out = Path(out_folder) / label.replace(" ", "_")
-                runs = [run_cli(folder / "frames", folder / "intrinsics.json", out, working_size)
-                        for _ in range(repeats)]
+                options = ["--intrinsics", str(folder / "intrinsics.json")]
+                if working_size is not None:
+                    options += ["--working-size", str(working_size)]
+                runs = [run_cli(folder / "frames", out, options) for _ in range(repeats)]
                 median_run = sorted(runs, key=lambda run: run["wall_s"])[len(runs) // 2]
                 row = {"size": f"{width}x{height}", "depth at": label, **median_run,
                        "walls_s": [run["wall_s"] for run in runs]}

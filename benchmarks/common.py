@@ -5,16 +5,19 @@ results to ``docs/<report>_results.json`` and renders ``docs/<report>.md`` from 
 """
 
 import argparse
+import json
 import os
 import platform
 import shlex
+import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import date
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from burstdepth.depth.initial import InitialDepthConfig
@@ -112,6 +115,46 @@ def propagated_depth(reference: np.ndarray, xy: np.ndarray, inverse_depth: np.nd
     median-filtered, as the pipeline makes its initial depth from its sparse points."""
     dense = propagate(reference, xy, inverse_depth, config.propagation)
     return weighted_median(dense, reference, config.median)
+
+
+# runs the command as users run it (burstdepth.__main__: its process options, then the command line from sys.argv)
+# in a fresh interpreter and prints its peak resident memory (kB) last: VmHWM, the high-water mark of the
+# interpreter's own address space. Not ru_maxrss: Linux carries that over fork and exec from this process, so
+# after generating a 12 MP burst here it reported 12.1 GiB for a run that peaks at 5.8 GiB
+RUNNER = ("import sys; from burstdepth.__main__ import main; code = main(); "
+           "print(next(line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM:'))); "
+           "sys.exit(code)")
+
+
+def run_cli(frames: Path, out: Path, options: Sequence[str] = ()) -> dict:
+    """Wall seconds, peak resident memory (GiB, 2**30 bytes) and stage seconds (timings.json) of one
+    ``burstdepth run FRAMES --out OUT --quiet OPTIONS``, in a fresh interpreter."""
+    command = [sys.executable, "-c", RUNNER, "run", str(frames), "--out", str(out), "--quiet", *options]
+    start = time.perf_counter()
+    completed = subprocess.run(command, capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - start
+    peak_kb = int(completed.stdout.strip().splitlines()[-1])
+    return {"wall_s": wall, "peak_gb": peak_kb / 1024**2,
+            "stages_s": json.loads((out / "timings.json").read_text())["seconds"]}
+
+
+def cached_burst(source, folder: Path, n_frames: int = 28, width: int = 640, height: int = 480) -> Path:
+    """``folder`` holding the burst ``source`` (a GeneratedBurst or photo_textures.PhotoBurst) generates at this size:
+    frames/NNN.png, intrinsics.json and depth.npy (the truth); generated once, then read from there."""
+    if not (folder / "depth.npy").exists():
+        start = time.perf_counter()
+        synthetic = source.generate(n_frames=n_frames, width=width, height=height)
+        frames = folder / "frames"
+        frames.mkdir(parents=True, exist_ok=True)
+        for index, frame in enumerate(synthetic.frames):
+            cv2.imwrite(str(frames / f"{index:03d}.png"), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+        K = synthetic.K
+        (folder / "intrinsics.json").write_text(json.dumps(
+            {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": width, "height": height}))
+        np.save(folder / "depth.npy", synthetic.depth)
+        print(f"{source.name}, {n_frames} frames of {width}x{height}: generated in {time.perf_counter() - start:.0f} s",
+              flush=True)
+    return folder
 
 
 def median_time(function: Callable[[], object], repeats: int) -> tuple[object, float]:

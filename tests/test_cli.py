@@ -34,14 +34,18 @@ def _copy_frames(burst_dir, tmp_path, count=None):
 
 def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst, tmp_path):
     out = tmp_path / "out"
+    # as `burstdepth` runs, then whether it imported torch: a depth without the network has no need of it
+    runner = ("import sys; from burstdepth.__main__ import main; code = main(); "
+              "print('torch imported' if 'torch' in sys.modules else 'torch not imported'); sys.exit(code)")
     completed = subprocess.run(
-        [sys.executable, "-m", "burstdepth", "run", str(burst_dir / "frames"),
+        [sys.executable, "-c", runner, "run", str(burst_dir / "frames"),
          "--intrinsics", str(burst_dir / "intrinsics.json"), "--out", str(out), "--reference", "0",
          "--method", "propagation", "--depth-only"],
         capture_output=True, text=True, timeout=300,
     )
     assert completed.returncode == 0, completed.stderr
     assert "exif" not in completed.stderr.lower()  # no library chatter about PNGs without EXIF
+    assert completed.stdout.splitlines()[-1] == "torch not imported"
     cameras = json.loads((out / "cameras.json").read_text())
     assert (cameras["width"], cameras["height"], cameras["reference"]) == (320, 240, 0)
     assert np.allclose(cameras["K"], bracketed_burst.K)

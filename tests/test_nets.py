@@ -30,8 +30,9 @@ from burstdepth.nets import (
     validation_set,
     warp_bilinear,
 )
-from burstdepth.nets.model import INPUT_NORMALISATIONS, _has_fused_convolution, bfloat16_is_fast
+from burstdepth.nets.model import _has_fused_convolution, bfloat16_is_fast
 from burstdepth.nets.train import _validate, end_point_error
+from burstdepth.types import INPUT_NORMALISATIONS
 
 SMALL_POOL = {"crop": 48, "n_textures": 6, "texture_size": 96}  # a small texture pool: fast to build
 SMALL_DATA = DataConfig(**SMALL_POOL)

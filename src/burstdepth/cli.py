@@ -6,6 +6,7 @@ Every error a user can provoke is printed on one line with a non-zero exit.
 import argparse
 import contextlib
 import dataclasses
+import importlib
 import signal
 import sys
 import threading
@@ -27,7 +28,6 @@ from .exports import write_colmap_model, write_float_depth
 from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, read_intrinsics, write_json
 from .motion.bundle_adjust import ROTATION_MODELS, BundleAdjustConfig
 from .motion.track import EQUALIZATIONS, TrackConfig
-from .nets.model import INPUT_NORMALISATIONS
 from .output_folder import add_to_result, check_output_folder, read_manifest, staged_output
 from .outputs import (
     depth_from_inverse_depth,
@@ -38,11 +38,11 @@ from .outputs import (
     write_png,
     write_point_cloud,
 )
+from .photo import MERGE_METHODS
 from .photo.align import AlignConfig
-from .photo.merge import MERGE_METHODS
 from .pipeline import CALIBRATIONS, METHODS, DepthResult, PipelineConfig, depth_view, estimate_depth, make_photographs
 from .progress import Progress
-from .types import Burst
+from .types import INPUT_NORMALISATIONS, Burst
 
 EXIT_ERROR = 1
 PLY_MIN_CONFIDENCE = 0.3  # points.ply leaves out pixels of lower confidence
@@ -173,6 +173,13 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
     return made.timings_s
 
 
+def _import_torch_beside() -> None:
+    """Import torch on a daemon thread: its import takes about as long as the tracking and the bundle adjustment,
+    whose OpenCV and NumPy work leave the interpreter free, so it is done by the time the network or the merge
+    imports it (docs/speed.md)."""
+    threading.Thread(target=importlib.import_module, args=("torch",), name="import torch", daemon=True).start()
+
+
 def recorded_options(args: argparse.Namespace) -> dict:
     """A command's options as the manifest records them (JSON values)."""
     return {name: (str(value) if isinstance(value, Path) else [str(v) for v in value] if isinstance(value, list)
@@ -187,6 +194,8 @@ def run_command(args: argparse.Namespace) -> int:
     if args.weights is not None and args.method != "dmvs":
         raise BurstInputError(f"--weights are the network's, which only --method dmvs runs (not {args.method})")
     K, intrinsics_size = (None, None) if args.intrinsics is None else read_intrinsics(args.intrinsics)
+    if args.method == "dmvs" or not args.depth_only:  # the network and the photographs' merge run on torch
+        _import_torch_beside()
     _say(args.quiet, "reading frames ...")
     burst = load_burst(args.frames, K, reference=args.reference, video_frames=args.video_frames,
                        video_every=args.video_every, intrinsics_size=intrinsics_size)

@@ -4,7 +4,7 @@ import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
-from typing import Callable, Literal, get_args
+from typing import TYPE_CHECKING, Callable, Literal, get_args
 
 import cv2
 import numpy as np
@@ -27,10 +27,12 @@ from .motion.bundle_adjust import BundleAdjustConfig, bundle_adjust, bundle_adju
 from .motion.calibrate import FocalCalibration, calibrate_focal, undistorted_tracks
 from .motion.track import MIN_TRACKS_PER_FRAME, TrackConfig, equalized_frames, track, weak_frames
 from .outputs import depth_from_inverse_depth
+from .photo import MERGE_METHODS
 from .photo.align import AlignConfig, AlignedBurst, align
-from .photo.effects import focus_at, refocus
-from .photo.merge import MERGE_METHODS, MergedBurst, merge
 from .types import Burst, Reconstruction, Tracks
+
+if TYPE_CHECKING:
+    from .photo.merge import MergedBurst
 
 Method = Literal["dmvs", "propagation", "planesweep", "photometric"]
 METHODS: tuple[str, ...] = get_args(Method)  # the first is the default
@@ -499,7 +501,7 @@ class Photographs:
     """The aligned frames and what is made of them (refocused: the denoised image focused at the centre)."""
 
     aligned: AlignedBurst
-    merged: MergedBurst
+    merged: "MergedBurst"
     refocused: np.ndarray
     timings_s: dict[str, float]
 
@@ -515,6 +517,9 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
             They are aligned with the intrinsics the depth was computed with (self-calibrated or not).
         on_aligned: called with the aligned frames as soon as they are made (e.g. to start writing them).
     """
+    from .photo.effects import focus_at, refocus  # torch: imported where the photographs are made, not at start-up
+    from .photo.merge import merge
+
     burst = replace(burst, K=depth.motion.K)
     timings_s: dict[str, float] = {}
     progress("aligning the frames with the depth")

@@ -14,6 +14,9 @@ import numpy as np
 GAMMA = 2.2  # the assumed response curve: gamma-encoded values are linear light ** (1 / GAMMA), close to sRGB
 CLIP_LEVEL = 0.02  # a gamma-encoded channel within this of 0 or 1 is clipped (image units)
 CHI2_MEDIAN = 0.4549  # median of a chi-square variable of one degree of freedom (its mean is 1): robust variances
+# the network's input normalisations (nets.model.normalise_input; weights files say which they need), named here so
+# that the command line lists them without importing torch
+INPUT_NORMALISATIONS = ("per_image", "imagenet")
 
 
 def to_unit(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:

@@ -48,7 +48,7 @@ import numpy as np
 from ..errors import ReconstructionError, TooLittleParallaxError
 from ..geometry.camera import pixel_rays, project
 from ..geometry.distortion import NO_DISTORTION, Distortion, undistort_pixels
-from ..geometry.rotation import first_order_rotation, skew, so3_exp, so3_log
+from ..geometry.rotation import first_order_rotation, so3_exp, so3_log
 from ..types import Reconstruction, Tracks
 
 ROTATION_MODELS = ("exact", "first_order")
@@ -205,35 +205,8 @@ def _normal_equations(problem: _Problem, state: _State, residuals: np.ndarray, w
     """
     K, _ = _intrinsics(problem, state)
     R, rotated, points = _camera_points(problem, state)
-    z = points[..., 2]
-    d_pixel_d_point = np.zeros(points.shape[:2] + (2, 3))  # (F, P, 2, 3)
-    d_pixel_d_point[..., 0, 0] = K[0, 0] / z
-    d_pixel_d_point[..., 0, 2] = -K[0, 0] * points[..., 0] / z**2
-    d_pixel_d_point[..., 1, 1] = K[1, 1] / z
-    d_pixel_d_point[..., 1, 2] = -K[1, 1] * points[..., 1] / z**2
-
-    if problem.rotation_model == "exact":
-        # left perturbation: exp(delta) R x  ->  d/d delta = -[R x]_x
-        d_point_d_rotation = -skew(rotated)  # (F, P, 3, 3)
-    else:
-        # first order: (I + [r + delta]_x) x  ->  d/d delta = -[x]_x
-        d_point_d_rotation = np.broadcast_to(-skew(_rays(problem, state))[None], rotated.shape + (3,))
-    w = state.inverse_depths[None, :, None, None]
-    d_point_d_camera = np.concatenate(
-        [d_point_d_rotation, np.broadcast_to(w * np.eye(3), d_point_d_rotation.shape)], axis=-1
-    )  # (F, P, 3, 6)
-    d_point_d_params = [state.translations[:, None, :, None]]  # d/dw: t_i, (F, 1, 3, 1)
-    if problem.refine_reference:
-        d_ray_d_offset = np.zeros((3, 2))
-        d_ray_d_offset[0, 0], d_ray_d_offset[1, 1] = 1.0 / K[0, 0], 1.0 / K[1, 1]
-        d_point_d_params.append((R @ d_ray_d_offset)[:, None])  # (F, 1, 3, 2)
-    d_point_d_point = np.concatenate(
-        [np.broadcast_to(d, points.shape[:2] + d.shape[2:]) for d in d_point_d_params], axis=-1
-    )  # (F, P, 3, n)
-
     others = np.arange(len(points)) != problem.reference
-    J_camera = (d_pixel_d_point @ d_point_d_camera)[others]  # (F', P, 2, 6)
-    J_point = d_pixel_d_point @ d_point_d_point  # (F, P, 2, n)
+    J_camera, J_point = _pixel_jacobians(problem, state, K, R, rotated, points, others)
     weighted_camera = J_camera * weights[others][..., None, None]
     weighted_point = J_point * weights[..., None, None]
     # Explicit sums over the two pixel coordinates: numpy's einsum and batched small matmuls are far slower.
@@ -242,10 +215,11 @@ def _normal_equations(problem: _Problem, state: _State, residuals: np.ndarray, w
     H_cc = camera_rows @ J_camera.reshape(n_frames, -1, 6)  # large per-frame products: BLAS
     g_c = (camera_rows @ residuals[others].reshape(n_frames, -1, 1))[..., 0]
     J_point_others = J_point[others]
-    H_cp = sum(weighted_camera[:, :, k, :, None] * J_point_others[:, :, k, None, :] for k in range(2))  # (F', P, 6, n)
+    camera_columns = np.ascontiguousarray(weighted_camera.transpose(0, 2, 3, 1))  # (F', 2, 6, P)
+    H_cp = camera_columns[:, 0, :, :, None] * J_point_others[:, None, :, 0]  # (F', 6, P, n), as the Schur step reads it
+    H_cp += camera_columns[:, 1, :, :, None] * J_point_others[:, None, :, 1]
     H_pp = sum(weighted_point[:, :, k, :, None] * J_point[:, :, k, None, :] for k in range(2)).sum(axis=0)
     g_p = sum(weighted_point[:, :, k] * residuals[:, :, k, None] for k in range(2)).sum(axis=0)
-    H_cp = H_cp.transpose(0, 2, 1, 3)  # (F', 6, P, n)
     if not problem.calibrate_lens:
         return H_cc, H_cp, H_pp, g_c, g_p, None
     J_lens = _lens_jacobian(problem, state)  # (F, P, 2, 3)
@@ -255,6 +229,40 @@ def _normal_equations(problem: _Problem, state: _State, residuals: np.ndarray, w
     H_lp = np.einsum("fpki,fpkj->ipj", weighted_lens, J_point)  # (3, P, n)
     g_l = np.einsum("fpki,fpk->i", weighted_lens, residuals) - _LENS_PRIOR_WEIGHTS * state.lens
     return H_cc, H_cp, H_pp, g_c, g_p, (H_ll, H_lc, H_lp, g_l)
+
+
+def _pixel_jacobians(problem: _Problem, state: _State, K: np.ndarray, R: np.ndarray, rotated: np.ndarray,
+                     points: np.ndarray, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """d predicted pixel / d camera of the non-reference frames (F', P, 2, 6: rotation, translation) and
+    / d point parameters of every frame (F, P, 2, n), in closed form.
+
+    Projection: d pixel / d point has the rows (a, 0, c) and (0, b, d), a = fx / z, c = -fx x / z**2 (b, d alike
+    in y). The point R_i x_j + w_j t_i moves with a left rotation increment as -[v]_x (v = R_i x_j; x_j for the
+    first-order model), with the translation as w_j, with w_j as t_i and with the reference offset as R_i's first
+    two columns over fx, fy.
+    """
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    a, b = K[0, 0] / z, K[1, 1] / z
+    c, d = -a * x / z, -b * y / z
+    axis = rotated[others] if problem.rotation_model == "exact" else _rays(problem, state)[None]
+    v1, v2, v3 = axis[..., 0], axis[..., 1], axis[..., 2]
+    a_o, b_o, c_o, d_o = a[others], b[others], c[others], d[others]
+    w = state.inverse_depths[None, :]
+    J_camera = np.zeros((len(a_o), points.shape[1], 2, 6))
+    J_camera[..., 0, 0], J_camera[..., 0, 1], J_camera[..., 0, 2] = c_o * v2, a_o * v3 - c_o * v1, -a_o * v2
+    J_camera[..., 1, 0], J_camera[..., 1, 1], J_camera[..., 1, 2] = d_o * v2 - b_o * v3, -d_o * v1, b_o * v1
+    J_camera[..., 0, 3], J_camera[..., 0, 5] = a_o * w, c_o * w
+    J_camera[..., 1, 4], J_camera[..., 1, 5] = b_o * w, d_o * w
+    t = state.translations[:, None, :]
+    J_point = np.empty(points.shape[:2] + (2, problem.n_point_params))
+    J_point[..., 0, 0] = a * t[..., 0] + c * t[..., 2]
+    J_point[..., 1, 0] = b * t[..., 1] + d * t[..., 2]
+    if problem.refine_reference:
+        for column, focal in enumerate((K[0, 0], K[1, 1])):
+            moved = R[:, None, :, column] / focal  # (F, 1, 3): d point / d offset along this axis
+            J_point[..., 0, 1 + column] = a * moved[..., 0] + c * moved[..., 2]
+            J_point[..., 1, 1 + column] = b * moved[..., 1] + d * moved[..., 2]
+    return J_camera, J_point
 
 
 def _damped_step(blocks, damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -282,7 +290,8 @@ def _damped_step(blocks, damping: float) -> tuple[np.ndarray, np.ndarray, np.nda
         H_ll, H_lc, H_lp, g_l = lens_blocks
         H_cp_flat = np.concatenate([H_cp_flat, H_lp])
         gradient = np.concatenate([gradient, g_l])
-    scaled = sum(H_cp_flat[:, :, i, None] * H_pp_inverse[None, :, i, :] for i in range(n_params))  # H_cp H_pp^-1
+    # H_cp H_pp^-1, one small product per point (batched over the points, then back to cameras x point parameters)
+    scaled = np.ascontiguousarray(np.matmul(H_cp_flat.transpose(1, 0, 2), H_pp_inverse).transpose(1, 0, 2))
     scaled = scaled.reshape(len(H_cp_flat), -1)
     schur = -scaled @ H_cp_flat.reshape(len(H_cp_flat), -1).T
     frames = np.arange(n_frames)

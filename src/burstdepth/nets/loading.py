@@ -16,7 +16,8 @@ from pathlib import Path
 import torch
 
 from ..errors import BurstDepthError
-from .model import INPUT_NORMALISATIONS, ResidualFlowNet, ResidualFlowPredictor
+from ..types import INPUT_NORMALISATIONS
+from .model import ResidualFlowNet, ResidualFlowPredictor
 
 WEIGHTS_FORMAT = "burstdepth.residual_flow/1"  # the "format" entry of every weights file's metadata
 SHIPPED_WEIGHTS = Path(__file__).parent / "weights" / "residual_flow.pt"

@@ -18,6 +18,8 @@ import torch
 from torch import nn
 from torch.nn import functional
 
+from ..types import INPUT_NORMALISATIONS
+
 IMAGE_CHANNELS = 3  # RGB
 FLOW_CHANNELS = 2  # (dx, dy)
 IN_CHANNELS = IMAGE_CHANNELS + IMAGE_CHANNELS + FLOW_CHANNELS  # reference, warped target, initial flow
@@ -30,7 +32,6 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 FLOW_SCALE_PX = 10.0  # the flow channels enter the network divided by this, pixels
 
 
-INPUT_NORMALISATIONS = ("per_image", "imagenet")  # see normalise_input; weights files say which they need
 _MIN_IMAGE_STD = 1e-3  # per-image standardisation: a flat channel is divided by this instead of its spread
 
 

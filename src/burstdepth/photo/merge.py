@@ -50,6 +50,7 @@ import numpy as np
 import torch
 
 from ..types import CHI2_MEDIAN, CLIP_LEVEL, GAMMA
+from . import MERGE_METHODS
 from .align import AlignedBurst
 
 _SAMPLE_STRIDE = 4  # px: gains and the noise model are taken from every 4th pixel of every 4th row ...
@@ -64,7 +65,6 @@ _EMPTY_WEIGHT = 1e-6  # the anchor's own weight in a tile: what is kept where ev
 _BAND_VALUES = 2**23  # values merged at a time (frames x channels x pixels, or x tile pixels: 32 MB of float32)
 _BLACK = 1e-6  # linear light below which a colour has no hue to keep
 _MARGIN_ROWS = 2 * _CONSISTENCY_WINDOW  # rows around a band of the pixel merge: its two consistency windows
-MERGE_METHODS = ("pixels", "tiles")
 _LEVEL_GAP_EV = 0.25  # sorted gains further apart than this (stops) start a new exposure level
 
 

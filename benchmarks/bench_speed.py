@@ -1,0 +1,188 @@
+"""Speed: the whole run and the depth alone, timed side by side with Hugin's align_image_stack and enfuse.
+
+Bursts: generated 28-frame 640x480 bursts (bracketed and constant exposure, polygon textures, and one bracketed
+burst textured with real photographs through a lens blur), the 12-megapixel 28-frame bracket of
+bench_resolution and a generated 8-frame 8-megapixel bracket. For each burst and repeat, one after the other
+on the same cores: ``burstdepth run`` (the default method), ``run --depth-only``, the same two with
+``--method photometric``, then Hugin's ``align_image_stack -m -a`` on the frames and ``enfuse`` on what it
+aligned (what a Hugin user runs for an aligned, fused photograph; ``align_image_stack`` alone is the peer of
+``--depth-only``). Each run is a fresh process, timed from start to exit. Our peak memory is the process's
+high-water mark; our stages are timings.json's. Where py-spy is installed, one default run of the first burst
+is sampled and its top functions listed.
+
+    python -m benchmarks.bench_speed           # writes docs/speed.md and docs/speed_results.json
+    python -m benchmarks.bench_speed --quick   # the first burst only, once
+"""
+
+import collections
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import report
+from .bench_resolution import SEED as RESOLUTION_SEED
+from .bench_resolution import SIGMA as RESOLUTION_SIGMA
+from .common import OUT, RUNNER, GeneratedBurst, argument_parser, cached_burst, run_cli, run_info
+from .photo_textures import PhotoBurst
+
+RESOLUTION_BURST = GeneratedBurst(RESOLUTION_SEED, RESOLUTION_SIGMA, bracketed=True)  # bench_resolution's
+# (label, source, frames, width, height, repeated): the large bursts run once (minutes each)
+BURSTS = (
+    ("640x480 bracketed", GeneratedBurst(5, 0.02, bracketed=True), 28, 640, 480, True),
+    ("640x480 constant", GeneratedBurst(6, 0.02, bracketed=False), 28, 640, 480, True),
+    ("640x480 photo-textured bracketed", PhotoBurst(100, 0.02, True, "objects", photo=True), 28, 640, 480, True),
+    ("12 MP bracketed", RESOLUTION_BURST, 28, 4000, 3000, False),
+    ("8 MP bracketed, 8 frames", RESOLUTION_BURST, 8, 3264, 2448, False),
+)
+VARIANTS = {  # our runs: label -> options
+    "run": [],
+    "run --depth-only": ["--depth-only"],
+    "photometric run": ["--method", "photometric"],
+    "photometric --depth-only": ["--method", "photometric", "--depth-only"],
+}
+TARGETS = {"run_ratio": 0.25, "depth_only_ratio": 0.15, "run_12mp_s": 30.0, "memory_12mp_gb": 6.0,
+           "run_8mp_s": 15.0}
+PROFILE_RATE_HZ = 100
+PROFILE_TOP = 15
+
+
+def burst_folder(source, n_frames: int, width: int, height: int, cache: Path) -> Path:
+    """Where a burst is cached: bench_resolution's folder for its 12 MP burst (the same), else under ``cache``."""
+    if (source, n_frames, width, height) == (RESOLUTION_BURST, 28, 4000, 3000):
+        return OUT / "bench_resolution" / "4000x3000"
+    return cache / f"{source.name} {n_frames}x{width}x{height}".replace(" ", "_").replace("σ=", "sigma")
+
+
+def hugin_tools() -> dict:
+    """Paths and Debian package versions of align_image_stack and enfuse; installs hugin-tools and enfuse with apt
+    where they are missing and this process may (root). Raises SystemExit when they cannot be had."""
+    if not (shutil.which("align_image_stack") and shutil.which("enfuse")) and shutil.which("apt-get") \
+            and os.geteuid() == 0:
+        print("installing hugin-tools and enfuse (apt-get) ...", flush=True)
+        subprocess.run(["apt-get", "install", "-y", "-q", "hugin-tools", "enfuse"], capture_output=True)
+    tools = {name: shutil.which(name) for name in ("align_image_stack", "enfuse")}
+    if None in tools.values():
+        raise SystemExit("bench_speed needs Hugin's align_image_stack and enfuse (Debian: apt install hugin-tools "
+                         "enfuse)")
+    versions = {}
+    for package in ("hugin-tools", "enfuse"):
+        query = subprocess.run(["dpkg-query", "-W", "-f=${Version}", package], capture_output=True, text=True) \
+            if shutil.which("dpkg-query") else None
+        versions[package] = query.stdout.strip() if query is not None and query.returncode == 0 else "unknown"
+    return {"paths": tools, "versions": versions}
+
+
+def _timed(command: list[str]) -> float:
+    """Wall seconds of a command that must succeed (its output discarded)."""
+    start = time.perf_counter()
+    subprocess.run(command, capture_output=True, check=True)
+    return time.perf_counter() - start
+
+
+def time_hugin(frames: Path, work: Path) -> dict:
+    """Seconds of ``align_image_stack -m -a`` on the frames and of ``enfuse`` on its aligned TIFFs."""
+    prefix = work / "aligned_"
+    align_s = _timed(["align_image_stack", "-m", "-a", str(prefix), *map(str, sorted(frames.glob("*.png")))])
+    enfuse_s = _timed(["enfuse", "-o", str(work / "fused.tif"), *map(str, sorted(work.glob("aligned_*.tif")))])
+    return {"align_image_stack_s": align_s, "enfuse_s": enfuse_s}
+
+
+def measure(folder: Path, repeats: int) -> dict:
+    """Every variant's runs and Hugin's on the burst in ``folder``, in turn, ``repeats`` times; the median run of
+    each (wall seconds, peak GiB, stage seconds) and every run's wall seconds."""
+    runs = collections.defaultdict(list)
+    hugin = collections.defaultdict(list)
+    options = ["--intrinsics", str(folder / "intrinsics.json")]
+    for _ in range(repeats):
+        for label, variant in VARIANTS.items():
+            with tempfile.TemporaryDirectory() as out:
+                runs[label].append(run_cli(folder / "frames", Path(out) / "run", [*options, *variant]))
+        with tempfile.TemporaryDirectory() as work:
+            for name, seconds in time_hugin(folder / "frames", Path(work)).items():
+                hugin[name].append(seconds)
+    ours = {}
+    for label, measured in runs.items():
+        median_run = sorted(measured, key=lambda run: run["wall_s"])[len(measured) // 2]
+        ours[label] = {**median_run, "walls_s": [run["wall_s"] for run in measured]}
+    return {"ours": ours, "hugin": {name: float(np.median(seconds)) for name, seconds in hugin.items()},
+            "hugin_runs_s": dict(hugin)}
+
+
+def ratios(row: dict) -> dict:
+    """Our wall time over Hugin's: the run over align_image_stack + enfuse, --depth-only over align_image_stack."""
+    hugin = row["hugin"]
+    both = hugin["align_image_stack_s"] + hugin["enfuse_s"]
+    ours = row["ours"]
+    return {
+        "run": ours["run"]["wall_s"] / both,
+        "run --depth-only": ours["run --depth-only"]["wall_s"] / hugin["align_image_stack_s"],
+        "photometric run": ours["photometric run"]["wall_s"] / both,
+        "photometric --depth-only": ours["photometric --depth-only"]["wall_s"] / hugin["align_image_stack_s"],
+    }
+
+
+def profile(folder: Path) -> dict | None:
+    """CPU seconds per burstdepth function (the innermost one on each sampled stack, every thread) of one default
+    run of the burst in ``folder``, sampled by py-spy; None without py-spy."""
+    if shutil.which("py-spy") is None:
+        return None
+    with tempfile.TemporaryDirectory() as out:
+        samples = Path(out) / "samples.txt"
+        subprocess.run(["py-spy", "record", "-r", str(PROFILE_RATE_HZ), "-f", "raw", "--threads", "-o", str(samples),
+                        "--", sys.executable, "-c", RUNNER, "run", str(folder / "frames"), "--out",
+                        str(Path(out) / "run"), "--quiet", "--intrinsics", str(folder / "intrinsics.json")],
+                       capture_output=True, check=True)
+        seconds = collections.Counter()
+        for line in samples.read_text().splitlines():
+            stack, count = line.rsplit(" ", 1)
+            ours = [frame for frame in stack.split(";") if "burstdepth/" in frame]
+            # "function (burstdepth/module.py:line)": one entry per function, whatever its line
+            name = ours[-1].rsplit(":", 1)[0] + ")" if ours else "outside burstdepth's functions (start-up, imports)"
+            seconds[name] += int(count) / PROFILE_RATE_HZ
+    total = sum(seconds.values())
+    return {"total_cpu_s": total, "rate_hz": PROFILE_RATE_HZ,
+            "top": [{"function": name, "cpu_s": cpu_s} for name, cpu_s in seconds.most_common(PROFILE_TOP)]}
+
+
+def main() -> None:
+    parser = argument_parser(__doc__, "the first burst only, once")
+    parser.add_argument("--cache", type=Path, default=OUT / "bench_speed",
+                        help="generated bursts are kept here (the 12 MP one is bench_resolution's: about 20 min to "
+                             "render)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of the 640x480 bursts (default 3)")
+    args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error("--repeats must be at least 1")
+    tools = hugin_tools()
+    bursts = BURSTS[:1] if args.quick else BURSTS
+    rows = []
+    for label, source, n_frames, width, height, repeated in bursts:
+        folder = cached_burst(source, burst_folder(source, n_frames, width, height, args.cache), n_frames, width,
+                              height)
+        repeats = 1 if args.quick or not repeated else args.repeats
+        row = {"burst": label, "source": source.name, "frames": n_frames, "size": f"{width}x{height}",
+               "repeats": repeats, **measure(folder, repeats)}
+        row["ratios"] = ratios(row)
+        rows.append(row)
+        print(label, {name: round(value, 3) for name, value in row["ratios"].items()}, flush=True)
+    results = {
+        "run": run_info(__name__),
+        "settings": {"variants": VARIANTS, "cpu_count": os.cpu_count()},
+        "hugin": tools,
+        "targets": TARGETS,
+        "rows": rows,
+        "stage_names": list(dict.fromkeys(name for row in rows for run in row["ours"].values()
+                                          for name in run["stages_s"])),
+        "profile": profile(burst_folder(*bursts[0][1:5], args.cache)),
+    }
+    report.write("speed", results, args.docs)
+
+
+if __name__ == "__main__":
+    main()
