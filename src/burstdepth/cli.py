@@ -6,7 +6,6 @@ Every error a user can provoke is printed on one line with a non-zero exit.
 import argparse
 import contextlib
 import dataclasses
-import importlib
 import signal
 import sys
 import threading
@@ -173,13 +172,6 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
     return made.timings_s
 
 
-def _import_torch_beside() -> None:
-    """Import torch on a daemon thread: its import takes about as long as the tracking and the bundle adjustment,
-    whose OpenCV and NumPy work leave the interpreter free, so it is done by the time the network or the merge
-    imports it (docs/speed.md)."""
-    threading.Thread(target=importlib.import_module, args=("torch",), name="import torch", daemon=True).start()
-
-
 def recorded_options(args: argparse.Namespace) -> dict:
     """A command's options as the manifest records them (JSON values)."""
     return {name: (str(value) if isinstance(value, Path) else [str(v) for v in value] if isinstance(value, list)
@@ -194,8 +186,6 @@ def run_command(args: argparse.Namespace) -> int:
     if args.weights is not None and args.method != "dmvs":
         raise BurstInputError(f"--weights are the network's, which only --method dmvs runs (not {args.method})")
     K, intrinsics_size = (None, None) if args.intrinsics is None else read_intrinsics(args.intrinsics)
-    if args.method == "dmvs" or not args.depth_only:  # the network and the photographs' merge run on torch
-        _import_torch_beside()
     _say(args.quiet, "reading frames ...")
     burst = load_burst(args.frames, K, reference=args.reference, video_frames=args.video_frames,
                        video_every=args.video_every, intrinsics_size=intrinsics_size)
