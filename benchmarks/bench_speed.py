@@ -15,6 +15,7 @@ is sampled and its top functions listed.
 """
 
 import collections
+import math
 import os
 import shutil
 import subprocess
@@ -23,12 +24,15 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
+
+from burstdepth.outputs import write_png
 
 from . import report
 from .bench_resolution import SEED as RESOLUTION_SEED
 from .bench_resolution import SIGMA as RESOLUTION_SIGMA
-from .common import OUT, RUNNER, GeneratedBurst, argument_parser, cached_burst, run_cli, run_info
+from .common import OUT, RUNNER, GeneratedBurst, argument_parser, cached_burst, median_time, run_cli, run_info
 from .photo_textures import PhotoBurst
 
 RESOLUTION_BURST = GeneratedBurst(RESOLUTION_SEED, RESOLUTION_SIGMA, bracketed=True)  # bench_resolution's
@@ -150,6 +154,47 @@ def profile(folder: Path) -> dict | None:
             "top": [{"function": name, "cpu_s": cpu_s} for name, cpu_s in seconds.most_common(PROFILE_TOP)]}
 
 
+def network_work(width: int, height: int) -> dict:
+    """The shipped network's multiply-adds per pass over a (width x height) pair (its convolutions' outputs times
+    their kernels' inputs), how many frames the refinement passes by default, and the GFLOP/s of a large float32
+    matrix product here (torch's threads)."""
+    import torch  # here: the rest of the benchmark runs the command in other processes
+
+    from burstdepth.depth.refine import RefineConfig
+    from burstdepth.nets import load_default
+
+    multiply_adds = [0]
+
+    def count(layer, inputs, output) -> None:
+        multiply_adds[0] += output.numel() * layer.in_channels // layer.groups * math.prod(layer.kernel_size)
+
+    network = load_default().net
+    hooks = [layer.register_forward_hook(count) for layer in network.modules()
+             if isinstance(layer, (torch.nn.Conv2d, torch.nn.ConvTranspose2d))]
+    with torch.no_grad():
+        network(torch.zeros(1, 8, height, width))
+    for hook in hooks:
+        hook.remove()
+    side = 2048  # a float32 matrix product of this size: what this CPU's cores do at best, GFLOP/s
+    matrix = torch.rand(side, side)
+    product_s = median_time(lambda: matrix @ matrix, 3)[1]
+    return {"gmac_per_pass": multiply_adds[0] / 1e9, "size": f"{width}x{height}",
+            "frames_refined": RefineConfig().max_frames, "matrix_product_gflops": 2 * side**3 / product_s / 1e9}
+
+
+def png_work(folder: Path) -> dict:
+    """Seconds (median of 3, one core) to read one of the burst's PNG frames and to write it as an aligned frame is
+    written (RGBA, outputs.write_png): what reading the frames and writing aligned/ cost per frame, whatever else
+    the run does."""
+    path = sorted((folder / "frames").glob("*.png"))[0]
+    read_s = median_time(lambda: cv2.imread(str(path), cv2.IMREAD_UNCHANGED), 3)[1]
+    rgba = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2BGRA)
+    with tempfile.TemporaryDirectory() as out:
+        write_s = median_time(lambda: write_png(Path(out) / "aligned.png", rgba), 3)[1]
+    height, width = rgba.shape[:2]
+    return {"size": f"{width}x{height}", "read_s": read_s, "write_s": write_s}
+
+
 def main() -> None:
     parser = argument_parser(__doc__, "the first burst only, once")
     parser.add_argument("--cache", type=Path, default=OUT / "bench_speed",
@@ -179,6 +224,8 @@ def main() -> None:
         "rows": rows,
         "stage_names": list(dict.fromkeys(name for row in rows for run in row["ours"].values()
                                           for name in run["stages_s"])),
+        "network": network_work(640, 480),
+        "png": None if args.quick else png_work(burst_folder(*BURSTS[3][1:5], args.cache)),
         "profile": profile(burst_folder(*bursts[0][1:5], args.cache)),
     }
     report.write("speed", results, args.docs)

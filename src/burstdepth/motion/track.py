@@ -149,6 +149,8 @@ def track(burst: Burst, config: TrackConfig = TrackConfig()) -> Tracks:
 
     def klt(source: np.ndarray, target: np.ndarray, points: np.ndarray, window_px: int, guess=None):
         """Pyramidal KLT: (P, 2) positions in ``target`` and (P,) success flags."""
+        if len(points) == 0:
+            return np.zeros((0, 2), np.float32), np.zeros(0, bool)
         flags = 0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW
         found, ok, _ = cv2.calcOpticalFlowPyrLK(
             source, target, points, guess, winSize=(window_px, window_px),
@@ -157,18 +159,22 @@ def track(burst: Burst, config: TrackConfig = TrackConfig()) -> Tracks:
         return found.reshape(-1, 2), ok.ravel() == 1
 
     def follow(frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Positions (P, 2), success (P,), and disagreement with the small window (P,) px."""
-        forward, ok_forward = klt(greys[ref], greys[frame], start, _WINDOW_PX)
-        backward, ok_backward = klt(greys[frame], greys[ref], forward.reshape(-1, 1, 2), _WINDOW_PX, start.copy())
-        round_trip_px = np.linalg.norm(backward - corners, axis=1)
-        inside = (forward[:, 0] >= 0) & (forward[:, 0] <= width - 1) & (forward[:, 1] >= 0) & (forward[:, 1] <= height - 1)
-        ok = ok_forward & ok_backward & (round_trip_px < _MAX_FORWARD_BACKWARD_PX) & inside
+        """Positions (P, 2), success (P,), and disagreement with the small window (P,) px.
+
+        Each check follows only the corners that passed the ones before (KLT follows every point on its own).
+        """
+        forward, ok = klt(greys[ref], greys[frame], start, _WINDOW_PX)
+        ok &= (forward[:, 0] >= 0) & (forward[:, 0] <= width - 1) & (forward[:, 1] >= 0) & (forward[:, 1] <= height - 1)
+        checked = np.flatnonzero(ok)
+        backward, ok_backward = klt(greys[frame], greys[ref], forward[checked].reshape(-1, 1, 2), _WINDOW_PX,
+                                    start[checked].copy())
+        ok[checked] = ok_backward & (np.linalg.norm(backward - corners[checked], axis=1) < _MAX_FORWARD_BACKWARD_PX)
         disagreement_px = np.full(len(corners), np.nan)
         if config.consistency_window_px:
-            small, ok_small = klt(greys[ref], greys[frame], start, config.consistency_window_px,
-                                  forward.reshape(-1, 1, 2).copy())
-            both = ok & ok_small
-            disagreement_px[both] = np.linalg.norm(small[both] - forward[both], axis=1)
+            checked = np.flatnonzero(ok)
+            small, ok_small = klt(greys[ref], greys[frame], start[checked], config.consistency_window_px,
+                                  forward[checked].reshape(-1, 1, 2).copy())
+            disagreement_px[checked[ok_small]] = np.linalg.norm(small[ok_small] - forward[checked][ok_small], axis=1)
         return forward, ok, disagreement_px
 
     others = [i for i in range(burst.n_frames) if i != ref]

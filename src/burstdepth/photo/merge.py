@@ -460,17 +460,18 @@ def merge(aligned: AlignedBurst, exposure_times_s: tuple[float, ...] | None = No
 
     merged = (_pixel_merge if method == "pixels" else _tile_merge)(aligned, table, gains, noise)
     linear = merged.movedim(0, -1).contiguous()  # (H, W, 3)
-    denoised = linear.clamp(0.0, 1.0).pow_(1.0 / GAMMA).numpy()
+    radiance = None if exposure_times_s is None else linear.numpy() / np.float32(exposure_times_s[reference])
+    # gamma-encoded and not clipped above (in place: the linear image is not needed again): every exposure level
+    # is this image scaled, (2**level * x) ** (1 / GAMMA) = 2**(level / GAMMA) * x ** (1 / GAMMA)
+    encoded = linear.clamp_(min=0.0).pow_(1.0 / GAMMA)
+    denoised = encoded.clamp(max=1.0).numpy()
     on_denoised(denoised)
-    radiance = None
-    if exposure_times_s is not None:
-        radiance = linear.numpy() / np.float32(exposure_times_s[reference])
     levels = tuple(sorted(set(exposure_levels(gains, _LEVEL_GAP_EV).tolist())))
     if len(levels) == 1:  # one exposure level: the fusion is the denoised image
         return MergedBurst(gains, denoised, denoised, levels, gain_source, radiance, noise)
     # the merged radiance shown at every level's exposure: as noise-free as the merge, and ghost-free with it
-    level_images = [linear.mul(2.0**level).clamp_(0.0, 1.0).pow_(1.0 / GAMMA).mul_(255.0).round_()
-                    .to(torch.uint8).numpy() for level in levels]
+    # 8-bit codes in one pass each: OpenCV scales, rounds and saturates at 255 (the encoded values are not negative)
+    level_images = [cv2.convertScaleAbs(encoded.numpy(), alpha=255.0 * 2.0 ** (level / GAMMA)) for level in levels]
     mertens = cv2.createMergeMertens(contrast_weight=1.0, saturation_weight=1.0, exposure_weight=1.0)
     fused = np.clip(mertens.process(level_images), 0.0, 1.0).astype(np.float32)
     return MergedBurst(gains, denoised, fused, levels, gain_source, radiance, noise)
