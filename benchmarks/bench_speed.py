@@ -97,24 +97,33 @@ def time_hugin(frames: Path, work: Path) -> dict:
     return {"align_image_stack_s": align_s, "enfuse_s": enfuse_s}
 
 
-def measure(folder: Path, repeats: int) -> dict:
-    """Every variant's runs and Hugin's on the burst in ``folder``, in turn, ``repeats`` times; the median run of
-    each (wall seconds, peak GiB, stage seconds) and every run's wall seconds."""
-    runs = collections.defaultdict(list)
+def _median_runs(runs: dict[str, list[dict]]) -> dict:
+    """Per variant, its run of median wall time, with every run's wall seconds."""
+    medians = {}
+    for label, measured in runs.items():
+        median_run = sorted(measured, key=lambda run: run["wall_s"])[len(measured) // 2]
+        medians[label] = {**median_run, "walls_s": [run["wall_s"] for run in measured]}
+    return medians
+
+
+def measure(folder: Path, repeats: int, baseline: Path | None) -> dict:
+    """Every variant's runs (each followed by the ``baseline`` package's, if given) and Hugin's on the burst in
+    ``folder``, in turn, ``repeats`` times; the median run of each (wall seconds, peak GiB, stage seconds) and every
+    run's wall seconds."""
+    runs, baseline_runs = collections.defaultdict(list), collections.defaultdict(list)
     hugin = collections.defaultdict(list)
     options = ["--intrinsics", str(folder / "intrinsics.json")]
+    sources = [(None, runs)] + ([(baseline, baseline_runs)] if baseline is not None else [])
     for _ in range(repeats):
         for label, variant in VARIANTS.items():
-            with tempfile.TemporaryDirectory() as out:
-                runs[label].append(run_cli(folder / "frames", Path(out) / "run", [*options, *variant]))
+            for source, measured in sources:
+                with tempfile.TemporaryDirectory() as out:
+                    measured[label].append(run_cli(folder / "frames", Path(out) / "run", [*options, *variant], source))
         with tempfile.TemporaryDirectory() as work:
             for name, seconds in time_hugin(folder / "frames", Path(work)).items():
                 hugin[name].append(seconds)
-    ours = {}
-    for label, measured in runs.items():
-        median_run = sorted(measured, key=lambda run: run["wall_s"])[len(measured) // 2]
-        ours[label] = {**median_run, "walls_s": [run["wall_s"] for run in measured]}
-    return {"ours": ours, "hugin": {name: float(np.median(seconds)) for name, seconds in hugin.items()},
+    return {"ours": _median_runs(runs), "baseline": _median_runs(baseline_runs) if baseline else None,
+            "hugin": {name: float(np.median(seconds)) for name, seconds in hugin.items()},
             "hugin_runs_s": dict(hugin)}
 
 
@@ -195,15 +204,27 @@ def png_work(folder: Path) -> dict:
     return {"size": f"{width}x{height}", "read_s": read_s, "write_s": write_s}
 
 
+def baseline_commit(source: Path) -> str:
+    """The commit of the git checkout holding ``source`` (short hash and subject), or the folder's path."""
+    described = subprocess.run(["git", "-C", str(source), "log", "-1", "--format=%h (%ad)", "--date=short"],
+                               capture_output=True, text=True)
+    return described.stdout.strip() if described.returncode == 0 else str(source)
+
+
 def main() -> None:
     parser = argument_parser(__doc__, "the first burst only, once")
     parser.add_argument("--cache", type=Path, default=OUT / "bench_speed",
                         help="generated bursts are kept here (the 12 MP one is bench_resolution's: about 20 min to "
                              "render)")
     parser.add_argument("--repeats", type=int, default=3, help="runs of the 640x480 bursts (default 3)")
+    parser.add_argument("--baseline", type=Path,
+                        help="a folder holding an older burstdepth package (e.g. the src/ of a `git worktree` of an "
+                             "earlier commit), whose runs are timed after ours in every repeat")
     args = parser.parse_args()
     if args.repeats < 1:
         parser.error("--repeats must be at least 1")
+    if args.baseline is not None and not (args.baseline / "burstdepth" / "__init__.py").is_file():
+        parser.error(f"--baseline {args.baseline}: no burstdepth package there")
     tools = hugin_tools()
     bursts = BURSTS[:1] if args.quick else BURSTS
     rows = []
@@ -212,13 +233,14 @@ def main() -> None:
                               height)
         repeats = 1 if args.quick or not repeated else args.repeats
         row = {"burst": label, "source": source.name, "frames": n_frames, "size": f"{width}x{height}",
-               "repeats": repeats, **measure(folder, repeats)}
+               "repeats": repeats, **measure(folder, repeats, args.baseline)}
         row["ratios"] = ratios(row)
         rows.append(row)
         print(label, {name: round(value, 3) for name, value in row["ratios"].items()}, flush=True)
     results = {
         "run": run_info(__name__),
-        "settings": {"variants": VARIANTS, "cpu_count": os.cpu_count()},
+        "settings": {"variants": VARIANTS, "cpu_count": os.cpu_count(),
+                     "baseline": None if args.baseline is None else baseline_commit(args.baseline)},
         "hugin": tools,
         "targets": TARGETS,
         "rows": rows,

@@ -126,12 +126,14 @@ RUNNER = ("import sys; from burstdepth.__main__ import main; code = main(); "
            "sys.exit(code)")
 
 
-def run_cli(frames: Path, out: Path, options: Sequence[str] = ()) -> dict:
+def run_cli(frames: Path, out: Path, options: Sequence[str] = (), source: Path | None = None) -> dict:
     """Wall seconds, peak resident memory (GiB, 2**30 bytes) and stage seconds (timings.json) of one
-    ``burstdepth run FRAMES --out OUT --quiet OPTIONS``, in a fresh interpreter."""
+    ``burstdepth run FRAMES --out OUT --quiet OPTIONS``, in a fresh interpreter; with ``source`` (a folder holding
+    a ``burstdepth`` package, e.g. an older checkout's src/), that package's instead of the installed one."""
     command = [sys.executable, "-c", RUNNER, "run", str(frames), "--out", str(out), "--quiet", *options]
+    environment = None if source is None else {**os.environ, "PYTHONPATH": str(source)}
     start = time.perf_counter()
-    completed = subprocess.run(command, capture_output=True, text=True, check=True)
+    completed = subprocess.run(command, capture_output=True, text=True, check=True, env=environment)
     wall = time.perf_counter() - start
     peak_kb = int(completed.stdout.strip().splitlines()[-1])
     return {"wall_s": wall, "peak_gb": peak_kb / 1024**2,
