@@ -75,7 +75,8 @@ def test_configurations_refuse_values_out_of_range(make, message):
 
 
 def test_importing_the_package_leaves_torch_for_the_command_to_load(tmp_path):
-    """import burstdepth loads no torch, so that the command's entry point sets OpenMP's wait policy first."""
+    """Neither import burstdepth nor the command line loads torch (the network and the photographs' merge do, when
+    they run), so the command's entry point has set OpenMP's wait policy before torch can load."""
     code = ("import os, sys; import burstdepth.__main__ as entry; before = 'torch' in sys.modules; "
             "sys.argv = ['burstdepth', '--version']\n"
             "try:\n    entry.main()\nexcept SystemExit:\n    pass\n"
@@ -83,4 +84,4 @@ def test_importing_the_package_leaves_torch_for_the_command_to_load(tmp_path):
     environment = {key: value for key, value in os.environ.items() if key != "OMP_WAIT_POLICY"}
     completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environment,
                                cwd=tmp_path, timeout=120)
-    assert completed.stdout.splitlines()[-1].split() == ["False", "True", "PASSIVE"], completed.stderr
+    assert completed.stdout.splitlines()[-1].split() == ["False", "False", "PASSIVE"], completed.stderr

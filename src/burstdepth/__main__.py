@@ -5,8 +5,8 @@ effects: docs/findings.md, "The command's process"):
 
 - OpenMP's wait policy PASSIVE: the pipeline runs OpenCV and file-writing threads beside torch's, and OpenMP's
   default active wait keeps torch's idle workers spinning on the cores those threads need. OpenMP reads it
-  when torch loads it, so it is set before the command line (which imports torch) is imported; a user's own
-  setting is kept.
+  when torch loads it (the command imports torch where the network or the merge runs), so it is set before the
+  command line is imported; a user's own setting is kept.
 - glibc's malloc keeps the memory the process frees and gives every thread one heap, and the kernel gives the
   process no transparent huge pages: the pipeline allocates and frees big arrays over and over, and a fresh
   page is dear (the kernel zeroes it on first touch; a fresh 2 MB huge page more so). The process's memory
@@ -24,7 +24,7 @@ def main() -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     _keep_freed_memory()
     try:
-        from .cli import main as run_command  # imports torch: after the wait policy
+        from .cli import main as run_command  # torch, where it runs, is imported after the wait policy
     except KeyboardInterrupt:  # Ctrl-C while the command starts, before cli.main handles it
         print("burstdepth: interrupted", file=sys.stderr)
         return 130
