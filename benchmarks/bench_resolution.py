@@ -21,7 +21,7 @@ from burstdepth.evaluation import depth_errors
 from burstdepth.pipeline import PipelineConfig
 
 from . import report
-from .common import OUT, GeneratedBurst, argument_parser, cached_burst, run_cli, run_info
+from .common import OUT, GeneratedBurst, argument_parser, cached_burst, median_run, run_cli, run_info
 
 SIZES = ((640, 480), (1280, 960), (1920, 1440), (4000, 3000))
 SEED = 5
@@ -60,9 +60,7 @@ def main() -> None:
                 if working_size is not None:
                     options += ["--working-size", str(working_size)]
                 runs = [run_cli(folder / "frames", out, options) for _ in range(repeats)]
-                median_run = sorted(runs, key=lambda run: run["wall_s"])[len(runs) // 2]
-                row = {"size": f"{width}x{height}", "depth at": label, **median_run,
-                       "walls_s": [run["wall_s"] for run in runs]}
+                row = {"size": f"{width}x{height}", "depth at": label, **median_run(runs)}
                 row["bad_pixel_rate"] = depth_errors(np.load(out / "depth.npy"), truth).bad_pixel_rate
                 rows.append(row)
                 print(json.dumps(row), flush=True)

@@ -19,7 +19,6 @@ import math
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -32,13 +31,24 @@ from burstdepth.outputs import write_png
 from . import report
 from .bench_resolution import SEED as RESOLUTION_SEED
 from .bench_resolution import SIGMA as RESOLUTION_SIGMA
-from .common import OUT, RUNNER, GeneratedBurst, argument_parser, cached_burst, median_time, run_cli, run_info
+from .bench_resolution import SIZES as RESOLUTION_SIZES
+from .common import (
+    OUT,
+    GeneratedBurst,
+    argument_parser,
+    cached_burst,
+    median_run,
+    median_time,
+    run_cli,
+    run_command_line,
+    run_info,
+)
 from .photo_textures import PhotoBurst
 
 RESOLUTION_BURST = GeneratedBurst(RESOLUTION_SEED, RESOLUTION_SIGMA, bracketed=True)  # bench_resolution's
 # (label, source, frames, width, height, repeated): the large bursts run once (minutes each)
 BURSTS = (
-    ("640x480 bracketed", GeneratedBurst(5, 0.02, bracketed=True), 28, 640, 480, True),
+    ("640x480 bracketed", RESOLUTION_BURST, 28, 640, 480, True),
     ("640x480 constant", GeneratedBurst(6, 0.02, bracketed=False), 28, 640, 480, True),
     ("640x480 photo-textured bracketed", PhotoBurst(100, 0.02, True, "objects", photo=True), 28, 640, 480, True),
     ("12 MP bracketed", RESOLUTION_BURST, 28, 4000, 3000, False),
@@ -57,9 +67,10 @@ PROFILE_TOP = 15
 
 
 def burst_folder(source, n_frames: int, width: int, height: int, cache: Path) -> Path:
-    """Where a burst is cached: bench_resolution's folder for its 12 MP burst (the same), else under ``cache``."""
-    if (source, n_frames, width, height) == (RESOLUTION_BURST, 28, 4000, 3000):
-        return OUT / "bench_resolution" / "4000x3000"
+    """Where a burst is cached: bench_resolution's folder for a burst it renders too (its default cache), else
+    under ``cache``."""
+    if source == RESOLUTION_BURST and n_frames == 28 and (width, height) in RESOLUTION_SIZES:
+        return OUT / "bench_resolution" / f"{width}x{height}"
     return cache / f"{source.name} {n_frames}x{width}x{height}".replace(" ", "_").replace("σ=", "sigma")
 
 
@@ -97,15 +108,6 @@ def time_hugin(frames: Path, work: Path) -> dict:
     return {"align_image_stack_s": align_s, "enfuse_s": enfuse_s}
 
 
-def _median_runs(runs: dict[str, list[dict]]) -> dict:
-    """Per variant, its run of median wall time, with every run's wall seconds."""
-    medians = {}
-    for label, measured in runs.items():
-        median_run = sorted(measured, key=lambda run: run["wall_s"])[len(measured) // 2]
-        medians[label] = {**median_run, "walls_s": [run["wall_s"] for run in measured]}
-    return medians
-
-
 def measure(folder: Path, repeats: int, baseline: Path | None) -> dict:
     """Every variant's runs (each followed by the ``baseline`` package's, if given) and Hugin's on the burst in
     ``folder``, in turn, ``repeats`` times; the median run of each (wall seconds, peak GiB, stage seconds) and every
@@ -122,7 +124,8 @@ def measure(folder: Path, repeats: int, baseline: Path | None) -> dict:
         with tempfile.TemporaryDirectory() as work:
             for name, seconds in time_hugin(folder / "frames", Path(work)).items():
                 hugin[name].append(seconds)
-    return {"ours": _median_runs(runs), "baseline": _median_runs(baseline_runs) if baseline else None,
+    return {"ours": {label: median_run(measured) for label, measured in runs.items()},
+            "baseline": {label: median_run(measured) for label, measured in baseline_runs.items()} if baseline else None,
             "hugin": {name: float(np.median(seconds)) for name, seconds in hugin.items()},
             "hugin_runs_s": dict(hugin)}
 
@@ -147,10 +150,9 @@ def profile(folder: Path) -> dict | None:
         return None
     with tempfile.TemporaryDirectory() as out:
         samples = Path(out) / "samples.txt"
+        run = run_command_line(folder / "frames", Path(out) / "run", ["--intrinsics", str(folder / "intrinsics.json")])
         subprocess.run(["py-spy", "record", "-r", str(PROFILE_RATE_HZ), "-f", "raw", "--threads", "-o", str(samples),
-                        "--", sys.executable, "-c", RUNNER, "run", str(folder / "frames"), "--out",
-                        str(Path(out) / "run"), "--quiet", "--intrinsics", str(folder / "intrinsics.json")],
-                       capture_output=True, check=True)
+                        "--", *run], capture_output=True, check=True)
         seconds = collections.Counter()
         for line in samples.read_text().splitlines():
             stack, count = line.rsplit(" ", 1)

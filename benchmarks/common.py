@@ -121,16 +121,22 @@ def propagated_depth(reference: np.ndarray, xy: np.ndarray, inverse_depth: np.nd
 # in a fresh interpreter and prints its peak resident memory (kB) last: VmHWM, the high-water mark of the
 # interpreter's own address space. Not ru_maxrss: Linux carries that over fork and exec from this process, so
 # after generating a 12 MP burst here it reported 12.1 GiB for a run that peaks at 5.8 GiB
-RUNNER = ("import sys; from burstdepth.__main__ import main; code = main(); "
+_RUNNER = ("import sys; from burstdepth.__main__ import main; code = main(); "
            "print(next(line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM:'))); "
            "sys.exit(code)")
+
+
+def run_command_line(frames: Path, out: Path, options: Sequence[str] = ()) -> list[str]:
+    """The command line of ``burstdepth run FRAMES --out OUT --quiet OPTIONS`` in a fresh interpreter, printing its
+    peak resident memory (kB) last."""
+    return [sys.executable, "-c", _RUNNER, "run", str(frames), "--out", str(out), "--quiet", *options]
 
 
 def run_cli(frames: Path, out: Path, options: Sequence[str] = (), source: Path | None = None) -> dict:
     """Wall seconds, peak resident memory (GiB, 2**30 bytes) and stage seconds (timings.json) of one
     ``burstdepth run FRAMES --out OUT --quiet OPTIONS``, in a fresh interpreter; with ``source`` (a folder holding
     a ``burstdepth`` package, e.g. an older checkout's src/), that package's instead of the installed one."""
-    command = [sys.executable, "-c", RUNNER, "run", str(frames), "--out", str(out), "--quiet", *options]
+    command = run_command_line(frames, out, options)
     environment = None if source is None else {**os.environ, "PYTHONPATH": str(source)}
     start = time.perf_counter()
     completed = subprocess.run(command, capture_output=True, text=True, check=True, env=environment)
@@ -138,6 +144,12 @@ def run_cli(frames: Path, out: Path, options: Sequence[str] = (), source: Path |
     peak_kb = int(completed.stdout.strip().splitlines()[-1])
     return {"wall_s": wall, "peak_gb": peak_kb / 1024**2,
             "stages_s": json.loads((out / "timings.json").read_text())["seconds"]}
+
+
+def median_run(runs: Sequence[dict]) -> dict:
+    """The run (run_cli's) of median wall time, with every run's wall seconds as ``walls_s``."""
+    median = sorted(runs, key=lambda run: run["wall_s"])[len(runs) // 2]
+    return {**median, "walls_s": [run["wall_s"] for run in runs]}
 
 
 def cached_burst(source, folder: Path, n_frames: int = 28, width: int = 640, height: int = 480) -> Path:

@@ -174,7 +174,8 @@ def track(burst: Burst, config: TrackConfig = TrackConfig()) -> Tracks:
             checked = np.flatnonzero(ok)
             small, ok_small = klt(greys[ref], greys[frame], start[checked], config.consistency_window_px,
                                   forward[checked].reshape(-1, 1, 2).copy())
-            disagreement_px[checked[ok_small]] = np.linalg.norm(small[ok_small] - forward[checked][ok_small], axis=1)
+            both = checked[ok_small]
+            disagreement_px[both] = np.linalg.norm(small[ok_small] - forward[both], axis=1)
         return forward, ok, disagreement_px
 
     others = [i for i in range(burst.n_frames) if i != ref]
