@@ -6,7 +6,9 @@ of docs/depth.md (polygon textures) and the 15 of benchmarks/photo_textures.py, 
 the real captures in ../shared/data as textures, or weakly textured walls, thin poles and clutter; a lens
 blur of 0.6 px); apart from them, the real kitchen frames of docs/depth.md (simulated noise 0.02 and bracketing,
 the Kinect depth registered to the colour camera as the truth: benchmarks/kinect.py). Bad pixels and RMSE as
-docs/depth.md (burstdepth.evaluation.depth_errors); the confidence split at 0.5; the photometric stage's
+docs/depth.md (burstdepth.evaluation.depth_errors); the shares of the pixels where the two depths part by more
+than the reliability check allows and of those no tracked point comes near (burstdepth.pipeline.disagreeing_share,
+untracked_share); the confidence split at 0.5; the photometric stage's
 seconds from the pipeline's own timings; on the generated bursts, the bundle adjustment's and the photometrically
 refined cameras' errors against the generator's (burstdepth.evaluation.pose_errors); and where an object moves
 across two bursts of docs/merge.md, the confidence there.
@@ -19,7 +21,7 @@ import numpy as np
 
 from burstdepth.evaluation import bad_pixel_mask, depth_errors, pose_errors
 from burstdepth.outputs import depth_from_inverse_depth
-from burstdepth.pipeline import estimate_depth
+from burstdepth.pipeline import disagreeing_share, estimate_depth, untracked_share
 from burstdepth.types import Burst
 
 from . import report
@@ -48,6 +50,7 @@ def measure(name: str, family: str, burst: Burst, truth: np.ndarray, valid: np.n
            "photometric": photometric.bad_pixel_rate, "rmse_ratio": photometric.rmse / propagation.rmse,
            "photometric_s": result.timings_s["photometric"],
            "cameras_s": result.timings_s.get("photometric_cameras", 0.0), "warnings": list(result.warnings),
+           "disagreeing_share": disagreeing_share(result), "untracked_share": untracked_share(result),
            "confidence_mean": None, "confident_share": None, "bad_among_confident": None}
     motion = result.motion
     if true_cameras is not None and motion.frames == tuple(range(burst.n_frames)):
@@ -84,6 +87,30 @@ def camera_summary(rows: list[dict]) -> dict:
     }
 
 
+def reliability_summary(rows: list[dict]) -> dict:
+    """How many far_wall bursts and how many others the pipeline flagged, their bad pixels, and how far the two
+    groups' shares of untracked and disagreeing pixels lie apart."""
+    far_wall = [row for row in rows if "far_wall" in row["family"]]
+    others = [row for row in rows if "far_wall" not in row["family"]]
+    bad = sorted(100 * row["photometric"] for row in far_wall)
+    return {"n_far_wall": len(far_wall), "flagged_far_wall": sum(bool(row["warnings"]) for row in far_wall),
+            "far_wall_bad_range": f"{bad[0]:.1f}-{bad[-1]:.1f}" if bad else "-",
+            "n_others": len(others), "flagged_others": sum(bool(row["warnings"]) for row in others),
+            "others_bad_worst": max((row["photometric"] for row in others), default=float("nan")),
+            "others_apart_worst": max((row["disagreeing_share"] for row in others), default=float("nan")),
+            "far_wall_untracked_least": min((row["untracked_share"] for row in far_wall), default=float("nan")),
+            "others_untracked_worst": max((row["untracked_share"] for row in others), default=float("nan"))}
+
+
+def default_method_row(name: str, burst: Burst, truth: np.ndarray) -> dict:
+    """The default method's bad pixels, confident share (confidence 0.3 or more, the reliability check's level) and
+    warnings on one burst."""
+    result = estimate_depth(burst)
+    return {"burst": name, "bad": depth_errors(depth_from_inverse_depth(result.inverse_depth), truth).bad_pixel_rate,
+            "confident_share": float(np.mean(result.confidence >= 0.3)), "untracked_share": untracked_share(result),
+            "warnings": list(result.warnings)}
+
+
 def moving_object_confidence(spec) -> dict:
     """Where an object moves across the burst (benchmarks.photo_textures.with_moving_object): the photometric
     confidence in the pixels it covers in any frame and elsewhere, and the share of its pixels of confidence at
@@ -103,12 +130,15 @@ def main() -> None:
     sets += [(burst, burst.kind) for burst in PHOTO_BURSTS]
     if args.quick:
         sets = [sets[0], (PHOTO_BURSTS[0], PHOTO_BURSTS[0].kind)]
-    rows = []
+    rows, default_rows = [], []
     for generated, family in sets:
         synthetic = generated.generate()
         rows.append(measure(generated.name, family, synthetic.to_burst(), synthetic.depth,
                             true_cameras=(synthetic.cam_from_world_R, synthetic.cam_from_world_t)))
         print(rows[-1], flush=True)
+        if "far_wall" in family:
+            default_rows.append(default_method_row(generated.name, synthetic.to_burst(), synthetic.depth))
+            print(default_rows[-1], flush=True)
     kitchen = measure("kitchen, bracketed σ=0.02", "kitchen", *kitchen_burst(0.02, bracketed=True))
     print(kitchen, flush=True)
     moving = [moving_object_confidence(spec) for spec in MOVING_BURSTS]
@@ -127,10 +157,11 @@ def main() -> None:
         "better": sum(row["photometric"] < row["propagation"] for row in rows),
         "rmse_within_target": sum(row["rmse_ratio"] <= TARGETS["depth"]["rmse_ratio"] for row in rows),
         "cameras": camera_summary([row for row in rows if "refined" in row]),
+        **reliability_summary(rows),
     }
     report.write("photometric_families", {"run": run_info(__name__), "targets": TARGETS["depth"], "rows": rows,
                                           "summary": summary, "n_bursts": len(rows), "kitchen": kitchen,
-                                          "moving": moving}, args.docs)
+                                          "moving": moving, "default_far_wall": default_rows}, args.docs)
 
 
 if __name__ == "__main__":

@@ -305,10 +305,17 @@ def _command(argv: list[str]) -> tuple[int, str]:
     return status, err.getvalue()
 
 
+def _default_interrupt() -> None:
+    """In a started run, before it execs: Ctrl-C's default action. A benchmark started in the background (``&``,
+    nohup) has SIGINT ignored, its children inherit that, and Python keeps an inherited ignore."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _stopped(argv: list[str], stop: signal.Signals, work: Path) -> tuple[int, str]:
     """Exit status and standard error of ``burstdepth argv`` in a process sent ``stop`` once its staging folder
     holds depth.npy."""
-    process = subprocess.Popen([sys.executable, "-m", "burstdepth", *argv], stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen([sys.executable, "-m", "burstdepth", *argv], stderr=subprocess.PIPE, text=True,
+                               preexec_fn=_default_interrupt)
     deadline = time.monotonic() + 120
     while process.poll() is None and time.monotonic() < deadline:
         if any((p / "depth.npy").exists() for p in work.glob(".out.partial-*")):

@@ -114,3 +114,21 @@ def test_a_stopped_run_leaves_the_earlier_result_or_a_complete_one(burst, tmp_pa
     # a killed run leaves its hidden staging folder at most; the next run beside it removes it
     assert main(_args(burst, out)) == 0
     assert staging_left(tmp_path) == [] and assert_complete(out)["options"]["reference"] == 2
+
+
+def test_ctrl_c_while_an_import_swallows_it_stops_the_command(tmp_path, monkeypatch):
+    """torch's import can swallow the KeyboardInterrupt of a Ctrl-C that lands inside it; the command imports it
+    holding the signal back and raises it once the import is done."""
+    (tmp_path / "swallowing.py").write_text(
+        "import os, signal\n"
+        "try:\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "except BaseException:\n"
+        "    pass\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from burstdepth.torch_loading import imported_holding_signals
+
+    with pytest.raises(KeyboardInterrupt):
+        imported_holding_signals("swallowing")
+    assert "swallowing" in sys.modules  # the import itself went through

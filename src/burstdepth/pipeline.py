@@ -40,6 +40,14 @@ Calibration = Literal["none", "focal", "focal+distortion"]
 CALIBRATIONS: tuple[str, ...] = get_args(Calibration)
 _CONFIDENT_LEVEL = 0.3  # pixels of at least this confidence count as confident ...
 _MIN_CONFIDENT_SHARE = 0.2  # ... and a depth map with fewer is reported as unreliable
+# a refined depth further than this share of its inverse-depth range (the bad-pixel metric's tolerance) from the
+# propagated depth it started from, over more than _MAX_DISAGREEING_SHARE of the image, is reported as unreliable
+_DISAGREEMENT = 0.1
+_MAX_DISAGREEING_SHARE = 0.4
+# a pixel farther than this share of the long side from every sparse point (tracks and grid samples) is untracked,
+# and a depth map with more than _MAX_UNTRACKED_SHARE of them is reported as unreliable: the tracks do not measure it
+_UNTRACKED_RADIUS = 0.075
+_MAX_UNTRACKED_SHARE = 0.25
 # the nearest and farthest sparse points (2nd and 98th percentile of w) must move against each other by this
 # much in some frame for the depth to be seen; below it, the depth is unreliable and its confidence kept low
 MIN_DEPTH_PARALLAX_PX = 0.5
@@ -181,7 +189,9 @@ class DepthResult:
         reliable: False where the depth cannot be trusted: the tracks barely show it (too little parallax, or
             a homography per frame explains them nearly as well: MotionResult.depth_parallax_px and
             depth_signal_to_noise; the confidence is then capped at
-            _UNRELIABLE_CONFIDENCE), or its confidence is low almost everywhere (``warnings`` says why).
+            _UNRELIABLE_CONFIDENCE), its confidence is low almost everywhere, much of the image lies far from
+            every tracked point, or the refinement and the propagated depth it started from disagree over much of
+            the image (``warnings`` says why).
     """
 
     motion: MotionResult
@@ -446,10 +456,68 @@ def _photometrically_posed(burst: Burst, motion: MotionResult, depth, config: Ca
     return replace(motion, reconstruction=refined.reconstruction, bundle_adjusted=motion.reconstruction)
 
 
+def untracked_share(depth: DepthResult) -> float:
+    """The share of the pixels farther than _UNTRACKED_RADIUS of the long side from every sparse point (tracks
+    and grid samples); 0 where the method has none ("planesweep")."""
+    if depth.initial is None:
+        return 0.0
+    height, width = depth.inverse_depth.shape
+    untracked = np.ones((height, width), np.uint8)
+    columns, rows = np.round(depth.initial.points.xy).astype(int).T
+    inside = (columns >= 0) & (columns < width) & (rows >= 0) & (rows < height)
+    untracked[rows[inside], columns[inside]] = 0
+    if untracked.all():
+        return 1.0
+    distance_px = cv2.distanceTransform(untracked, cv2.DIST_L2, 3)
+    return float(np.mean(distance_px > _UNTRACKED_RADIUS * max(height, width)))
+
+
+def disagreeing_share(depth: DepthResult) -> float:
+    """The share of the pixels where the refined inverse depth is more than _DISAGREEMENT of its 1st-99th
+    percentile range from the propagated one; 0 where the depth is the propagated one or there is none."""
+    if depth.initial is None or depth.method == "propagation":
+        return 0.0
+    low, high = np.percentile(depth.inverse_depth, [1, 99])
+    apart = np.abs(depth.inverse_depth - depth.initial.inverse_depth) > _DISAGREEMENT * (high - low)
+    return float(np.mean(apart))
+
+
+def _doubts(depth: DepthResult) -> list[str]:
+    """Why a depth the tracks show may still be wrong: its confidence is low almost everywhere; much of the image
+    lies far from every tracked point, so the tracks do not measure its depth there (the network's confidence
+    cannot tell: on a weakly textured surface the frames agree for any depth); or the refined depth parts from the
+    propagated one over much of the image, so one of the two is wrong there (docs/photometric_families.md)."""
+    doubts = []
+    if depth.confidence is not None:
+        confident_share = float(np.mean(depth.confidence >= _CONFIDENT_LEVEL))
+        if confident_share < _MIN_CONFIDENT_SHARE:
+            doubts.append(
+                f"the depth is unreliable almost everywhere: only {100 * confident_share:.0f} % of the pixels "
+                f"have a confidence of {_CONFIDENT_LEVEL} or more; the frames disagree after alignment (moving "
+                "objects, too little motion, blur or a wrong focal length?)"
+            )
+    untracked = untracked_share(depth)
+    if untracked > _MAX_UNTRACKED_SHARE:
+        radius_px = _UNTRACKED_RADIUS * max(depth.inverse_depth.shape)
+        doubts.append(
+            f"the tracks do not measure the depth of {100 * untracked:.0f} % of the image: no tracked point lies "
+            f"within {radius_px:.0f} px there (a weakly textured surface?), so its depth is filled in from the "
+            "points around it or read from the frames alone"
+        )
+    apart = disagreeing_share(depth)
+    if apart > _MAX_DISAGREEING_SHARE:
+        doubts.append(
+            f"the depth is uncertain over {100 * apart:.0f} % of the image: the frames and the tracks put it more "
+            f"than {100 * _DISAGREEMENT:.0f} % of the depth range apart there (a weakly textured surface the tracks "
+            "miss?)"
+        )
+    return doubts
+
+
 def _judged(depth: DepthResult) -> DepthResult:
     """The depth with its warnings and ``reliable`` flag: unreliable where the tracks barely show it (too little
     parallax, or little motion beyond a homography per frame against their noise; its confidence is then capped at
-    _UNRELIABLE_CONFIDENCE) or where its confidence is low almost everywhere."""
+    _UNRELIABLE_CONFIDENCE), else where one of :func:`_doubts` holds."""
     unseen, confidence = [], depth.confidence
     parallax_px = depth.motion.depth_parallax_px()
     if parallax_px < MIN_DEPTH_PARALLAX_PX:
@@ -466,16 +534,11 @@ def _judged(depth: DepthResult) -> DepthResult:
     warnings = [f"{why}; move the camera more (sideways) or take more frames" for why in unseen]
     if not depth.motion.sees_depth:
         warnings.append(FLAT_DEPTH_NOTE)
-    if unseen and confidence is not None:
-        confidence = np.minimum(confidence, _UNRELIABLE_CONFIDENCE)
-    elif confidence is not None:
-        confident_share = float(np.mean(confidence >= _CONFIDENT_LEVEL))
-        if confident_share < _MIN_CONFIDENT_SHARE:
-            warnings.append(
-                f"the depth is unreliable almost everywhere: only {100 * confident_share:.0f} % of the pixels "
-                f"have a confidence of {_CONFIDENT_LEVEL} or more; the frames disagree after alignment (moving "
-                "objects, too little motion, blur or a wrong focal length?)"
-            )
+    if unseen:
+        if confidence is not None:
+            confidence = np.minimum(confidence, _UNRELIABLE_CONFIDENCE)
+    else:
+        warnings += _doubts(depth)
     return replace(depth, confidence=confidence, warnings=depth.warnings + tuple(warnings), reliable=not warnings)
 
 

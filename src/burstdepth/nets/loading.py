@@ -13,9 +13,8 @@ import pickle
 import zipfile
 from pathlib import Path
 
-import torch
-
 from ..errors import BurstDepthError
+from ..torch_loading import torch
 from ..types import INPUT_NORMALISATIONS
 from .model import ResidualFlowNet, ResidualFlowPredictor
 

@@ -23,7 +23,8 @@ from typing import Literal
 
 import cv2
 import numpy as np
-import torch
+
+from ..torch_loading import torch
 
 Effect = Literal["grayscale", "blur", "darken"]
 EFFECTS: tuple[str, ...] = ("grayscale", "blur", "darken")

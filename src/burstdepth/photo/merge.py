@@ -47,8 +47,8 @@ from typing import Callable
 
 import cv2
 import numpy as np
-import torch
 
+from ..torch_loading import torch
 from ..types import CHI2_MEDIAN, CLIP_LEVEL, GAMMA
 from . import MERGE_METHODS
 from .align import AlignedBurst
