@@ -1,6 +1,5 @@
 """The synthetic burst generator: geometry, exposure, noise and files against known answers."""
 
-import hashlib
 import json
 
 import cv2
@@ -226,12 +225,6 @@ def test_simulated_capture_doubles_linear_light_per_ev():
 NEW_KINDS = ("far_wall", "thin", "clutter")
 
 
-def _digest(burst):
-    digest = hashlib.sha256(burst.frames.tobytes())
-    digest.update(burst.depth.tobytes())
-    return digest.hexdigest()
-
-
 def _primitive_index(burst):
     """(H, W) index of the primitive each reference pixel centre sees (0: the background plane)."""
     width, height = burst.size
@@ -270,14 +263,23 @@ def photos():
     return [_photo(rng, 64), _photo(rng, 48)]
 
 
-# One machine's floating point: the frames and depth made before scene kinds, photo textures and lens blur existed.
-@pytest.mark.parametrize(("arguments", "digest"), [
-    (dict(seed=0, n_frames=4, width=96, height=72), "92228d2af10e1767ac9d281585a37096e31190bb59573cfe52a4b92e036a9d8e"),
+# The frames and depth made before scene kinds, photo textures and lens blur existed: each frame's channel means
+# (8-bit codes) and the depth's mean, least and largest (m). CPUs differ in floating point by an 8-bit rounding
+# here and there (a hundredth of a code allows a hundred such pixels); a changed generator moves them by far more.
+@pytest.mark.parametrize(("arguments", "channel_means", "depth_mean_min_max"), [
+    (dict(seed=0, n_frames=4, width=96, height=72),
+     [[122.8478, 115.3984, 118.6069], [89.6991, 84.2613, 86.5462], [168.6081, 158.3436, 162.566],
+      [104.8255, 98.462, 101.1593]], (2.95176, 1.16372, 3.85958)),
     (dict(seed=7, n_frames=3, width=160, height=120, sigma=0.05, bracketed=False),
-     "9f7af95c59c7035eba9047373d82bfe248d8f446b2ff608ac8f2c35f4dd43230"),
+     [[118.553, 126.0744, 117.6208], [118.5961, 126.1257, 117.6511], [118.5797, 126.1553, 117.6859]],
+     (3.24781, 1.24786, 3.95321)),
 ])
-def test_default_bursts_are_unchanged(arguments, digest):
-    assert _digest(generate_burst(**arguments)) == digest
+def test_default_bursts_are_unchanged(arguments, channel_means, depth_mean_min_max):
+    burst = generate_burst(**arguments)
+    frames = burst.frames.reshape(len(burst.frames), -1, 3).astype(np.float64)
+    np.testing.assert_allclose(frames.mean(axis=1), channel_means, atol=0.01)
+    depth = burst.depth
+    np.testing.assert_allclose((depth.mean(), depth.min(), depth.max()), depth_mean_min_max, rtol=1e-5)
 
 
 @pytest.mark.parametrize("kind", NEW_KINDS)
