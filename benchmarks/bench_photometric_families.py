@@ -8,7 +8,7 @@ blur of 0.6 px); apart from them, the real kitchen frames of docs/depth.md (simu
 the Kinect depth registered to the colour camera as the truth: benchmarks/kinect.py). Bad pixels and RMSE as
 docs/depth.md (burstdepth.evaluation.depth_errors); the shares of the pixels where the two depths part by more
 than the reliability check allows and of those no tracked point comes near (burstdepth.pipeline.disagreeing_share,
-untracked_share); the confidence split at 0.5; the photometric stage's
+untracked_pixels); the confidence split at 0.5; the photometric stage's
 seconds from the pipeline's own timings; on the generated bursts, the bundle adjustment's and the photometrically
 refined cameras' errors against the generator's (burstdepth.evaluation.pose_errors); and where an object moves
 across two bursts of docs/merge.md, the confidence there.
@@ -21,7 +21,7 @@ import numpy as np
 
 from burstdepth.evaluation import bad_pixel_mask, depth_errors, pose_errors
 from burstdepth.outputs import depth_from_inverse_depth
-from burstdepth.pipeline import disagreeing_share, estimate_depth, untracked_share
+from burstdepth.pipeline import disagreeing_share, estimate_depth, untracked_pixels
 from burstdepth.types import Burst
 
 from . import report
@@ -50,7 +50,8 @@ def measure(name: str, family: str, burst: Burst, truth: np.ndarray, valid: np.n
            "photometric": photometric.bad_pixel_rate, "rmse_ratio": photometric.rmse / propagation.rmse,
            "photometric_s": result.timings_s["photometric"],
            "cameras_s": result.timings_s.get("photometric_cameras", 0.0), "warnings": list(result.warnings),
-           "disagreeing_share": disagreeing_share(result), "untracked_share": untracked_share(result),
+           "disagreeing_share": disagreeing_share(result),
+           "untracked_share": float(untracked_pixels(result).mean()),
            "confidence_mean": None, "confident_share": None, "bad_among_confident": None}
     motion = result.motion
     if true_cameras is not None and motion.frames == tuple(range(burst.n_frames)):
@@ -103,11 +104,14 @@ def reliability_summary(rows: list[dict]) -> dict:
 
 
 def default_method_row(name: str, burst: Burst, truth: np.ndarray) -> dict:
-    """The default method's bad pixels, confident share (confidence 0.3 or more, the reliability check's level) and
-    warnings on one burst."""
+    """The default method's bad pixels, confident share (confidence 0.3 or more, the reliability check's level) over
+    the image and over its untracked pixels, and warnings on one burst."""
     result = estimate_depth(burst)
+    untracked = untracked_pixels(result)
+    confident = result.confidence >= 0.3
     return {"burst": name, "bad": depth_errors(depth_from_inverse_depth(result.inverse_depth), truth).bad_pixel_rate,
-            "confident_share": float(np.mean(result.confidence >= 0.3)), "untracked_share": untracked_share(result),
+            "confident_share": float(confident.mean()), "untracked_share": float(untracked.mean()),
+            "untracked_confident_share": float(confident[untracked].mean()) if untracked.any() else None,
             "warnings": list(result.warnings)}
 
 

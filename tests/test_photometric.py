@@ -107,31 +107,6 @@ def test_photometric_depth_reads_the_far_wall_the_propagation_misses(far_wall_ru
     assert bad[confident].mean() < 0.25 * bad[~confident].mean()
 
 
-@pytest.fixture(scope="module")
-def untracked_wall():
-    """A far wall the tracks miss, read by neither the propagation nor the frames."""
-    return generate_burst(seed=3, n_frames=12, width=320, height=240, sigma=0.02, scene_kind="far_wall",
-                          lens_blur_px=0.6)
-
-
-@pytest.mark.parametrize("method", ["photometric", "propagation"])
-def test_a_depth_the_tracks_do_not_measure_is_flagged(untracked_wall, method):
-    """No tracked point lies on most of the wall, and (photometric) the frames and the tracks part there: the
-    result says it cannot be trusted, whatever its confidence."""
-    result = estimate_depth(untracked_wall.to_burst(), method=method)
-    assert _bad_pixels(result.inverse_depth, untracked_wall.depth) > 0.4
-    assert not result.reliable and any("do not measure the depth" in warning for warning in result.warnings)
-    if method == "photometric":
-        assert any("uncertain over" in warning for warning in result.warnings)
-
-
-@pytest.mark.parametrize("method", ["photometric", "propagation"])
-def test_a_depth_the_tracks_measure_is_not_flagged(bracketed_burst, method):
-    result = estimate_depth(bracketed_burst.to_burst(), method=method)
-    assert _bad_pixels(result.inverse_depth, bracketed_burst.depth) < 0.15
-    assert not any("do not measure" in warning or "uncertain over" in warning for warning in result.warnings)
-
-
 def test_a_result_that_fits_the_frames_worse_than_the_start_is_not_returned(true_geometry):
     """The true depth as the start and sparse points that pull it to a wrong plane (the frames' term barely
     weighed): the propagated depth stays."""

@@ -19,6 +19,8 @@ from burstdepth.motion.track import TrackConfig
 from burstdepth.nets import DataConfig
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.photo.align import AlignConfig
+from burstdepth.pipeline import untracked_pixels
+from burstdepth.synth import generate_burst
 
 
 def _wild_network(x: torch.Tensor) -> torch.Tensor:
@@ -46,6 +48,35 @@ def test_a_depth_map_that_no_frame_supports_is_flagged(burst):
     result = estimate_depth(burst, predictor=_wild_network)
     assert np.mean(result.confidence >= 0.3) < 0.2
     assert len(result.warnings) == 1 and "unreliable almost everywhere" in result.warnings[0]
+
+
+@pytest.fixture(scope="module")
+def untracked_wall():
+    """A weakly textured far wall behind near objects: the tracks miss the wall, and neither the propagation nor
+    the frames read it."""
+    return generate_burst(seed=3, n_frames=12, width=320, height=240, sigma=0.02, scene_kind="far_wall",
+                          lens_blur_px=0.6)
+
+
+@pytest.mark.parametrize("method", ["dmvs", "photometric", "propagation"])
+def test_a_depth_the_tracks_do_not_measure_is_flagged(untracked_wall, method):
+    """No tracked point comes near most of the wall: the result says it cannot be trusted there and its confidence
+    there is low, whatever the network's frames agreed on; the photometric depth also parts from the tracks'."""
+    result = estimate_depth(untracked_wall.to_burst(), method=method)
+    assert depth_errors(depth_from_inverse_depth(result.inverse_depth), untracked_wall.depth).bad_pixel_rate > 0.4
+    assert not result.reliable and any("do not measure the depth" in warning for warning in result.warnings)
+    untracked = untracked_pixels(result)
+    assert untracked.mean() > 0.25
+    if result.confidence is not None:
+        assert result.confidence[untracked].max() <= 0.1
+    assert any("uncertain over" in warning for warning in result.warnings) == (method == "photometric")
+
+
+@pytest.mark.parametrize("method", ["photometric", "propagation"])
+def test_a_depth_the_tracks_measure_is_not_flagged(bracketed_burst, burst, method):
+    result = estimate_depth(burst, method=method)
+    assert depth_errors(depth_from_inverse_depth(result.inverse_depth), bracketed_burst.depth).bad_pixel_rate < 0.15
+    assert not any("do not measure" in warning or "uncertain over" in warning for warning in result.warnings)
 
 
 def test_an_unknown_method_is_refused(burst):

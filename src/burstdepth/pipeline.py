@@ -456,20 +456,19 @@ def _photometrically_posed(burst: Burst, motion: MotionResult, depth, config: Ca
     return replace(motion, reconstruction=refined.reconstruction, bundle_adjusted=motion.reconstruction)
 
 
-def untracked_share(depth: DepthResult) -> float:
-    """The share of the pixels farther than _UNTRACKED_RADIUS of the long side from every sparse point (tracks
-    and grid samples); 0 where the method has none ("planesweep")."""
-    if depth.initial is None:
-        return 0.0
+def untracked_pixels(depth: DepthResult) -> np.ndarray:
+    """(H, W) bool, the pixels farther than _UNTRACKED_RADIUS of the long side from every sparse point (tracks and
+    grid samples); none where the method has no sparse points ("planesweep")."""
     height, width = depth.inverse_depth.shape
+    if depth.initial is None:
+        return np.zeros((height, width), bool)
     untracked = np.ones((height, width), np.uint8)
     columns, rows = np.round(depth.initial.points.xy).astype(int).T
     inside = (columns >= 0) & (columns < width) & (rows >= 0) & (rows < height)
     untracked[rows[inside], columns[inside]] = 0
     if untracked.all():
-        return 1.0
-    distance_px = cv2.distanceTransform(untracked, cv2.DIST_L2, 3)
-    return float(np.mean(distance_px > _UNTRACKED_RADIUS * max(height, width)))
+        return np.ones((height, width), bool)
+    return cv2.distanceTransform(untracked, cv2.DIST_L2, 3) > _UNTRACKED_RADIUS * max(height, width)
 
 
 def disagreeing_share(depth: DepthResult) -> float:
@@ -482,11 +481,12 @@ def disagreeing_share(depth: DepthResult) -> float:
     return float(np.mean(apart))
 
 
-def _doubts(depth: DepthResult) -> list[str]:
+def _doubts(depth: DepthResult, untracked: np.ndarray) -> list[str]:
     """Why a depth the tracks show may still be wrong: its confidence is low almost everywhere; much of the image
     lies far from every tracked point, so the tracks do not measure its depth there (the network's confidence
     cannot tell: on a weakly textured surface the frames agree for any depth); or the refined depth parts from the
-    propagated one over much of the image, so one of the two is wrong there (docs/photometric_families.md)."""
+    propagated one over much of the image, so one of the two is wrong there (docs/photometric_families.md).
+    ``untracked``: (H, W) bool, :func:`untracked_pixels`."""
     doubts = []
     if depth.confidence is not None:
         confident_share = float(np.mean(depth.confidence >= _CONFIDENT_LEVEL))
@@ -496,11 +496,10 @@ def _doubts(depth: DepthResult) -> list[str]:
                 f"have a confidence of {_CONFIDENT_LEVEL} or more; the frames disagree after alignment (moving "
                 "objects, too little motion, blur or a wrong focal length?)"
             )
-    untracked = untracked_share(depth)
-    if untracked > _MAX_UNTRACKED_SHARE:
+    if untracked.mean() > _MAX_UNTRACKED_SHARE:
         radius_px = _UNTRACKED_RADIUS * max(depth.inverse_depth.shape)
         doubts.append(
-            f"the tracks do not measure the depth of {100 * untracked:.0f} % of the image: no tracked point lies "
+            f"the tracks do not measure the depth of {100 * untracked.mean():.0f} % of the image: no tracked point lies "
             f"within {radius_px:.0f} px there (a weakly textured surface?), so its depth is filled in from the "
             "points around it or read from the frames alone"
         )
@@ -517,7 +516,8 @@ def _doubts(depth: DepthResult) -> list[str]:
 def _judged(depth: DepthResult) -> DepthResult:
     """The depth with its warnings and ``reliable`` flag: unreliable where the tracks barely show it (too little
     parallax, or little motion beyond a homography per frame against their noise; its confidence is then capped at
-    _UNRELIABLE_CONFIDENCE), else where one of :func:`_doubts` holds."""
+    _UNRELIABLE_CONFIDENCE), else where one of :func:`_doubts` holds; where the tracks miss much of the image, the
+    confidence of the pixels they miss is capped alike."""
     unseen, confidence = [], depth.confidence
     parallax_px = depth.motion.depth_parallax_px()
     if parallax_px < MIN_DEPTH_PARALLAX_PX:
@@ -538,7 +538,10 @@ def _judged(depth: DepthResult) -> DepthResult:
         if confidence is not None:
             confidence = np.minimum(confidence, _UNRELIABLE_CONFIDENCE)
     else:
-        warnings += _doubts(depth)
+        untracked = untracked_pixels(depth)
+        warnings += _doubts(depth, untracked)
+        if confidence is not None and untracked.mean() > _MAX_UNTRACKED_SHARE:
+            confidence = np.where(untracked, np.minimum(confidence, _UNRELIABLE_CONFIDENCE), confidence)
     return replace(depth, confidence=confidence, warnings=depth.warnings + tuple(warnings), reliable=not warnings)
 
 
