@@ -1,6 +1,7 @@
 """The Python API end to end: estimate_depth on a generated burst; the configurations; the package's import."""
 
 import os
+import re
 import subprocess
 import sys
 
@@ -19,7 +20,7 @@ from burstdepth.motion.track import TrackConfig
 from burstdepth.nets import DataConfig
 from burstdepth.outputs import depth_from_inverse_depth
 from burstdepth.photo.align import AlignConfig
-from burstdepth.pipeline import untracked_pixels
+from burstdepth.pipeline import disagreeing_share, untracked_pixels
 from burstdepth.synth import generate_burst
 
 
@@ -70,6 +71,20 @@ def test_a_depth_the_tracks_do_not_measure_is_flagged(untracked_wall, method):
     if result.confidence is not None:
         assert result.confidence[untracked].max() <= 0.1
     assert any("uncertain over" in warning for warning in result.warnings) == (method == "photometric")
+
+
+def test_the_reliability_measures_read_a_result_upsampled_from_its_working_resolution(untracked_wall):
+    """The sparse points and the propagated depth stay at the working resolution; the measures of the final depth
+    bring them to its own and find what the pipeline's check found there."""
+    result = estimate_depth(untracked_wall.to_burst(), PipelineConfig(working_long_side=200), method="photometric")
+    assert result.working_size == (200, 150)
+    untracked = untracked_pixels(result)
+    assert untracked.shape == result.inverse_depth.shape
+    said = " ".join(result.warnings)
+    untracked_said, apart_said = (float(re.search(pattern, said).group(1))
+                                  for pattern in (r"do not measure the depth of (\d+) %", r"uncertain over (\d+) %"))
+    assert abs(100 * untracked.mean() - untracked_said) < 3
+    assert abs(100 * disagreeing_share(result) - apart_said) < 5
 
 
 @pytest.mark.parametrize("method", ["photometric", "propagation"])

@@ -457,13 +457,15 @@ def _photometrically_posed(burst: Burst, motion: MotionResult, depth, config: Ca
 
 
 def untracked_pixels(depth: DepthResult) -> np.ndarray:
-    """(H, W) bool, the pixels farther than _UNTRACKED_RADIUS of the long side from every sparse point (tracks and
-    grid samples); none where the method has no sparse points ("planesweep")."""
+    """(H, W) bool at the depth's resolution, the pixels farther than _UNTRACKED_RADIUS of the long side from every
+    sparse point (tracks and grid samples, which ``depth.initial`` gives at the working resolution); none where the
+    method has no sparse points ("planesweep")."""
     height, width = depth.inverse_depth.shape
     if depth.initial is None:
         return np.zeros((height, width), bool)
+    working_height, working_width = depth.initial.inverse_depth.shape
     untracked = np.ones((height, width), np.uint8)
-    columns, rows = np.round(depth.initial.points.xy).astype(int).T
+    columns, rows = np.round(depth.initial.points.xy * (width / working_width, height / working_height)).astype(int).T
     inside = (columns >= 0) & (columns < width) & (rows >= 0) & (rows < height)
     untracked[rows[inside], columns[inside]] = 0
     if untracked.all():
@@ -473,20 +475,30 @@ def untracked_pixels(depth: DepthResult) -> np.ndarray:
 
 def disagreeing_share(depth: DepthResult) -> float:
     """The share of the pixels where the refined inverse depth is more than _DISAGREEMENT of its 1st-99th
-    percentile range from the propagated one; 0 where the depth is the propagated one or there is none."""
+    percentile range from the propagated one (resized to it from the working resolution); 0 where the depth is the
+    propagated one or there is none."""
     if depth.initial is None or depth.method == "propagation":
         return 0.0
+    height, width = depth.inverse_depth.shape
+    propagated = depth.initial.inverse_depth
+    if propagated.shape != (height, width):
+        propagated = cv2.resize(propagated, (width, height), interpolation=cv2.INTER_LINEAR)
     low, high = np.percentile(depth.inverse_depth, [1, 99])
-    apart = np.abs(depth.inverse_depth - depth.initial.inverse_depth) > _DISAGREEMENT * (high - low)
-    return float(np.mean(apart))
+    return float(np.mean(np.abs(depth.inverse_depth - propagated) > _DISAGREEMENT * (high - low)))
 
 
-def _doubts(depth: DepthResult, untracked: np.ndarray) -> list[str]:
+def _many_untracked(depth: DepthResult) -> np.ndarray | None:
+    """(H, W) bool :func:`untracked_pixels` where they are more than _MAX_UNTRACKED_SHARE of the image, else None."""
+    untracked = untracked_pixels(depth)
+    return untracked if untracked.mean() > _MAX_UNTRACKED_SHARE else None
+
+
+def _doubts(depth: DepthResult, untracked: np.ndarray | None) -> list[str]:
     """Why a depth the tracks show may still be wrong: its confidence is low almost everywhere; much of the image
     lies far from every tracked point, so the tracks do not measure its depth there (the network's confidence
     cannot tell: on a weakly textured surface the frames agree for any depth); or the refined depth parts from the
     propagated one over much of the image, so one of the two is wrong there (docs/photometric_families.md).
-    ``untracked``: (H, W) bool, :func:`untracked_pixels`."""
+    ``untracked``: :func:`_many_untracked`."""
     doubts = []
     if depth.confidence is not None:
         confident_share = float(np.mean(depth.confidence >= _CONFIDENT_LEVEL))
@@ -496,7 +508,7 @@ def _doubts(depth: DepthResult, untracked: np.ndarray) -> list[str]:
                 f"have a confidence of {_CONFIDENT_LEVEL} or more; the frames disagree after alignment (moving "
                 "objects, too little motion, blur or a wrong focal length?)"
             )
-    if untracked.mean() > _MAX_UNTRACKED_SHARE:
+    if untracked is not None:
         radius_px = _UNTRACKED_RADIUS * max(depth.inverse_depth.shape)
         doubts.append(
             f"the tracks do not measure the depth of {100 * untracked.mean():.0f} % of the image: no tracked point lies "
@@ -538,9 +550,9 @@ def _judged(depth: DepthResult) -> DepthResult:
         if confidence is not None:
             confidence = np.minimum(confidence, _UNRELIABLE_CONFIDENCE)
     else:
-        untracked = untracked_pixels(depth)
+        untracked = _many_untracked(depth)
         warnings += _doubts(depth, untracked)
-        if confidence is not None and untracked.mean() > _MAX_UNTRACKED_SHARE:
+        if confidence is not None and untracked is not None:
             confidence = np.where(untracked, np.minimum(confidence, _UNRELIABLE_CONFIDENCE), confidence)
     return replace(depth, confidence=confidence, warnings=depth.warnings + tuple(warnings), reliable=not warnings)
 
