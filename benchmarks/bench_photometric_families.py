@@ -30,6 +30,8 @@ from .common import CONFIDENT, DEPTH_BURSTS, TARGETS, argument_parser, run_info
 from .kinect import kitchen_burst
 from .photo_textures import PHOTO_BURSTS, with_moving_object
 
+BANDS = (0.0, 0.1, 0.3, 0.5, 0.9, 1.0001)  # confidence bands of the held-out reliability table (the last holds 1)
+
 
 def camera_errors(reconstruction, true_R: np.ndarray, true_t: np.ndarray) -> dict:
     """Median and largest rotation and translation-direction errors of the frames, degrees."""
@@ -62,11 +64,31 @@ def measure(name: str, family: str, burst: Burst, truth: np.ndarray, valid: np.n
     if result.confidence is not None:
         confident = result.confidence >= CONFIDENT
         bad = bad_pixel_mask(depth_from_inverse_depth(result.inverse_depth), truth, valid)
-        if valid is not None:
-            confident &= valid
+        evaluated = truth > 0 if valid is None else valid & (truth > 0)
+        confident &= evaluated
+        bands = np.digitize(result.confidence[evaluated], BANDS[1:-1])
         row.update(confidence_mean=float(result.confidence.mean()), confident_share=float(confident.mean()),
-                   bad_among_confident=float(bad[confident].mean()) if confident.any() else None)
+                   bad_among_confident=float(bad[confident].mean()) if confident.any() else None,
+                   band_pixels=np.bincount(bands, minlength=len(BANDS) - 1).tolist(),
+                   band_bad=np.bincount(bands, weights=bad[evaluated], minlength=len(BANDS) - 1).tolist())
     return row
+
+
+def confidence_bands(rows: list[dict], kitchen: dict) -> dict:
+    """By confidence band, the share of the evaluated pixels in it and the share of those within the bad-pixel
+    metric's tolerance: pooled over the bursts outside the far_wall family (where the wall fails, the metric's
+    scale is the wall's and every pixel's error with it), over the far_wall bursts, and on the kitchen."""
+    def pooled(members: list[dict]) -> list[dict]:
+        pixels = np.sum([row["band_pixels"] for row in members], axis=0)
+        bad = np.sum([row["band_bad"] for row in members], axis=0)
+        return [{"low": low, "high": high, "share": float(n / pixels.sum()), "within": float(1 - b / n) if n else None}
+                for low, high, n, b in zip(BANDS[:-1], BANDS[1:], pixels, bad)]
+
+    measured = [row for row in rows if "band_pixels" in row]
+    groups = {"other families": [row for row in measured if "far_wall" not in row["family"]],
+              "far_wall": [row for row in measured if "far_wall" in row["family"]],
+              "kitchen": [kitchen] if "band_pixels" in kitchen else []}
+    return {name: pooled(members) for name, members in groups.items() if members}
 
 
 def camera_summary(rows: list[dict]) -> dict:
@@ -103,10 +125,10 @@ def reliability_summary(rows: list[dict]) -> dict:
             "others_untracked_worst": max((row["untracked_share"] for row in others), default=float("nan"))}
 
 
-def default_method_row(name: str, burst: Burst, truth: np.ndarray) -> dict:
-    """The default method's bad pixels, confident share (confidence 0.3 or more, the reliability check's level) over
+def network_method_row(name: str, burst: Burst, truth: np.ndarray) -> dict:
+    """``--method dmvs``'s bad pixels, confident share (confidence 0.3 or more, the reliability check's level) over
     the image and over its untracked pixels, and warnings on one burst."""
-    result = estimate_depth(burst)
+    result = estimate_depth(burst, method="dmvs")
     untracked = untracked_pixels(result)
     confident = result.confidence >= 0.3
     return {"burst": name, "bad": depth_errors(depth_from_inverse_depth(result.inverse_depth), truth).bad_pixel_rate,
@@ -117,15 +139,20 @@ def default_method_row(name: str, burst: Burst, truth: np.ndarray) -> dict:
 
 def moving_object_confidence(spec) -> dict:
     """Where an object moves across the burst (benchmarks.photo_textures.with_moving_object): the photometric
-    confidence in the pixels it covers in any frame and elsewhere, and the share of its pixels of confidence at
-    least CONFIDENT (the depth there is the scene's behind it in all but one frame: no depth of it can be right)."""
+    confidence in the pixels it covers in any frame and elsewhere, the share of those pixels of confidence at least
+    CONFIDENT, and how many of these are bad against the static scene's depth (a pixel the object covers in some
+    frames but not in the reference has the scene's depth there; where it covers the reference, no depth fits
+    every frame)."""
     moving = with_moving_object(spec.generate(), spec.seed)
     result = estimate_depth(moving.burst.to_burst(), method="photometric")
     region, confidence = moving.region, result.confidence
+    confident = confidence >= CONFIDENT
+    bad = bad_pixel_mask(depth_from_inverse_depth(result.inverse_depth), moving.burst.depth)
     return {"burst": f"{spec.name} + moving object", "region_share": float(region.mean()),
             "region_confidence": float(confidence[region].mean()),
             "elsewhere_confidence": float(confidence[~region].mean()),
-            "region_confident_share": float((confidence[region] >= CONFIDENT).mean())}
+            "region_confident_share": float((confidence[region] >= CONFIDENT).mean()),
+            "region_bad_among_confident": float(bad[region & confident].mean()) if (region & confident).any() else None}
 
 
 def main() -> None:
@@ -134,15 +161,15 @@ def main() -> None:
     sets += [(burst, burst.kind) for burst in PHOTO_BURSTS]
     if args.quick:
         sets = [sets[0], (PHOTO_BURSTS[0], PHOTO_BURSTS[0].kind)]
-    rows, default_rows = [], []
+    rows, network_rows = [], []
     for generated, family in sets:
         synthetic = generated.generate()
         rows.append(measure(generated.name, family, synthetic.to_burst(), synthetic.depth,
                             true_cameras=(synthetic.cam_from_world_R, synthetic.cam_from_world_t)))
         print(rows[-1], flush=True)
-        if "far_wall" in family:
-            default_rows.append(default_method_row(generated.name, synthetic.to_burst(), synthetic.depth))
-            print(default_rows[-1], flush=True)
+        network_rows.append(network_method_row(generated.name, synthetic.to_burst(), synthetic.depth))
+        rows[-1]["dmvs"] = network_rows[-1]["bad"]
+        print(network_rows[-1], flush=True)
     kitchen = measure("kitchen, bracketed σ=0.02", "kitchen", *kitchen_burst(0.02, bracketed=True))
     print(kitchen, flush=True)
     moving = [moving_object_confidence(spec) for spec in MOVING_BURSTS]
@@ -156,16 +183,19 @@ def main() -> None:
                       "rmse_ratio": float(np.median([r["rmse_ratio"] for r in members])), "n": len(members)}
                      for name, members in families.items()],
         **{f"{design}_{statistic}": float(function([row[design] for row in rows]))
-           for design in ("propagation", "photometric", "rmse_ratio", "photometric_s")
+           for design in ("propagation", "dmvs", "photometric", "rmse_ratio", "photometric_s")
            for statistic, function in (("median", np.median), ("worst", np.max))},
         "better": sum(row["photometric"] < row["propagation"] for row in rows),
+        "better_than_dmvs": sum(row["photometric"] < row["dmvs"] for row in rows),
         "rmse_within_target": sum(row["rmse_ratio"] <= TARGETS["depth"]["rmse_ratio"] for row in rows),
         "cameras": camera_summary([row for row in rows if "refined" in row]),
         **reliability_summary(rows),
     }
     report.write("photometric_families", {"run": run_info(__name__), "targets": TARGETS["depth"], "rows": rows,
                                           "summary": summary, "n_bursts": len(rows), "kitchen": kitchen,
-                                          "moving": moving, "default_far_wall": default_rows}, args.docs)
+                                          "moving": moving,
+                                          "dmvs_far_wall": [row for row in network_rows if "far_wall" in row["burst"]],
+                                          "confidence_bands": confidence_bands(rows, kitchen)}, args.docs)
 
 
 if __name__ == "__main__":

@@ -187,7 +187,7 @@ def _pickled_weights(work: Path) -> list[str]:
     import torch
 
     torch.save({"state_dict": {}, "metadata": {"made by": Path("elsewhere")}}, work / "pickled.pt")
-    return RUN + ["--weights", str(work / "pickled.pt")]
+    return RUN + ["--method", "dmvs", "--weights", str(work / "pickled.pt")]
 
 
 def _hidden_file(work: Path) -> list[str]:
@@ -242,10 +242,10 @@ def cases() -> list[Case]:
              _intrinsics('{"fx": 400, "fy": 400, "cx": 5000, "cy": 120}')),
         Case("intrinsics", "width/height not the frames'",
              _intrinsics('{"fx": 400, "fy": 400, "cx": 160, "cy": 120, "width": 640, "height": 480}')),
-        Case("weights", "--weights missing", lambda work: RUN + ["--weights", str(work / "nonexistent.pt")]),
-        Case("weights", "--weights a text file",
-             lambda work: RUN + ["--weights", str(_file(work / "corrupt.pt"))]),
-        Case("weights", "--weights a pickle of other objects", _pickled_weights),
+        Case("weights", "--method dmvs --weights missing", lambda work: RUN + ["--method", "dmvs", "--weights", str(work / "nonexistent.pt")]),
+        Case("weights", "--method dmvs --weights a text file",
+             lambda work: RUN + ["--method", "dmvs", "--weights", str(_file(work / "corrupt.pt"))]),
+        Case("weights", "--method dmvs --weights a pickle of other objects", _pickled_weights),
         Case("output", "OUT is a file", _out(lambda work: _file(work / "out.txt"))),
         Case("output", "OUT is the input folder", _out(lambda work: work / "frames")),
         Case("output", "OUT holds the input", _out(lambda work: work)),

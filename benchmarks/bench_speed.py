@@ -3,8 +3,8 @@
 Bursts: generated 28-frame 640x480 bursts (bracketed and constant exposure, polygon textures, and one bracketed
 burst textured with real photographs through a lens blur), the 12-megapixel 28-frame bracket of
 bench_resolution and a generated 8-frame 8-megapixel bracket. For each burst and repeat, one after the other
-on the same cores: ``burstdepth run`` (the default method), ``run --depth-only``, the same two with
-``--method photometric``, then Hugin's ``align_image_stack -m -a`` on the frames and ``enfuse`` on what it
+on the same cores: ``burstdepth run`` (the default method, photometric), ``run --depth-only``, the same two with
+``--method dmvs`` (the network's refinement), then Hugin's ``align_image_stack -m -a`` on the frames and ``enfuse`` on what it
 aligned (what a Hugin user runs for an aligned, fused photograph; ``align_image_stack`` alone is the peer of
 ``--depth-only``). Each run is a fresh process, timed from start to exit. Our peak memory is the process's
 high-water mark; our stages are timings.json's. Where py-spy is installed, one default run of the first burst
@@ -57,8 +57,8 @@ BURSTS = (
 VARIANTS = {  # our runs: label -> options
     "run": [],
     "run --depth-only": ["--depth-only"],
-    "photometric run": ["--method", "photometric"],
-    "photometric --depth-only": ["--method", "photometric", "--depth-only"],
+    "dmvs run": ["--method", "dmvs"],
+    "dmvs --depth-only": ["--method", "dmvs", "--depth-only"],
 }
 TARGETS = {"run_ratio": 0.25, "depth_only_ratio": 0.15, "run_12mp_s": 30.0, "memory_12mp_gb": 6.0,
            "run_8mp_s": 15.0}
@@ -138,8 +138,8 @@ def ratios(row: dict) -> dict:
     return {
         "run": ours["run"]["wall_s"] / both,
         "run --depth-only": ours["run --depth-only"]["wall_s"] / hugin["align_image_stack_s"],
-        "photometric run": ours["photometric run"]["wall_s"] / both,
-        "photometric --depth-only": ours["photometric --depth-only"]["wall_s"] / hugin["align_image_stack_s"],
+        "dmvs run": ours["dmvs run"]["wall_s"] / both,
+        "dmvs --depth-only": ours["dmvs --depth-only"]["wall_s"] / hugin["align_image_stack_s"],
     }
 
 

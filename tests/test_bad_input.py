@@ -295,8 +295,8 @@ def test_bad_weights_are_refused_before_any_work(small_burst, tmp_path, capsys, 
     elif weights is not None:
         path = tmp_path / "pickled.pt"
         torch.save(weights, path)
-    refused(capsys, ["run", str(small_burst / "frames"), "--weights", str(path), "--out", str(tmp_path / "out"),
-                     "--depth-only", "--quiet"], message)
+    refused(capsys, ["run", str(small_burst / "frames"), "--method", "dmvs", "--weights", str(path),
+                     "--out", str(tmp_path / "out"), "--depth-only", "--quiet"], message)
     assert not (tmp_path / "out").exists()
 
 

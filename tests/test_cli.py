@@ -77,7 +77,7 @@ def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst
 def test_dmvs_writes_depth_confidence_and_a_point_cloud(burst_dir, bracketed_burst, tmp_path):
     out = tmp_path / "out"
     assert main(["run", str(burst_dir / "frames"), "--intrinsics", str(burst_dir / "intrinsics.json"),
-                 "--out", str(out), "--quiet"]) == 0
+                 "--method", "dmvs", "--out", str(out), "--quiet"]) == 0
     timings = json.loads((out / "timings.json").read_text())
     assert timings["method"] == "dmvs" and {"derotate", "refine"} <= set(timings["seconds"])
     depth, confidence = np.load(out / "depth.npy"), np.load(out / "confidence.npy")
@@ -141,7 +141,7 @@ def test_unusable_network_weights_fail_in_one_line(burst_dir, tmp_path, capsys, 
     if weights == "corrupt.pt":
         path.write_bytes(b"\x80\x04 not a weights file")
     code = main(["run", str(burst_dir / "frames"), "--intrinsics", str(burst_dir / "intrinsics.json"),
-                 "--out", str(tmp_path / "out"), "--weights", str(path), "--quiet"])
+                 "--out", str(tmp_path / "out"), "--method", "dmvs", "--weights", str(path), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1 and err[-1].startswith("burstdepth: error:") and message in err[-1]
 

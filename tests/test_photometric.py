@@ -8,6 +8,7 @@ import pytest
 from burstdepth.depth.photometric import (
     PhotometricConfig,
     fused_depth,
+    photometric_confidence,
     photometric_depth,
     pixel_cost,
     sample_frame,
@@ -124,6 +125,24 @@ def test_photometric_settings_are_checked():
                 {"edge_contrast": 0.0}, {"dense_weight": -1.0}, {"cost_cap": 0.0}):
         with pytest.raises(ValueError, match="photometric"):
             replace(PhotometricConfig(), **bad)
+
+
+def test_the_confidence_needs_a_distinct_winner_agreement_and_frames_that_fit():
+    """Four pixels of a 16-label volume: a clear winner; no winner (a textureless patch: every label costs the
+    same); a clear winner the fused depth lies 3 labels from; a clear winner where the frames disagree beyond
+    their noise (a moving object: the mean sample cost near its cap)."""
+    volume = np.ones((1, 4, 16), np.float32)
+    volume[0, [0, 2, 3], 5] = 0.0  # the runner-up a whole unit above the winner
+    winner = np.array([[5.0, 5.0, 5.0, 5.0]], np.float32)
+    fused = winner + np.array([[0.0, 0.0, 3.0, 0.0]], np.float32)
+    sample_cost = np.array([[0.2, 0.2, 0.2, 1.0]], np.float32)
+    cost = np.repeat(np.repeat(sample_cost, 3, axis=0), 3, axis=1)  # constant over the 3x3 pooling
+    confidence = photometric_confidence(np.repeat(np.repeat(volume, 3, axis=0), 3, axis=1),
+                                        np.repeat(np.repeat(winner, 3, 0), 3, 1), np.repeat(np.repeat(fused, 3, 0), 3, 1),
+                                        cost, label_step=1.0)[1, 1::3]
+    assert confidence[0] > 0.95
+    assert confidence[1] == 0.0
+    assert confidence[2] < 0.05 and confidence[3] < 0.05
 
 
 def test_a_moving_object_gets_low_confidence():

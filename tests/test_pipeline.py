@@ -37,7 +37,7 @@ def burst(bracketed_burst):
 
 def test_propagation_and_dmvs_share_the_cameras_and_the_initial_depth(bracketed_burst, burst):
     propagated = estimate_depth(burst, method="propagation")
-    refined = estimate_depth(burst)
+    refined = estimate_depth(burst, method="dmvs")
     assert propagated.confidence is None and refined.confidence is not None
     np.testing.assert_array_equal(propagated.inverse_depth, refined.initial.inverse_depth)
     assert list(refined.timings_s)[-2:] == ["derotate", "refine"] and refined.warnings == ()
@@ -45,8 +45,18 @@ def test_propagation_and_dmvs_share_the_cameras_and_the_initial_depth(bracketed_
         assert depth_errors(depth_from_inverse_depth(result.inverse_depth), bracketed_burst.depth).bad_pixel_rate < 0.3
 
 
+def test_the_default_photometric_depth_of_a_noisy_bracket_is_trusted():
+    """At noise 0.05 every pixel's cost curve is shallow, yet the aggregated depth is right: its confidence must not
+    call it unreliable (with the confidence's earlier scale, 8 % of these pixels reached 0.3 and it did)."""
+    synthetic = generate_burst(seed=12, n_frames=12, width=320, height=240, sigma=0.05, bracketed=True)
+    result = estimate_depth(synthetic.to_burst())
+    assert result.method == "photometric" and result.warnings == () and result.reliable
+    assert depth_errors(depth_from_inverse_depth(result.inverse_depth), synthetic.depth).bad_pixel_rate < 0.08
+    assert np.mean(result.confidence >= 0.3) > 0.6
+
+
 def test_a_depth_map_that_no_frame_supports_is_flagged(burst):
-    result = estimate_depth(burst, predictor=_wild_network)
+    result = estimate_depth(burst, method="dmvs", predictor=_wild_network)
     assert np.mean(result.confidence >= 0.3) < 0.2
     assert len(result.warnings) == 1 and "unreliable almost everywhere" in result.warnings[0]
 

@@ -1,6 +1,6 @@
 """burstdepth: depth, camera motion and better photographs from a hand-held burst.
 
-The pipeline's names (estimate_depth and its results) load on first use, with torch: ``import burstdepth``
+The pipeline's names (estimate_depth and its results) load on first use: ``import burstdepth``
 itself stays light, so that the command can set its process-wide options first (burstdepth.__main__).
 """
 

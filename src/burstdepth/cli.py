@@ -476,9 +476,9 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
                                 "distortion k1, k2 (the outputs are then of the undistorted frames); auto: focal, only "
                                 "without --intrinsics")
     parser.add_argument("--method", choices=METHODS, default=METHODS[0],
-                        help="dmvs (default): refine with the residual-flow network, the paper's method; "
+                        help="photometric (default): the propagated depth corrected by a semi-global cost volume over "
+                                "every frame; dmvs: refine with the residual-flow network, the paper's method; "
                                 "propagation: colour-guided propagation of the sparse depth only (the Im et al. 2015 baseline); "
-                                "photometric: the propagated depth corrected by a semi-global cost volume over every frame; "
                                 "planesweep: plane sweep with a colour-variance cost (the Ha et al. 2016 baseline)")
     parser.add_argument("--labels", type=_label_count, default=PlaneSweepConfig.labels,
                         help=f"planesweep: number of planes (default {PlaneSweepConfig.labels}; Ha et al.'s paper: 256)")
@@ -498,7 +498,7 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refine-frames", type=_non_negative_int, default=RefineConfig.max_frames,
                         help="dmvs refines with this many frames at most, those of the largest baselines "
                                 f"(default {RefineConfig.max_frames}; 0: every frame, as the paper)")
-    parser.add_argument("--weights", type=Path, help="network weights file (default: the shipped weights)")
+    parser.add_argument("--weights", type=Path, help="network weights file for --method dmvs (default: the shipped weights)")
     parser.add_argument("--merge", choices=MERGE_METHODS, default=PipelineConfig.merge,
                         help="denoising: pixels (default) merges each pixel's frames that agree with the reference; "
                                 "tiles also keeps each frame's coarse detail where it is slightly misaligned "

@@ -34,7 +34,7 @@ from .types import Burst, Reconstruction, Tracks
 if TYPE_CHECKING:
     from .photo.merge import MergedBurst
 
-Method = Literal["dmvs", "propagation", "planesweep", "photometric"]
+Method = Literal["photometric", "dmvs", "propagation", "planesweep"]
 METHODS: tuple[str, ...] = get_args(Method)  # the first is the default
 Calibration = Literal["none", "focal", "focal+distortion"]
 CALIBRATIONS: tuple[str, ...] = get_args(Calibration)
@@ -302,7 +302,7 @@ def depth_view(burst: Burst, depth: "DepthResult") -> Burst:
 def estimate_depth(
     burst: Burst,
     config: PipelineConfig = PipelineConfig(),
-    method: Method = "dmvs",
+    method: Method = METHODS[0],
     predictor: Predictor | None = None,
     progress: Callable[[str], None] = lambda stage: None,
 ) -> DepthResult:
@@ -315,12 +315,10 @@ def estimate_depth(
     Args:
         burst: the frames and intrinsics.
         config: settings of every stage.
-        method: "dmvs" refines the propagated depth with the residual-flow
-            network (the paper's method); "propagation" stops after the
-            colour-guided propagation of the sparse points (the Im et al. 2015 baseline);
-            "photometric" corrects the propagated depth by a semi-global cost volume over every frame
-            (depth.photometric);
-            "planesweep" is the Ha et al. 2016 baseline (depth.baselines.plane_sweep).
+        method: "photometric" (the default) corrects the propagated depth by a semi-global cost volume over
+            every frame (depth.photometric); "dmvs" refines it with the residual-flow network (the paper's
+            method); "propagation" stops after the colour-guided propagation of the sparse points (the Im et
+            al. 2015 baseline); "planesweep" is the Ha et al. 2016 baseline (depth.baselines.plane_sweep).
         predictor: the residual-flow network; default: the shipped one
             (burstdepth.nets.load_default()), loaded only for "dmvs".
         progress: called with a short description before each stage.

@@ -22,7 +22,8 @@ objects), and the propagation spreads the near objects' depth over them. Here th
    decides, between and away from them the frames do.
 
 Confidence is the winner's distinctness in the aggregated volume, times the agreement of the fused depth with
-the winner. Never worse than the start: where the result's photometric cost is above the propagated depth's,
+the winner, times the frames' fit at the fused depth (low where they disagree beyond their noise: an object that
+moves, a reflection). Never worse than the start: where the result's photometric cost is above the propagated depth's,
 the propagated depth is kept and a note says so.
 """
 
@@ -48,8 +49,12 @@ HUBER = 2.0  # residuals beyond this many noise sigmas weigh less
 _THREADS = 2  # the cost volume's labels are computed on this many threads
 _POOL_PX = 3  # the per-pixel cost is box-averaged over this square before the aggregation
 _LABEL_MARGIN = 0.15  # the labels reach this share of the sparse points' range beyond their nearest
-_DISTINCT_MARGIN = 2.0  # a runner-up this much above the winner in the aggregated volume: distinctness 1
+# the confidence's three factors (their scales measured on bursts apart from the benchmarks':
+# benchmarks/bench_photometric_confidence.py, docs/photometric_confidence.md)
+_DISTINCT_SCALE = 0.25  # a runner-up this much above the winner in the aggregated volume: distinctness 1 - 1/e
 _AGREEMENT_LABELS = 1.0  # a fused depth this many label steps from the semi-global winner: confidence x exp(-1/2)
+_MISFIT_ONSET = 0.6  # a mean sample cost at the fused depth above this (frames that disagree: a moving object) ...
+_MISFIT_WIDTH = 0.1  # ... lowers the confidence, by exp(-1/2) this much above it
 _FAR_OUTLIER_SHARE = 0.005  # the result's farthest pixels, this share of them, are brought to the next nearest
 
 
@@ -302,16 +307,28 @@ def sub_label_winner(volume: np.ndarray, labels: np.ndarray) -> np.ndarray:
     return (labels[best] + offset * (labels[1] - labels[0])).astype(np.float32)
 
 
-def distinctness(volume: np.ndarray) -> np.ndarray:
-    """(h, w) float32 in [0, 1]: how far the runner-up label, two or more labels from the winner, is above the
-    winner in the aggregated (h, w, L) volume, in units of _DISTINCT_MARGIN."""
+def distinctness(volume: np.ndarray, scale: float = _DISTINCT_SCALE) -> np.ndarray:
+    """(h, w) float32 in [0, 1): ``1 - exp(-m / scale)`` for the margin m by which the runner-up label, two or
+    more labels from the winner, is above the winner in the aggregated (h, w, L) volume."""
     best = np.argmin(volume, axis=-1)[..., None]
     winner = np.take_along_axis(volume, best, axis=-1)[..., 0]
     others = volume.copy()
     for step in (-1, 0, 1):  # the winner and its neighbours out
         np.put_along_axis(others, np.clip(best + step, 0, volume.shape[-1] - 1), np.inf, axis=-1)
     margin = others.min(axis=-1) - winner
-    return np.clip(margin / _DISTINCT_MARGIN, 0.0, 1.0).astype(np.float32)
+    return (1.0 - np.exp(-np.maximum(margin, 0.0) / scale)).astype(np.float32)
+
+
+def photometric_confidence(aggregated: np.ndarray, winner: np.ndarray, fused: np.ndarray, sample_cost: np.ndarray,
+                           label_step: float, distinct_scale: float = _DISTINCT_SCALE,
+                           misfit_onset: float = _MISFIT_ONSET) -> np.ndarray:
+    """(h, w) float32 in [0, 1] at the working scale (see the module docstring), from the aggregated (h, w, L)
+    volume, its (h, w) sub-label winner, the (h, w) fused inverse depth, the (h, w) :func:`pixel_cost` at it and
+    the labels' inverse-depth step; the scales of :func:`distinctness` and of the misfit as given."""
+    apart = (fused - winner) / (_AGREEMENT_LABELS * label_step)
+    misfit = np.maximum(cv2.blur(sample_cost, (_POOL_PX, _POOL_PX), borderType=cv2.BORDER_REFLECT) - misfit_onset,
+                        0.0) / _MISFIT_WIDTH
+    return (distinctness(aggregated, distinct_scale) * np.exp(-0.5 * (apart**2 + misfit**2))).astype(np.float32)
 
 
 def fused_depth(reference: np.ndarray, sparse_xy: np.ndarray, sparse_inverse_depth: np.ndarray,
@@ -405,14 +422,14 @@ def photometric_depth(burst: Burst, reconstruction: Reconstruction, sparse_xy: n
     fused = np.maximum(fused, np.float32(nearest_far))  # no depth near infinity
 
     working_fused = cv2.resize(fused, frames.size, interpolation=cv2.INTER_AREA)
-    cost_fused = float(pixel_cost(frames, working_fused, config.cost_cap).mean())
+    sample_cost = pixel_cost(frames, working_fused, config.cost_cap)
+    cost_fused = float(sample_cost.mean())
     working_initial = cv2.resize(initial, frames.size, interpolation=cv2.INTER_AREA)
     cost_initial = float(pixel_cost(frames, working_initial, config.cost_cap).mean())
     if not cost_fused <= cost_initial:
         note = (f"the photometric refinement did not lower the frames' disagreement ({cost_fused:.3g} against "
                 f"{cost_initial:.3g} for the propagated depth), so the propagated depth is kept")
         return PhotometricDepth(initial, None, note, frames)
-    apart = (working_fused - winner) / (_AGREEMENT_LABELS * (labels[1] - labels[0]))
-    confidence = distinctness(aggregated) * np.exp(-0.5 * apart**2)
-    confidence = cv2.resize(confidence.astype(np.float32), burst.size, interpolation=cv2.INTER_LINEAR)
+    confidence = photometric_confidence(aggregated, winner, working_fused, sample_cost, float(labels[1] - labels[0]))
+    confidence = cv2.resize(confidence, burst.size, interpolation=cv2.INTER_LINEAR)
     return PhotometricDepth(fused, np.clip(confidence, 0.0, 1.0), None, frames)

@@ -37,7 +37,7 @@ _GRADIENT_NOISE = 1.0  # reference gradients below this many of the reference's 
 @dataclass(frozen=True)
 class CameraRefineConfig:
     iterations: int = 8  # Levenberg-Marquardt steps per frame
-    min_confidence: float = 0.05  # the depth's confidence at an evidence pixel at least this
+    min_confidence: float = 0.5  # the depth's confidence at an evidence pixel at least this (docs/findings.md)
     damping: float = 1e-3  # initial Levenberg-Marquardt damping, relative to the normal matrix's diagonal
     dense_weight: float = 0.3  # a working-scale pixel's robust cost against a track's (docs/findings.md)
 
