@@ -19,6 +19,8 @@ them), and the mean confidence on the moving objects.
     python -m benchmarks.bench_photometric_confidence --quick  # two bursts
 """
 
+import inspect
+
 import cv2
 import numpy as np
 
@@ -45,10 +47,26 @@ STATIC_BURSTS = (
     PhotoBurst(308, 0.05, True, "objects", True),
 )
 MOVING_BURSTS = (PhotoBurst(309, 0.02, False, "objects", True), PhotoBurst(310, 0.05, True, "objects", True))
-SHIPPED = (0.25, 0.6)  # burstdepth.depth.photometric's _DISTINCT_SCALE and _MISFIT_ONSET, the first variant
+_SCALES = inspect.signature(photometric_confidence).parameters
+SHIPPED = (_SCALES["distinct_scale"].default, _SCALES["misfit_onset"].default)  # the first variant
 VARIANTS = (SHIPPED, (0.125, 0.6), (0.5, 0.6), (2.0, 0.6), (0.25, None))  # (distinctness scale, misfit onset)
-BANDS = (0.0, 0.1, 0.3, 0.5, 0.9, 1.0)  # confidence bands of the reliability table
+BANDS = (0.0, 0.1, 0.3, 0.5, 0.9, 1.0)  # confidence bands of the reliability tables (the last holds 1)
 CONFIDENT_LEVEL = 0.3  # the pipeline's (pipeline._CONFIDENT_LEVEL)
+
+
+def band_counts(confidence: np.ndarray, bad: np.ndarray) -> tuple[list[int], list[int]]:
+    """How many of the pixels of (N,) confidences fall in each of BANDS, and how many of those are bad ((N,) bool)."""
+    bands = np.digitize(confidence, np.asarray(BANDS[1:-1], confidence.dtype))  # compared as the confidences are
+    return (np.bincount(bands, minlength=len(BANDS) - 1).tolist(),
+            np.bincount(bands, weights=bad, minlength=len(BANDS) - 1).astype(int).tolist())
+
+
+def band_rows(pixels, bad) -> list[dict]:
+    """Per band of BANDS, from :func:`band_counts` (summed over bursts, if need be): its share of the pixels and the
+    share of its pixels that are not bad (None where it has none)."""
+    total = sum(pixels)
+    return [{"low": low, "high": high, "share": float(n / total), "within": float(1 - b / n) if n else None}
+            for low, high, n, b in zip(BANDS[:-1], BANDS[1:], pixels, bad)]
 
 
 def evidence(spec, moving: bool) -> dict | None:
@@ -87,24 +105,18 @@ def evidence(spec, moving: bool) -> dict | None:
 
 def variant_rows(bursts: list[dict], scale: float, onset: float | None) -> dict:
     """The confidence at one distinctness scale and misfit onset (None: no misfit factor) on every burst."""
-    per_burst, confidence_pool, good_pool = [], [], []
+    per_burst, confidence_pool, bad_pool = [], [], []
     for burst in bursts:
         confidence = photometric_confidence(*burst["terms"], distinct_scale=scale,
                                             misfit_onset=np.inf if onset is None else onset)
         static = burst["evaluated"] & ~burst["region"]
-        good = ~burst["bad"][static]
         confidence_pool.append(confidence[static])
-        good_pool.append(good)
+        bad_pool.append(burst["bad"][static])
         per_burst.append({"burst": burst["name"], "bad_rate": burst["bad_rate"],
                           "confident_share": float((confidence[static] >= CONFIDENT_LEVEL).mean()),
                           "mean": float(confidence[static].mean()),
                           "region_mean": float(confidence[burst["region"]].mean()) if burst["region"].any() else None})
-    confidence, good = np.concatenate(confidence_pool), np.concatenate(good_pool)
-    bands = []
-    for low, high in zip(BANDS[:-1], BANDS[1:]):
-        inside = (confidence >= low) & ((confidence < high) | (high == BANDS[-1]))
-        bands.append({"low": low, "high": high, "share": float(inside.mean()),
-                      "within": float(good[inside].mean()) if inside.any() else None})
+    bands = band_rows(*band_counts(np.concatenate(confidence_pool), np.concatenate(bad_pool)))
     moving = [row["region_mean"] for row in per_burst if row["region_mean"] is not None]
     return {"scale": scale, "onset": onset, "bursts": per_burst, "bands": bands,
             "least_confident_share": min(row["confident_share"] for row in per_burst),

@@ -26,11 +26,10 @@ from burstdepth.types import Burst
 
 from . import report
 from .bench_merge import MOVING_BURSTS
+from .bench_photometric_confidence import CONFIDENT_LEVEL, band_counts, band_rows
 from .common import CONFIDENT, DEPTH_BURSTS, TARGETS, argument_parser, run_info
 from .kinect import kitchen_burst
 from .photo_textures import PHOTO_BURSTS, with_moving_object
-
-BANDS = (0.0, 0.1, 0.3, 0.5, 0.9, 1.0001)  # confidence bands of the held-out reliability table (the last holds 1)
 
 
 def camera_errors(reconstruction, true_R: np.ndarray, true_t: np.ndarray) -> dict:
@@ -66,11 +65,10 @@ def measure(name: str, family: str, burst: Burst, truth: np.ndarray, valid: np.n
         bad = bad_pixel_mask(depth_from_inverse_depth(result.inverse_depth), truth, valid)
         evaluated = truth > 0 if valid is None else valid & (truth > 0)
         confident &= evaluated
-        bands = np.digitize(result.confidence[evaluated], BANDS[1:-1])
+        band_pixels, band_bad = band_counts(result.confidence[evaluated], bad[evaluated])
         row.update(confidence_mean=float(result.confidence.mean()), confident_share=float(confident.mean()),
                    bad_among_confident=float(bad[confident].mean()) if confident.any() else None,
-                   band_pixels=np.bincount(bands, minlength=len(BANDS) - 1).tolist(),
-                   band_bad=np.bincount(bands, weights=bad[evaluated], minlength=len(BANDS) - 1).tolist())
+                   band_pixels=band_pixels, band_bad=band_bad)
     return row
 
 
@@ -79,10 +77,7 @@ def confidence_bands(rows: list[dict], kitchen: dict) -> dict:
     metric's tolerance: pooled over the bursts outside the far_wall family (where the wall fails, the metric's
     scale is the wall's and every pixel's error with it), over the far_wall bursts, and on the kitchen."""
     def pooled(members: list[dict]) -> list[dict]:
-        pixels = np.sum([row["band_pixels"] for row in members], axis=0)
-        bad = np.sum([row["band_bad"] for row in members], axis=0)
-        return [{"low": low, "high": high, "share": float(n / pixels.sum()), "within": float(1 - b / n) if n else None}
-                for low, high, n, b in zip(BANDS[:-1], BANDS[1:], pixels, bad)]
+        return band_rows(*(np.sum([row[counts] for row in members], axis=0) for counts in ("band_pixels", "band_bad")))
 
     measured = [row for row in rows if "band_pixels" in row]
     groups = {"other families": [row for row in measured if "far_wall" not in row["family"]],
@@ -130,7 +125,7 @@ def network_method_row(name: str, burst: Burst, truth: np.ndarray) -> dict:
     the image and over its untracked pixels, and warnings on one burst."""
     result = estimate_depth(burst, method="dmvs")
     untracked = untracked_pixels(result)
-    confident = result.confidence >= 0.3
+    confident = result.confidence >= CONFIDENT_LEVEL
     return {"burst": name, "bad": depth_errors(depth_from_inverse_depth(result.inverse_depth), truth).bad_pixel_rate,
             "confident_share": float(confident.mean()), "untracked_share": float(untracked.mean()),
             "untracked_confident_share": float(confident[untracked].mean()) if untracked.any() else None,
@@ -151,7 +146,7 @@ def moving_object_confidence(spec) -> dict:
     return {"burst": f"{spec.name} + moving object", "region_share": float(region.mean()),
             "region_confidence": float(confidence[region].mean()),
             "elsewhere_confidence": float(confidence[~region].mean()),
-            "region_confident_share": float((confidence[region] >= CONFIDENT).mean()),
+            "region_confident_share": float(confident[region].mean()),
             "region_bad_among_confident": float(bad[region & confident].mean()) if (region & confident).any() else None}
 
 

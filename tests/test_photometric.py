@@ -136,10 +136,12 @@ def test_the_confidence_needs_a_distinct_winner_agreement_and_frames_that_fit():
     winner = np.array([[5.0, 5.0, 5.0, 5.0]], np.float32)
     fused = winner + np.array([[0.0, 0.0, 3.0, 0.0]], np.float32)
     sample_cost = np.array([[0.2, 0.2, 0.2, 1.0]], np.float32)
-    cost = np.repeat(np.repeat(sample_cost, 3, axis=0), 3, axis=1)  # constant over the 3x3 pooling
-    confidence = photometric_confidence(np.repeat(np.repeat(volume, 3, axis=0), 3, axis=1),
-                                        np.repeat(np.repeat(winner, 3, 0), 3, 1), np.repeat(np.repeat(fused, 3, 0), 3, 1),
-                                        cost, label_step=1.0)[1, 1::3]
+
+    def blocks(pixels: np.ndarray) -> np.ndarray:  # each pixel a 3x3 block: constant over the 3x3 pooling
+        return np.repeat(np.repeat(pixels, 3, axis=0), 3, axis=1)
+
+    confidence = photometric_confidence(blocks(volume), blocks(winner), blocks(fused), blocks(sample_cost),
+                                        label_step=1.0)[1, 1::3]
     assert confidence[0] > 0.95
     assert confidence[1] == 0.0
     assert confidence[2] < 0.05 and confidence[3] < 0.05
