@@ -7,7 +7,7 @@ import pytest
 
 from burstdepth.evaluation import psnr_db
 from burstdepth.photo.align import AlignConfig, align
-from burstdepth.photo.merge import exposure_levels, merge
+from burstdepth.photo.merge import _TILE, _overlap_added, _tile_window, _tiles, exposure_levels, merge
 from burstdepth.synth import generate_burst
 
 
@@ -88,6 +88,17 @@ def test_the_tile_merge_denoises_and_leaves_no_ghost(bracketed_burst, truly_alig
     assert psnr_db(merge(moved, method="tiles").denoised, clean, patch) > psnr_db(reference, clean, patch) - 0.05
     with pytest.raises(ValueError, match="unknown merge method"):
         merge(truly_aligned, method="median")
+
+
+def test_windowed_tiles_overlap_added_give_the_image_back():
+    """The tile merge's windowed tiles, added where they overlap, are the image wherever two tiles cover it in
+    each direction (everywhere but the half tile at its border)."""
+    image = np.random.default_rng(0).random((2, 64, 80), dtype=np.float32)
+    tiles = _tiles(image) * _tile_window()
+    added = _overlap_added(tiles)
+    assert added.shape == image.shape
+    inside = (slice(None), slice(_TILE // 2, -_TILE // 2), slice(_TILE // 2, -_TILE // 2))
+    np.testing.assert_allclose(added[inside], image[inside], rtol=1e-5)
 
 
 def test_the_noise_model_is_the_bursts_own():

@@ -32,17 +32,19 @@ def _copy_frames(burst_dir, tmp_path, count=None):
     return frames
 
 
-def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst, tmp_path):
-    out = tmp_path / "out"
-    # as `burstdepth` runs, then whether it imported torch: a depth without the network has no need of it
+def _run_as_the_command(*arguments: str) -> subprocess.CompletedProcess:
+    """`burstdepth *arguments` in a fresh process, which prints last whether it imported torch."""
     runner = ("import sys; from burstdepth.__main__ import main; code = main(); "
               "print('torch imported' if 'torch' in sys.modules else 'torch not imported'); sys.exit(code)")
-    completed = subprocess.run(
-        [sys.executable, "-c", runner, "run", str(burst_dir / "frames"),
-         "--intrinsics", str(burst_dir / "intrinsics.json"), "--out", str(out), "--reference", "0",
-         "--method", "propagation", "--depth-only"],
-        capture_output=True, text=True, timeout=300,
-    )
+    return subprocess.run([sys.executable, "-c", runner, *arguments], capture_output=True, text=True, timeout=300)
+
+
+def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst, tmp_path):
+    out = tmp_path / "out"
+    # a depth without the network has no need of torch
+    completed = _run_as_the_command("run", str(burst_dir / "frames"), "--intrinsics",
+                                    str(burst_dir / "intrinsics.json"), "--out", str(out), "--reference", "0",
+                                    "--method", "propagation", "--depth-only")
     assert completed.returncode == 0, completed.stderr
     assert "exif" not in completed.stderr.lower()  # no library chatter about PNGs without EXIF
     assert completed.stdout.splitlines()[-1] == "torch not imported"
@@ -72,6 +74,16 @@ def test_run_writes_cameras_matching_the_ground_truth(burst_dir, bracketed_burst
     preview = cv2.imread(str(out / "depth_preview.png"))
     assert preview.shape == (240, 320, 3) and preview.std() > 10
     assert not (out / "aligned").exists() and not (out / "denoised.png").exists()  # --depth-only
+
+
+def test_a_whole_default_run_loads_no_torch(burst_dir, tmp_path):
+    """The default depth runs no network, and the photographs are merged and refocused without torch."""
+    out = tmp_path / "out"
+    completed = _run_as_the_command("run", str(burst_dir / "frames"), "--intrinsics",
+                                    str(burst_dir / "intrinsics.json"), "--out", str(out), "--quiet")
+    assert completed.returncode == 0, completed.stderr
+    assert completed.stdout.splitlines()[-1] == "torch not imported"
+    assert all((out / name).is_file() for name in ("denoised.png", "fused.png", "refocus.png"))
 
 
 def test_dmvs_writes_depth_confidence_and_a_point_cloud(burst_dir, bracketed_burst, tmp_path):

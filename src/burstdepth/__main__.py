@@ -5,7 +5,7 @@ effects: docs/findings.md, "The command's process"):
 
 - OpenMP's wait policy PASSIVE: the pipeline runs OpenCV and file-writing threads beside torch's, and OpenMP's
   default active wait keeps torch's idle workers spinning on the cores those threads need. OpenMP reads it
-  when torch loads it (the command imports torch where the network or the merge runs), so it is set before the
+  when torch loads it (the command imports torch only where the network runs), so it is set before the
   command line is imported; a user's own setting is kept.
 - glibc's malloc keeps the memory the process frees and gives every thread one heap, and the kernel gives the
   process no transparent huge pages: the pipeline allocates and frees big arrays over and over, and a fresh

@@ -15,6 +15,7 @@ import csv
 import io
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -147,15 +148,17 @@ def row_from_result(name: str, folder: Path, status: str, seconds: float | None,
 
 
 def _one_thread_each() -> None:
-    """Keep this process's libraries to one thread each (a worker shares the machine with the others)."""
+    """Keep this process's libraries to one thread each (a worker shares the machine with the others). torch is
+    not imported for it (only the network needs torch): where it is not loaded yet, it reads OMP_NUM_THREADS
+    when it is."""
     import cv2
 
     cv2.setNumThreads(1)
-    try:
-        import torch
-    except ImportError:  # pragma: no cover - torch is a dependency
-        return
-    torch.set_num_threads(1)
+    torch = sys.modules.get("torch")
+    if torch is None:
+        os.environ["OMP_NUM_THREADS"] = "1"
+    else:
+        torch.set_num_threads(1)
 
 
 def run_burst(task: BurstTask, out_root: Path, run_options: dict) -> BurstRow:

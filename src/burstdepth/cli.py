@@ -139,8 +139,9 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
     """Write the depth's files (_write_results) into the folder ``out`` and, with ``photographs``, align, merge and
     refocus and write aligned/, denoised, fused, refocus (radiance.hdr) and report.html.
 
-    One writer thread writes the depth's files while the frames are aligned, then the aligned frames while
-    they are merged (a second writer only takes cores from the merge: docs/findings.md).
+    One writer thread writes the depth's files while the frames are aligned, the aligned frames while they are
+    merged (a second writer only takes cores from the merge: docs/findings.md), then the denoised and fused
+    images while the refocus finishes and this thread makes the report.
 
     Returns:
         Seconds per photographic stage (none without ``photographs``).
@@ -153,15 +154,14 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
             depth_written.result()
             return {}
         writes: list[Future] = []
-        made = make_photographs(burst, result, config, progress=_stage,
-                                on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, writer)))
+        made = make_photographs(
+            burst, result, config, progress=_stage,
+            on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, writer)),
+            on_merged=lambda merged: writes.append(
+                writer.submit(write_photographs, out, merged.denoised, merged.fused, burst.bit_depth)))
         depth_written.result()  # (report.html shows depth_preview.png)
         merged = made.merged
-        # the writer (through with the aligned frames by now, as a rule) writes the photographs while this
-        # thread makes the report
-        refocused = encode_image(made.refocused, burst.bit_depth)
-        writes.append(writer.submit(write_photographs, out, merged.denoised, merged.fused, burst.bit_depth))
-        writes.append(writer.submit(write_png, out / "refocus.png", refocused))
+        writes.append(writer.submit(write_png, out / "refocus.png", encode_image(made.refocused, burst.bit_depth)))
         if merged.radiance is not None:
             cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
         write_run_report(out, burst, result, made, {**result.timings_s, **made.timings_s})

@@ -584,7 +584,8 @@ class Photographs:
 
 def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = PipelineConfig(),
                      progress: Callable[[str], None] = lambda stage: None,
-                     on_aligned: Callable[[AlignedBurst], None] = lambda aligned: None) -> Photographs:
+                     on_aligned: Callable[[AlignedBurst], None] = lambda aligned: None,
+                     on_merged: Callable[["MergedBurst"], None] = lambda merged: None) -> Photographs:
     """Align every frame to the reference with the depth, denoise, fuse (paper Sec. 2.3) and refocus at the centre.
 
     Args:
@@ -592,8 +593,10 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
             estimate_depth (without the frames left out; undistorted where radial distortion was calibrated).
             They are aligned with the intrinsics the depth was computed with (self-calibrated or not).
         on_aligned: called with the aligned frames as soon as they are made (e.g. to start writing them).
+        on_merged: called with the denoised and fused images as soon as they are made, while the refocus
+            may still run (e.g. to start writing them).
     """
-    from .photo.effects import focus_at, refocus  # torch: imported where the photographs are made, not at start-up
+    from .photo.effects import focus_at, refocus
     from .photo.merge import merge
 
     burst = replace(burst, K=depth.motion.K)
@@ -619,5 +622,6 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
             merged = merge(aligned, burst.exposure_times_s,
                            on_denoised=lambda denoised: refocusing.append(pool.submit(refocus_timed, denoised)),
                            method=config.merge)
+        on_merged(merged)
         refocused = refocusing[0].result()
     return Photographs(aligned, merged, refocused, timings_s)

@@ -24,8 +24,6 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from ..torch_loading import torch
-
 Effect = Literal["grayscale", "blur", "darken"]
 EFFECTS: tuple[str, ...] = ("grayscale", "blur", "darken")
 
@@ -61,8 +59,10 @@ def _coarse_size(width: int, height: int, factor: int) -> tuple[int, int]:
 
 
 def _weigh(image: np.ndarray, weight: np.ndarray, out: np.ndarray) -> None:
-    """``out = image * weight[..., None]`` for (H, W, 3) and (H, W) float32, on both cores (out may be image)."""
-    torch.mul(torch.from_numpy(image), torch.from_numpy(weight)[..., None], out=torch.from_numpy(out))
+    """``out = image * weight[..., None]`` for (H, W, 3) and (H, W) float32 (out may be image).
+
+    OpenCV's product with the weight in three channels: about twice as fast as NumPy's broadcast product."""
+    cv2.multiply(image, cv2.merge([weight] * 3), dst=out)
 
 
 def _fill(colour: np.ndarray, mask: np.ndarray, sigma_px: float, out: np.ndarray) -> None:
@@ -97,6 +97,8 @@ def focus_at(inverse_depth: np.ndarray, x: int, y: int) -> tuple[float, tuple[in
     Raises:
         ValueError: no pixel has a known depth.
     """
+    if inverse_depth[y, x] > 0:
+        return float(inverse_depth[y, x]), (int(x), int(y))
     ys, xs = np.nonzero(inverse_depth > 0)
     if len(xs) == 0:
         raise ValueError("the depth map is unknown everywhere: nothing to focus on")
@@ -179,8 +181,8 @@ def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: f
         np.greater_equal(layer, k, out=covers)  # the layer and the silhouette of everything in front of it
         _layer(image, own, covers, radii[k], scaled, alpha, premultiplied)
         np.subtract(1.0, alpha, out=alpha)  # what the layer lets through of the layers behind it
-        composite = torch.from_numpy(result)  # result * (1 - alpha) + premultiplied, on both cores
-        torch.addcmul(torch.from_numpy(premultiplied), composite, torch.from_numpy(alpha)[..., None], out=composite)
+        _weigh(result, alpha, result)  # result * (1 - alpha) + premultiplied
+        result += premultiplied
     return np.clip(result, 0.0, 1.0, out=result)
 
 

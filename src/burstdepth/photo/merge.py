@@ -42,13 +42,15 @@ well-exposedness weight off by default (see ../shared/NOTES.md); both are set he
 """
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
 import cv2
 import numpy as np
+import scipy.fft
+from numpy.lib.stride_tricks import sliding_window_view
 
-from ..torch_loading import torch
 from ..types import CHI2_MEDIAN, CLIP_LEVEL, GAMMA
 from . import MERGE_METHODS
 from .align import AlignedBurst
@@ -66,6 +68,7 @@ _BAND_VALUES = 2**23  # values merged at a time (frames x channels x pixels, or 
 _BLACK = 1e-6  # linear light below which a colour has no hue to keep
 _MARGIN_ROWS = 2 * _CONSISTENCY_WINDOW  # rows around a band of the pixel merge: its two consistency windows
 _LEVEL_GAP_EV = 0.25  # sorted gains further apart than this (stops) start a new exposure level
+_THREADS = 2  # bands of the pixel merge, or chunks of the tile merge's tiles, at once (NumPy releases the GIL)
 
 
 @dataclass(frozen=True)
@@ -95,27 +98,39 @@ def _linear_table(peak: int) -> np.ndarray:
     return ((np.arange(peak + 1) / peak) ** GAMMA).astype(np.float32)
 
 
-def _linear(codes: np.ndarray, table: np.ndarray) -> torch.Tensor:
+def _linear(codes: np.ndarray, table: np.ndarray) -> np.ndarray:
     """Linear light of (..., 3) uint8/uint16 codes by their look-up table (_linear_table), float32."""
     if codes.dtype == np.uint8:  # cv2.LUT: 8-bit codes only, much faster than indexing
-        flat = cv2.LUT(codes.reshape(-1, codes.shape[-1]), table[:, None])
-        return torch.from_numpy(flat.reshape(codes.shape))
-    return torch.from_numpy(table[codes])
+        return cv2.LUT(codes.reshape(-1, codes.shape[-1]), table[:, None]).reshape(codes.shape)
+    return table[codes]
 
 
-def _per_frame(values: np.ndarray, ndim: int) -> torch.Tensor:
-    """(F,) values as a float32 tensor (F, 1, ...) of ``ndim`` dimensions, to broadcast over each frame."""
-    return torch.from_numpy(values.astype(np.float32)).view(-1, *[1] * (ndim - 1))
+def _per_frame(values: np.ndarray, ndim: int) -> np.ndarray:
+    """(F,) values as float32 (F, 1, ...) of ``ndim`` dimensions, to broadcast over each frame."""
+    return values.astype(np.float32).reshape(-1, *[1] * (ndim - 1))
 
 
-def _normalised(linear: torch.Tensor, gains: np.ndarray) -> torch.Tensor:
+def _normalised(linear: np.ndarray, gains: np.ndarray) -> np.ndarray:
     """(F, 3, ...) normalised frames ``N_i = linear_i / g_i`` of (F, ..., 3) linear frames, channels first
     (the per-pixel sums over frames and channels run faster so), in one pass."""
-    frames = linear.movedim(-1, 1)
-    return torch.div(frames, _per_frame(gains, frames.ndim), out=torch.empty(frames.shape, dtype=torch.float32))
+    frames = np.moveaxis(linear, -1, 1)
+    return np.divide(frames, _per_frame(gains, frames.ndim), out=np.empty(frames.shape, np.float32))
 
 
-def _usable(codes: np.ndarray, valid: np.ndarray, level: float, peak: int) -> torch.Tensor:
+def _normalised_codes(codes: np.ndarray, table: np.ndarray, gains: np.ndarray) -> np.ndarray:
+    """(F, 3, ...) normalised frames of (F, ..., 3) uint8/uint16 codes, as ``_normalised(_linear(codes, table),
+    gains)``; 8-bit codes by one look-up per frame and channel in a table divided by the frame's gain."""
+    if codes.dtype != np.uint8:
+        return _normalised(_linear(codes, table), gains)
+    normalised = np.empty((codes.shape[0], 3, *codes.shape[1:-1]), np.float32)
+    for frame, gain, out in zip(codes, gains, normalised):
+        frame_table = table[:, None] / np.float32(gain)
+        for plane, channel in zip(cv2.split(frame), out):
+            cv2.LUT(plane, frame_table, dst=channel)
+    return normalised
+
+
+def _usable(codes: np.ndarray, valid: np.ndarray, level: float, peak: int) -> np.ndarray:
     """(F, ...) bool: seen (``valid``) and no channel clipped (within ``level`` of 0 or 1).
 
     One OpenCV range test of all three channels (faster than NumPy's channel minimum and maximum).
@@ -124,10 +139,10 @@ def _usable(codes: np.ndarray, valid: np.ndarray, level: float, peak: int) -> to
     pixels = codes.reshape(-1, codes.shape[-2], 3)
     unclipped = cv2.inRange(pixels, (darkest,) * 3, (brightest,) * 3)  # 255 where every channel is in range
     usable = cv2.bitwise_and(unclipped, valid.reshape(pixels.shape[:2]).view(np.uint8))  # 0 or 1
-    return torch.from_numpy(usable.view(bool).reshape(valid.shape))
+    return usable.view(bool).reshape(valid.shape)
 
 
-def exposure_gains(linear: torch.Tensor, usable: torch.Tensor, reference: int) -> np.ndarray:
+def exposure_gains(linear: np.ndarray, usable: np.ndarray, reference: int) -> np.ndarray:
     """(F,) linear gain of every frame relative to the reference (1 for the reference itself).
 
     Args:
@@ -143,9 +158,9 @@ def exposure_gains(linear: torch.Tensor, usable: torch.Tensor, reference: int) -
         both = usable[i] & usable[reference]
         if i == reference:
             gains[i] = 1.0
-        elif both.float().mean() >= 0.01:
-            ratio = linear[i][:, both] / linear[reference][:, both].clamp(min=1e-6)
-            gains[i] = float(np.median(ratio.numpy()))
+        elif both.mean() >= 0.01:
+            ratio = linear[i][:, both] / np.maximum(linear[reference][:, both], 1e-6)
+            gains[i] = float(np.median(ratio))
     known = np.flatnonzero(np.isfinite(gains))
     for i in np.flatnonzero(~np.isfinite(gains)):
         gains[i] = gains[known[np.argmin(np.abs(known - i))]]
@@ -160,12 +175,12 @@ class NoiseModel:
     shot: float
     floor: float
 
-    def variance(self, level: torch.Tensor, gain: torch.Tensor | float) -> torch.Tensor:
-        """The variance of normalised values ``level`` (any shape) of frames of this gain (broadcast)."""
-        return (level.clamp(min=0.0) * self.shot + self.floor) / gain
+    def variance(self, level: np.ndarray, gain: np.ndarray | float) -> np.ndarray:
+        """The variance of normalised values ``level`` (any shape, float32) of frames of this gain (broadcast)."""
+        return np.maximum(level, 0.0) * (self.shot / gain) + self.floor / gain
 
 
-def estimate_noise(normalised: torch.Tensor, usable: torch.Tensor, gains: np.ndarray, reference: int,
+def estimate_noise(normalised: np.ndarray, usable: np.ndarray, gains: np.ndarray, reference: int,
                    peak: int) -> NoiseModel:
     """The noise model of the frames, from their differences to the reference.
 
@@ -187,42 +202,45 @@ def estimate_noise(normalised: torch.Tensor, usable: torch.Tensor, gains: np.nda
         if i != reference and both.any():
             difference = normalised[i][:, both] - normalised[reference][:, both]
             levels.append(normalised[reference][:, both].reshape(-1))
-            scaled.append(difference.square().reshape(-1) / float(1.0 / gains[i] + 1.0))
+            scaled.append(np.square(difference).reshape(-1) / float(1.0 / gains[i] + 1.0))
     if not levels:
         return NoiseModel(0.0, least_floor)
-    level, value = torch.cat(levels), torch.cat(scaled) / CHI2_MEDIAN
-    stride = max(1, level.numel() // _NOISE_SAMPLES)
+    level, value = np.concatenate(levels), np.concatenate(scaled) / CHI2_MEDIAN
+    stride = max(1, level.size // _NOISE_SAMPLES)
     level, value = level[::stride], value[::stride]
-    order = torch.argsort(level)
-    bins = [chunk for chunk in torch.tensor_split(order, _NOISE_BINS) if chunk.numel() > 0]
-    centres = np.array([float(level[chunk].median()) for chunk in bins])
-    variances = np.array([float(value[chunk].median()) for chunk in bins])
+    order = np.argsort(level, kind="stable")
+    bins = [chunk for chunk in np.array_split(order, _NOISE_BINS) if chunk.size > 0]
+    centres = np.array([float(np.median(level[chunk])) for chunk in bins])
+    variances = np.array([float(np.median(value[chunk])) for chunk in bins])
     if len(bins) < 2 or np.ptp(centres) <= 0:
         return NoiseModel(float(max(np.median(variances / np.maximum(centres, 1e-6)), 0.0)), least_floor)
     shot, floor = np.linalg.lstsq(np.stack([centres, np.ones_like(centres)], axis=1), variances, rcond=None)[0]
     return NoiseModel(float(max(shot, 0.0)), float(max(floor, least_floor)))
 
 
-def _weighted_sum(weights: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
-    """Per-pixel weighted sum (3, ...) of (F, 3, ...) frames with (F, ...) weights.
+def _weighted_sum(weights: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """Per-pixel weighted sum (3, ...) of (F, 3, ...) frames with (F, ...) weights (broadcast against a frame).
 
     Accumulated a frame at a time: the running sum stays in cache, and each frame is read once (faster
     than multiplying all frames and summing the products).
     """
     summed = frames[0] * weights[0]
+    product = np.empty_like(summed)
     for frame, weight in zip(frames[1:], weights[1:]):
-        summed.addcmul_(frame, weight)
+        summed += np.multiply(frame, weight, out=product)
     return summed
 
 
-def _weighted_mean(weights: torch.Tensor, normalised: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _weighted_mean(weights: np.ndarray, normalised: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel weighted mean (3, ...) of (F, 3, ...) frames with (F, ...) weights, and the weights' sum (...)."""
-    total = weights.sum(dim=0)
-    return _weighted_sum(weights, normalised).div_(total.clamp(min=1e-12)), total
+    total = weights.sum(axis=0)
+    summed = _weighted_sum(weights, normalised)
+    summed /= np.maximum(total, 1e-12)
+    return summed, total
 
 
-def _consistent(normalised: torch.Tensor, gains: np.ndarray, anchor: torch.Tensor, anchor_share: float,
-                noise: NoiseModel) -> torch.Tensor:
+def _consistent(normalised: np.ndarray, gains: np.ndarray, anchor: np.ndarray, anchor_share: float,
+                noise: NoiseModel) -> np.ndarray:
     """(F, H, W) bool: where each of the (F, 3, H, W) normalised frames agrees with the anchor (3, H, W).
 
     Agrees: the squared difference in units of its expected variance (the frame's, and the anchor's as
@@ -232,32 +250,38 @@ def _consistent(normalised: torch.Tensor, gains: np.ndarray, anchor: torch.Tenso
     its range (an object moving in front of it).
     """
     low, high = CLIP_LEVEL**GAMMA, (1.0 - CLIP_LEVEL) ** GAMMA
-    anchor_variance = noise.variance(anchor, 1.0).mul_(anchor_share)
-    clamped_anchor = anchor.clamp(low, high)
-    scores = torch.empty(normalised.shape[:1] + normalised.shape[2:])
-    for i, frame in enumerate(normalised):
-        difference = frame.clamp(low, high) - clamped_anchor
-        scores[i] = (difference.square_() / (noise.variance(frame, float(gains[i])) + anchor_variance)).mean(dim=0)
+    anchor_variance = noise.variance(anchor, 1.0)
+    anchor_variance *= anchor_share
+    clamped_anchor = np.clip(anchor, low, high)
+    scores = np.empty(normalised.shape[:1] + normalised.shape[2:], np.float32)
     window = (_CONSISTENCY_WINDOW, _CONSISTENCY_WINDOW)
-    for score in scores.numpy():  # OpenCV's box filter: several times faster than torch's average pooling
-        cv2.blur(score, window, dst=score, borderType=cv2.BORDER_REPLICATE)
+    difference = np.empty_like(anchor)
+    for i, frame in enumerate(normalised):
+        np.clip(frame, low, high, out=difference)
+        difference -= clamped_anchor
+        np.square(difference, out=difference)
+        variance = noise.variance(frame, float(gains[i]))
+        variance += anchor_variance
+        difference /= variance
+        np.mean(difference, axis=0, out=scores[i])
+        cv2.blur(scores[i], window, dst=scores[i], borderType=cv2.BORDER_REPLICATE)
     return scores <= _CONSISTENT
 
 
-def _tile_window() -> torch.Tensor:
-    """(T, T) raised-cosine window of a _TILE-pixel tile; tiles overlapping by half sum to 1."""
-    ramp = 0.5 - 0.5 * torch.cos(2.0 * math.pi * (torch.arange(_TILE, dtype=torch.float32) + 0.5) / _TILE)
+def _tile_window() -> np.ndarray:
+    """(T, T) float32 raised-cosine window of a _TILE-pixel tile; tiles overlapping by half sum to 1."""
+    ramp = (0.5 - 0.5 * np.cos(2.0 * math.pi * (np.arange(_TILE) + 0.5) / _TILE)).astype(np.float32)
     return ramp[:, None] * ramp[None, :]
 
 
-def _squared_difference(spectra: torch.Tensor, anchor_spectra: torch.Tensor) -> torch.Tensor:
+def _squared_difference(spectra: np.ndarray, anchor_spectra: np.ndarray) -> np.ndarray:
     """(F, rows, columns, T, T // 2 + 1) squared magnitude of every frame's spectral difference to the anchor,
-    summed over the channels, of spectra (F, 3, rows, columns, T, T // 2 + 1) and (3, ...); a frame at a time
-    (real and imaginary parts squared apart: several times faster than a sum over a view of both)."""
-    distance = torch.empty(spectra.shape[:1] + spectra.shape[2:])
+    summed over the channels, of complex spectra (F, C, rows, columns, T, T // 2 + 1) and (C, ...); a frame at
+    a time."""
+    distance = np.empty(spectra.shape[:1] + spectra.shape[2:], np.float32)
     for frame, out in zip(spectra, distance):
         difference = frame - anchor_spectra
-        torch.sum(difference.real.square() + difference.imag.square(), dim=0, out=out)
+        np.sum(np.square(difference.real) + np.square(difference.imag), axis=0, out=out)
     return distance
 
 
@@ -267,23 +291,35 @@ class _Band:
     edges), the normalised frames, where they are usable and the per-pixel first merge."""
 
     rows: np.ndarray  # (h,) image rows of the band's pixels
-    normalised: torch.Tensor  # (F, 3, h, w) normalised linear frames
-    unclipped: torch.Tensor  # (F, h, w) bool: seen and unclipped
-    usable: torch.Tensor  # (F, h, w) bool: seen, unclipped and consistent with the reference
-    mean: torch.Tensor  # (3, h, w): the usable frames' mean (weights g_i), the reference where none is usable
+    normalised: np.ndarray  # (F, 3, h, w) normalised linear frames
+    unclipped: np.ndarray  # (F, h, w) bool: seen and unclipped
+    usable: np.ndarray  # (F, h, w) bool: seen, unclipped and consistent with the reference
+    mean: np.ndarray  # (3, h, w): the usable frames' mean (weights g_i), the reference where none is usable
 
 
-def _tiles(image: torch.Tensor) -> torch.Tensor:
+def _tiles(image: np.ndarray) -> np.ndarray:
     """(..., rows, columns, T, T) view of the tiles of (..., h, w) images, overlapping by half."""
     half = _TILE // 2
-    return image.unfold(-2, _TILE, half).unfold(-2, _TILE, half)
+    return sliding_window_view(image, (_TILE, _TILE), axis=(-2, -1))[..., ::half, ::half, :, :]
+
+
+def _overlap_added(tiles: np.ndarray) -> np.ndarray:
+    """(C, h, w) sum of (C, rows, columns, T, T) tiles overlapping by half, h = (rows + 1) * T / 2 (w alike)."""
+    half = _TILE // 2
+    channels, rows, columns = tiles.shape[:3]
+    blocks = np.zeros((channels, rows + 1, columns + 1, half, half), np.float32)  # the image in half tiles
+    for down in (0, 1):
+        for right in (0, 1):
+            blocks[:, down: down + rows, right: right + columns] += tiles[
+                ..., down * half: (down + 1) * half, right * half: (right + 1) * half]
+    return blocks.transpose(0, 1, 3, 2, 4).reshape(channels, (rows + 1) * half, (columns + 1) * half)
 
 
 def _band(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: NoiseModel, rows: np.ndarray,
           columns: np.ndarray) -> _Band:
     """The band of the aligned frames at these image rows and columns (indices, replicated at the edges)."""
     codes = np.take(np.take(aligned.codes, rows, axis=1), columns, axis=2)  # C-contiguous, as cv2 wants
-    normalised = _normalised(_linear(codes, table), gains)
+    normalised = _normalised_codes(codes, table, gains)
     unclipped = _usable(codes, np.take(np.take(aligned.seen, rows, axis=1), columns, axis=2), CLIP_LEVEL,
                         aligned.peak)
     reference = normalised[aligned.reference]
@@ -291,23 +327,24 @@ def _band(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: No
     consistent[aligned.reference] = True
     usable = unclipped & consistent
     mean, total = _weighted_mean(usable * _per_frame(gains, 3), normalised)
-    return _Band(rows, normalised, unclipped, usable, torch.where(total > 0, mean, reference))
+    return _Band(rows, normalised, unclipped, usable, np.where(total > 0, mean, reference))
 
 
-def _pixel_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: NoiseModel) -> torch.Tensor:
+def _pixel_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: NoiseModel) -> np.ndarray:
     """The frames merged pixel by pixel, (3, H, W) normalised linear light, in two passes.
 
     First the mean of the frames consistent with the reference (the band's mean), then the mean of the frames
     consistent with that first merge (its noise about 1 / sum(g_i) of the reference's, so this test tells
-    noise from misalignment better); the reference is always in where usable. A band of rows at a time,
-    each with _MARGIN_ROWS rows around it for the consistency windows.
+    noise from misalignment better); the reference is always in where usable. A band of rows at a time
+    (_THREADS bands at once), each with _MARGIN_ROWS rows around it for the consistency windows.
     """
     n_frames, height, width = aligned.seen.shape
     columns = np.arange(width)
-    merged = torch.empty(3, height, width)
+    merged = np.empty((3, height, width), np.float32)
     share = 1.0 / float(np.sum(gains))
     rows_per_band = max(1, _BAND_VALUES // (n_frames * 3 * width))
-    for top in range(0, height, rows_per_band):
+
+    def merge_band(top: int) -> None:
         bottom = min(height, top + rows_per_band)
         rows = np.clip(np.arange(top - _MARGIN_ROWS, bottom + _MARGIN_ROWS), 0, height - 1)
         band = _band(aligned, table, gains, noise, rows, columns)
@@ -315,19 +352,23 @@ def _pixel_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, no
         agree[aligned.reference] = band.unclipped[aligned.reference]
         mean, total = _weighted_mean(agree * _per_frame(gains, 3), band.normalised)
         own = slice(_MARGIN_ROWS, _MARGIN_ROWS + bottom - top)
-        merged[:, top:bottom] = torch.where(total > 0, mean, band.mean)[:, own]
+        merged[:, top:bottom] = np.where(total > 0, mean, band.mean)[:, own]
+
+    with ThreadPoolExecutor(max_workers=_THREADS) as pool:
+        list(pool.map(merge_band, range(0, height, rows_per_band)))
     return merged
 
 
-def _wiener_tiles(frames: torch.Tensor, usable_share: torch.Tensor, anchor: torch.Tensor, gains: np.ndarray,
-                  noise: NoiseModel, anchor_share: float, channel_noise: float) -> torch.Tensor:
-    """Frames merged tile by tile against an anchor: (C, h, w), the tiles' overlap-added sum.
+def _wiener_tiles(frame_tiles: np.ndarray, usable_share: np.ndarray, anchor_tiles: np.ndarray, gains: np.ndarray,
+                  noise: NoiseModel, anchor_share: float, channel_noise: float) -> np.ndarray:
+    """Tiles of frames merged against an anchor's: (C, rows, columns, T, T).
 
     Args:
-        frames: (F, C, h, w) normalised linear frames (colour or grey), showing the anchor where not usable;
-            h and w are whole numbers of half tiles.
+        frame_tiles: (F, C, rows, columns, T, T) tiles of normalised linear frames (colour or grey), showing the
+            anchor where not usable.
         usable_share: (F, rows, columns): the share of each frame's tile that is usable.
-        anchor: (C, h, w) what the frames are compared with (the first anchor, or the first merge).
+        anchor_tiles: (C, rows, columns, T, T) what the frames are compared with (the first anchor, or the first
+            merge).
         gains: (F,) exposure gains (a frame's weight, and its noise).
         anchor_share: the anchor's noise variance as a share of a reference frame's.
         channel_noise: the noise variance of the C channels together, in units of one colour channel's.
@@ -339,33 +380,47 @@ def _wiener_tiles(frames: torch.Tensor, usable_share: torch.Tensor, anchor: torc
     the anchor's own spectrum is kept.
     """
     window = _tile_window()
-    spectra = torch.fft.rfft2(_tiles(frames) * window)  # (F, C, rows, columns, T, T // 2 + 1)
-    anchor_tiles = _tiles(anchor)  # (C, rows, columns, T, T)
-    anchor_spectra = torch.fft.rfft2(anchor_tiles * window)
-    level = anchor_tiles.mean(dim=(0, -2, -1))  # (rows, columns)
+    spectra = scipy.fft.rfft2(frame_tiles * window)  # (F, C, rows, columns, T, T // 2 + 1)
+    anchor_spectra = scipy.fft.rfft2(anchor_tiles * window)
+    level = anchor_tiles.mean(axis=(0, -2, -1))  # (rows, columns)
     gains_column = _per_frame(gains, 3)
     noise_energy = (noise.variance(level, gains_column) + anchor_share * noise.variance(level, 1.0)) * float(
-        channel_noise * window.square().sum())  # (F, rows, columns), of the difference, in the window's spectrum
+        channel_noise * np.square(window).sum())  # (F, rows, columns), of the difference, in the window's spectrum
     allowed = (_WIENER * noise_energy)[..., None, None]
-    weights = _squared_difference(spectra, anchor_spectra).add_(allowed)  # |D|^2 + a, then a / (|D|^2 + a) ...
-    torch.div(allowed, weights, out=weights).mul_((gains_column * usable_share)[..., None, None])  # ... g_i, share
-    weights = weights[:, None, ..., None]  # (F, 1, rows, columns, T, T // 2 + 1, 1): the same for every channel
-    merged = _weighted_sum(weights, torch.view_as_real(spectra)).add_(torch.view_as_real(anchor_spectra),
-                                                                     alpha=_EMPTY_WEIGHT)
-    merged = torch.view_as_complex(merged.div_(weights.sum(dim=0).add_(_EMPTY_WEIGHT)))
-    tiles = torch.fft.irfft2(merged, s=(_TILE, _TILE))  # (C, rows, columns, T, T)
-    rows, columns = tiles.shape[1:3]
-    blocks = tiles.permute(0, 3, 4, 1, 2).reshape(1, -1, rows * columns)
-    return torch.nn.functional.fold(blocks, anchor.shape[-2:], _TILE, stride=_TILE // 2)[0]
+    weights = _squared_difference(spectra, anchor_spectra)
+    weights += allowed  # |D|^2 + a, then a / (|D|^2 + a) times g_i and the usable share
+    np.divide(allowed, weights, out=weights)
+    weights *= (gains_column * usable_share)[..., None, None]
+    weights = weights[:, None]  # (F, 1, rows, columns, T, T // 2 + 1): the same for every channel
+    merged = _weighted_sum(weights, spectra)
+    merged += _EMPTY_WEIGHT * anchor_spectra
+    merged /= weights.sum(axis=0) + _EMPTY_WEIGHT
+    return scipy.fft.irfft2(merged, s=(_TILE, _TILE))
 
 
-def _coloured(grey: torch.Tensor, colour: torch.Tensor) -> torch.Tensor:
+def _wiener_merge(frames: np.ndarray, usable_share: np.ndarray, anchor: np.ndarray, gains: np.ndarray,
+                  noise: NoiseModel, anchor_share: float, channel_noise: float) -> np.ndarray:
+    """(C, h, w): (F, C, h, w) frames merged tile by tile against the anchor (C, h, w) (_wiener_tiles), the
+    tiles overlap-added; h and w whole numbers of half tiles. The tiles' columns go in _THREADS chunks at once."""
+    frame_tiles, anchor_tiles = _tiles(frames), _tiles(anchor)
+    bounds = np.linspace(0, frame_tiles.shape[3], _THREADS + 1).round().astype(int)
+    chunks = [slice(start, end) for start, end in zip(bounds[:-1], bounds[1:])]
+
+    def merge_chunk(chunk: slice) -> np.ndarray:
+        return _wiener_tiles(frame_tiles[:, :, :, chunk], usable_share[:, :, chunk], anchor_tiles[:, :, chunk], gains,
+                             noise, anchor_share, channel_noise)
+
+    with ThreadPoolExecutor(max_workers=_THREADS) as pool:
+        return _overlap_added(np.concatenate(list(pool.map(merge_chunk, chunks)), axis=2))
+
+
+def _coloured(grey: np.ndarray, colour: np.ndarray) -> np.ndarray:
     """(3, h, w): the colour (3, h, w) brought to the grey level (1, h, w) (channel mean); grey where it is black."""
-    colour_grey = colour.mean(dim=0, keepdim=True)
-    return torch.where(colour_grey > _BLACK, colour * grey / colour_grey.clamp(min=_BLACK), grey)
+    colour_grey = colour.mean(axis=0, keepdims=True)
+    return np.where(colour_grey > _BLACK, colour * grey / np.maximum(colour_grey, _BLACK), grey)
 
 
-def _tile_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: NoiseModel) -> torch.Tensor:
+def _tile_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: NoiseModel) -> np.ndarray:
     """The frames merged, (3, H, W) normalised linear light, in two passes.
 
     First, the frames' grey (channel mean) against the reference's (the first anchor); then the colour frames
@@ -378,21 +433,21 @@ def _tile_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noi
     tile_rows, tile_columns = (height - 1) // half + 2, (width - 1) // half + 2  # every pixel in two tiles
     padded_shape = ((tile_rows + 1) * half, (tile_columns + 1) * half)
     columns = np.clip(np.arange(-half, padded_shape[1] - half), 0, width - 1)
-    first, second = torch.zeros((1, *padded_shape)), torch.zeros((3, *padded_shape))
+    first, second = np.zeros((1, *padded_shape), np.float32), np.zeros((3, *padded_shape), np.float32)
     first_image = first[:, half: half + height, half: half + width]  # a view: complete once its bands are in
     second_share = 1.0 / float(np.sum(gains))  # the first merge's noise as a share of the reference's (about)
 
-    def first_pass(band: _Band, tile_rows: slice, usable_share: torch.Tensor) -> None:
+    def first_pass(band: _Band, tile_rows: slice, usable_share: np.ndarray) -> None:
         # the first anchor: the reference, or where it is unusable (clipped) the usable frames' mean
-        anchor = torch.where(band.usable[aligned.reference][None], band.normalised[aligned.reference], band.mean)
-        frames = torch.where(band.usable[:, None], band.normalised, anchor[None]).mean(dim=1, keepdim=True)
-        first[:, tile_rows] += _wiener_tiles(frames, usable_share, anchor.mean(dim=0, keepdim=True), gains, noise,
+        anchor = np.where(band.usable[aligned.reference][None], band.normalised[aligned.reference], band.mean)
+        frames = np.where(band.usable[:, None], band.normalised, anchor[None]).mean(axis=1, keepdims=True)
+        first[:, tile_rows] += _wiener_merge(frames, usable_share, anchor.mean(axis=0, keepdims=True), gains, noise,
                                              1.0, 1.0 / 3.0)
 
-    def second_pass(band: _Band, tile_rows: slice, usable_share: torch.Tensor) -> None:
+    def second_pass(band: _Band, tile_rows: slice, usable_share: np.ndarray) -> None:
         anchor = _coloured(first_image[:, band.rows][:, :, columns], band.mean)
-        frames = torch.where(band.usable[:, None], band.normalised, anchor[None])
-        second[:, tile_rows] += _wiener_tiles(frames, usable_share, anchor, gains, noise, second_share, 3.0)
+        frames = np.where(band.usable[:, None], band.normalised, anchor[None])
+        second[:, tile_rows] += _wiener_merge(frames, usable_share, anchor, gains, noise, second_share, 3.0)
 
     rows_per_band = max(1, _BAND_VALUES // (n_frames * 3 * tile_columns * _TILE * _TILE))
     waiting = None
@@ -400,7 +455,7 @@ def _tile_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noi
         end = min(tile_rows, start + rows_per_band)
         rows = np.clip(np.arange((start - 1) * half, end * half), 0, height - 1)
         band = _band(aligned, table, gains, noise, rows, columns)
-        tiled = (band, slice(start * half, (end + 1) * half), _tiles(band.usable.float()).mean(dim=(-2, -1)))
+        tiled = (band, slice(start * half, (end + 1) * half), _tiles(band.usable.astype(np.float32)).mean(axis=(-2, -1)))
         first_pass(*tiled)
         if waiting is not None:
             second_pass(*waiting)
@@ -455,23 +510,23 @@ def merge(aligned: AlignedBurst, exposure_times_s: tuple[float, ...] | None = No
         times = np.asarray(exposure_times_s, np.float64)
         gains, gain_source = times / times[reference], "exif"
     else:
-        gains, gain_source = exposure_gains(sample_linear.movedim(-1, 1), sample_usable, reference), "estimated"
+        gains, gain_source = exposure_gains(np.moveaxis(sample_linear, -1, 1), sample_usable, reference), "estimated"
     noise = estimate_noise(_normalised(sample_linear, gains), sample_usable, gains, reference, peak)
 
     merged = (_pixel_merge if method == "pixels" else _tile_merge)(aligned, table, gains, noise)
-    linear = merged.movedim(0, -1).contiguous()  # (H, W, 3)
-    radiance = None if exposure_times_s is None else linear.numpy() / np.float32(exposure_times_s[reference])
+    linear = np.ascontiguousarray(np.moveaxis(merged, 0, -1))  # (H, W, 3)
+    radiance = None if exposure_times_s is None else linear / np.float32(exposure_times_s[reference])
     # gamma-encoded and not clipped above (in place: the linear image is not needed again): every exposure level
     # is this image scaled, (2**level * x) ** (1 / GAMMA) = 2**(level / GAMMA) * x ** (1 / GAMMA)
-    encoded = linear.clamp_(min=0.0).pow_(1.0 / GAMMA)
-    denoised = encoded.clamp(max=1.0).numpy()
+    encoded = cv2.pow(np.maximum(linear, 0.0, out=linear), 1.0 / GAMMA, dst=linear)
+    denoised = np.minimum(encoded, 1.0)
     on_denoised(denoised)
     levels = tuple(sorted(set(exposure_levels(gains, _LEVEL_GAP_EV).tolist())))
     if len(levels) == 1:  # one exposure level: the fusion is the denoised image
         return MergedBurst(gains, denoised, denoised, levels, gain_source, radiance, noise)
     # the merged radiance shown at every level's exposure: as noise-free as the merge, and ghost-free with it
     # 8-bit codes in one pass each: OpenCV scales, rounds and saturates at 255 (the encoded values are not negative)
-    level_images = [cv2.convertScaleAbs(encoded.numpy(), alpha=255.0 * 2.0 ** (level / GAMMA)) for level in levels]
+    level_images = [cv2.convertScaleAbs(encoded, alpha=255.0 * 2.0 ** (level / GAMMA)) for level in levels]
     mertens = cv2.createMergeMertens(contrast_weight=1.0, saturation_weight=1.0, exposure_weight=1.0)
     fused = np.clip(mertens.process(level_images), 0.0, 1.0).astype(np.float32)
     return MergedBurst(gains, denoised, fused, levels, gain_source, radiance, noise)
