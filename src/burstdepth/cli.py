@@ -154,17 +154,16 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
             depth_written.result()
             return {}
         writes: list[Future] = []
-        made = make_photographs(
-            burst, result, config, progress=_stage,
-            on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, writer)),
-            on_merged=lambda merged: writes.append(
-                writer.submit(write_photographs, out, merged.denoised, merged.fused, burst.bit_depth)))
-        depth_written.result()  # (report.html shows depth_preview.png)
+        made = make_photographs(burst, result, config, progress=_stage,
+                                on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, writer)))
         merged = made.merged
-        writes.append(writer.submit(write_png, out / "refocus.png", encode_image(made.refocused, burst.bit_depth)))
+        writes.append(writer.submit(write_photographs, out, merged.denoised, merged.fused, burst.bit_depth))
+        writes.append(writer.submit(lambda: write_png(out / "refocus.png",
+                                                      encode_image(made.refocused, burst.bit_depth))))
         if merged.radiance is not None:
             cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
-        write_run_report(out, burst, result, made, {**result.timings_s, **made.timings_s})
+        depth_written.result()  # (report.html shows depth_preview.png)
+        write_run_report(out, burst, result, made)
         for write in writes:
             write.result()
     levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)

@@ -574,27 +574,31 @@ def _plane_sweep_depth(burst: Burst, motion: MotionResult, config: PipelineConfi
 
 @dataclass(frozen=True)
 class Photographs:
-    """The aligned frames and what is made of them (refocused: the denoised image focused at the centre)."""
+    """The aligned frames and what is made of them. The refocus (the denoised image focused at the centre) may
+    still run on its own thread: ``refocused`` waits for it, and timings_s has its "refocus" once it is done."""
 
     aligned: AlignedBurst
     merged: "MergedBurst"
-    refocused: np.ndarray
+    refocusing: Future
     timings_s: dict[str, float]
+
+    @property
+    def refocused(self) -> np.ndarray:
+        """(H, W, 3) float32 in [0, 1], once the refocus is done (what it raised, if it failed)."""
+        return self.refocusing.result()
 
 
 def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = PipelineConfig(),
                      progress: Callable[[str], None] = lambda stage: None,
-                     on_aligned: Callable[[AlignedBurst], None] = lambda aligned: None,
-                     on_merged: Callable[["MergedBurst"], None] = lambda merged: None) -> Photographs:
-    """Align every frame to the reference with the depth, denoise, fuse (paper Sec. 2.3) and refocus at the centre.
+                     on_aligned: Callable[[AlignedBurst], None] = lambda aligned: None) -> Photographs:
+    """Align every frame to the reference with the depth, denoise, fuse (paper Sec. 2.3) and refocus at the centre;
+    returns once the fusion is done, the refocus perhaps still running (Photographs.refocused waits for it).
 
     Args:
         burst: the frames as the depth sees them, ``depth_view(burst, depth)`` of the burst given to
             estimate_depth (without the frames left out; undistorted where radial distortion was calibrated).
             They are aligned with the intrinsics the depth was computed with (self-calibrated or not).
         on_aligned: called with the aligned frames as soon as they are made (e.g. to start writing them).
-        on_merged: called with the denoised and fused images as soon as they are made, while the refocus
-            may still run (e.g. to start writing them).
     """
     from .photo.effects import focus_at, refocus
     from .photo.merge import merge
@@ -614,14 +618,15 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
         with _timed(timings_s, "refocus"):
             return refocus(denoised, depth.inverse_depth, focus)
 
-    # the refocus runs beside the exposure fusion (neither keeps both cores busy alone); "merge" is timed
-    # with the fusion, "refocus" on its own thread
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        refocusing: list[Future] = []
+    # the refocus runs beside the exposure fusion (neither keeps both cores busy alone) and beyond it, while the
+    # caller writes the photographs; "merge" is timed with the fusion, "refocus" on its own thread
+    pool = ThreadPoolExecutor(max_workers=1)
+    refocusing: list[Future] = []
+    try:
         with _timed(timings_s, "merge"):
             merged = merge(aligned, burst.exposure_times_s,
                            on_denoised=lambda denoised: refocusing.append(pool.submit(refocus_timed, denoised)),
                            method=config.merge)
-        on_merged(merged)
-        refocused = refocusing[0].result()
-    return Photographs(aligned, merged, refocused, timings_s)
+    finally:
+        pool.shutdown(wait=False)  # its thread ends with the refocus
+    return Photographs(aligned, merged, refocusing[0], timings_s)

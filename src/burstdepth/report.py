@@ -69,22 +69,23 @@ def _small(image: np.ndarray) -> np.ndarray:
 def _aligned_mean(aligned) -> np.ndarray:
     """Report-sized mean (h, w, 3) float32 in [0, 1] of the aligned frames where they are valid.
 
-    Frames and masks are downscaled first: at a block straddling a mask edge this weighs the block's
-    mean colour by its valid share, close enough for a figure and cheap at 12 megapixels.
+    Frames and masks (as 8-bit codes) are downscaled first: at a block straddling a mask edge this weighs the
+    block's mean colour by its valid share, close enough for a figure and cheap at 12 megapixels.
     """
     total = weights = 0.0
     for i in range(aligned.n_frames):
-        share = _small(aligned.frame_valid(i).astype(np.float32))[..., None]
+        share = _small(aligned.frame_valid(i).view(np.uint8) * np.uint8(255)).astype(np.float32)[..., None] / 255
         total = total + _small(aligned.codes[i]).astype(np.float32) * share
         weights = weights + share
     return total / np.maximum(weights, 1e-6) / aligned.peak
 
 
-def write_run_report(out: Path, burst, depth, photographs, timings_s: dict[str, float]) -> Path:
+def write_run_report(out: Path, burst, depth, photographs) -> Path:
     """report.html of a ``burstdepth run``: the reference, depth preview (out/depth_preview.png), confidence,
     raw and aligned averages, denoised, fused and refocused images, and what the run found.
 
-    Figures are at most REPORT_WIDTH_PX wide.
+    Figures are at most REPORT_WIDTH_PX wide; the refocused one comes last, so that the others are made while the
+    refocus may still run.
 
     Args:
         burst: the Burst; depth: its pipeline.DepthResult; photographs: its pipeline.Photographs.
@@ -120,4 +121,4 @@ def write_run_report(out: Path, burst, depth, photographs, timings_s: dict[str, 
         "frames left out": "; ".join(depth.motion.notes) or "none",
         "warnings": "; ".join(depth.warnings) or "none",
     }
-    return write_report(out, figures, timings_s, facts)
+    return write_report(out, figures, {**depth.timings_s, **photographs.timings_s}, facts)
