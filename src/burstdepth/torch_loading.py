@@ -1,6 +1,6 @@
 """torch, imported with Ctrl-C and SIGTERM held back until it is loaded.
 
-The command imports torch only where the network or the photographs need it, in the middle of a run. A signal
+The command imports torch only where the network runs, in the middle of a run. A signal
 that lands while torch's own import runs can be lost: the exception its Python handler raises is swallowed
 inside that import, and the run goes on as if nothing had been pressed (docs/findings.md). So the import runs
 with both signals caught and raises them again once it is done.

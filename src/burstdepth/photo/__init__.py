@@ -4,4 +4,6 @@ In pipeline order: ``align`` (every frame warped into the reference view with th
 ``merge`` (exposure normalisation, denoising, exposure fusion, radiance), ``effects`` (refocus, stylisation).
 """
 
-MERGE_METHODS = ("pixels", "tiles")  # merge.merge: per pixel, or Wiener-weighted tiles (here: no torch to import)
+# merge.merge's methods: per pixel, or Wiener-weighted tiles (here, so that the command line lists them without
+# importing the merge)
+MERGE_METHODS = ("pixels", "tiles")
