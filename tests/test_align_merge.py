@@ -7,7 +7,15 @@ import pytest
 
 from burstdepth.evaluation import psnr_db
 from burstdepth.photo.align import AlignConfig, align
-from burstdepth.photo.merge import _TILE, _overlap_added, _tile_window, _tiles, exposure_levels, merge
+from burstdepth.photo.merge import (
+    _TILE,
+    NoiseModel,
+    _overlap_added,
+    _tile_window,
+    _tiles,
+    exposure_levels,
+    merge,
+)
 from burstdepth.synth import generate_burst
 
 
@@ -99,6 +107,15 @@ def test_windowed_tiles_overlap_added_give_the_image_back():
     assert added.shape == image.shape
     inside = (slice(None), slice(_TILE // 2, -_TILE // 2), slice(_TILE // 2, -_TILE // 2))
     np.testing.assert_allclose(added[inside], image[inside], rtol=1e-5)
+
+
+def test_the_noise_models_variance_plus_is_its_variance_plus():
+    rng = np.random.default_rng(0)
+    level, plus = rng.random((2, 3, 5, 7), dtype=np.float32)
+    noise, gain = NoiseModel(shot=2e-3, floor=3e-5), 0.25
+    out = np.empty_like(level)
+    assert noise.variance_plus(level, gain, plus, out=out) is out
+    np.testing.assert_allclose(out, noise.variance(level, gain) + plus, rtol=1e-6)
 
 
 def test_the_noise_model_is_the_bursts_own():

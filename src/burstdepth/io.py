@@ -93,9 +93,11 @@ def _is_truncated_jpeg(path: Path) -> bool:
     sits inside one); inside the entropy-coded scan a 0xFF byte is always followed by 0x00 or a restart marker,
     so 0xFF 0xD9 there is the end of the image.
     """
-    data = Path(path).read_bytes()
-    if data[:2] != b"\xff\xd8":
-        return False  # not a JPEG: the decoder says what it is
+    with open(path, "rb") as file:
+        if file.read(2) != b"\xff\xd8":
+            return False  # not a JPEG: the decoder says what it is
+        file.seek(0)
+        data = file.read()
     position = 2
     while position + 4 <= len(data):
         if data[position] != 0xFF:

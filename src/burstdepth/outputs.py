@@ -12,21 +12,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from . import png
 from .io import write_json
 from .photo.align import AlignedBurst
 from .types import to_codes
 
 PNG_MAX = 65535  # 16-bit depth.png: depth = value * scale
-# Huffman coding of the left-neighbour differences: faster than OpenCV's default on large frames at the same
-# size (docs/findings.md); lossless as every PNG
-_FAST_PNG = [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
-             cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
-    """Write (H, W[, C]) uint8/uint16 codes (BGR(A) channel order) as a PNG; OSError if it cannot be written."""
-    if not cv2.imwrite(str(path), image, _FAST_PNG):
-        raise OSError(f"could not write {path}")
+    """Write (H, W[, C]) uint8/uint16 codes in OpenCV's channel order (BGR(A)) as a PNG; OSError if it cannot be
+    written."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB if image.shape[-1] == 3 else cv2.COLOR_BGRA2RGBA)
+    png.write_png(path, image)
 
 
 def depth_from_inverse_depth(inverse_depth: np.ndarray) -> np.ndarray:
@@ -44,9 +43,10 @@ def inverse_depth_preview(inverse_depth: np.ndarray, known: np.ndarray | None = 
     if not known.any():
         return preview
     low, high = np.percentile(inverse_depth[known], [2, 98])
-    scaled = np.clip((inverse_depth - low) / max(high - low, 1e-12), 0.0, 1.0)
-    coloured = cv2.applyColorMap(np.round(255 * np.nan_to_num(scaled)).astype(np.uint8), cv2.COLORMAP_TURBO)
-    preview[known] = coloured[known]
+    gain = 255.0 / max(high - low, 1e-12)
+    # codes 0-255 over [low, high], rounded and saturated by OpenCV (clamped at low first: it takes magnitudes)
+    codes = cv2.convertScaleAbs(cv2.max(inverse_depth, float(low)), alpha=gain, beta=-gain * low)
+    cv2.copyTo(cv2.applyColorMap(codes, cv2.COLORMAP_TURBO), known.view(np.uint8), preview)
     return preview
 
 
@@ -97,13 +97,15 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.
         The number of points written. Coordinates are the reference camera's
         (x right, y down, z forward), the gauge of cameras.json.
     """
-    rows, cols = np.nonzero(keep & (depth > 0))
-    z = depth[rows, cols].astype(np.float32)
-    x, y = cols.astype(np.float32), rows.astype(np.float32)
+    written = keep & (depth > 0)
+    z = depth[written].astype(np.float32)
+    height, width = depth.shape
+    x, y = np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32)[:, None]
     vertex = np.empty(len(z), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    for name, (a, b, c) in zip("xyz", np.linalg.inv(K).astype(np.float32)):  # z K^-1 [x, y, 1], in float32
-        vertex[name] = (a * x + b * y + c) * z
-    rgb = to_codes(colours[rows, cols], 8)
+    for name, (a, b, c) in zip("xy", np.linalg.inv(K).astype(np.float32)):  # z K^-1 [x, y, 1], in float32
+        vertex[name] = (a * x + (b * y + c))[written] * z
+    vertex["z"] = z  # K's last row is (0, 0, 1)
+    rgb = to_codes(colours[written], 8)
     vertex["red"], vertex["green"], vertex["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment burstdepth: reference camera frame, gauge of cameras.json\n"
@@ -124,16 +126,16 @@ def encode_image(image: np.ndarray, bit_depth: int) -> np.ndarray:
 def submit_aligned_frames(out: Path, aligned: AlignedBurst, pool: Executor) -> list[Future]:
     """Queue the writing of aligned/NNN.png (RGBA at the input's bit depth, alpha = validity; NNN = input index).
 
-    PNG compression is most of the cost and OpenCV releases the interpreter while it compresses, so the
+    PNG compression is most of the cost and zlib-ng releases the interpreter while it compresses, so the
     frames are written by ``pool``'s threads while the caller goes on; the futures raise what went wrong.
     """
     folder = out / "aligned"
     folder.mkdir(parents=True, exist_ok=True)
 
     def write_aligned(index: int) -> None:
-        bgra = cv2.cvtColor(aligned.codes[index], cv2.COLOR_RGB2BGRA)
-        bgra[..., 3] = aligned.frame_valid(index) * aligned.codes.dtype.type(aligned.peak)
-        write_png(folder / f"{index:03d}.png", bgra)
+        rgba = cv2.cvtColor(aligned.codes[index], cv2.COLOR_RGB2RGBA)
+        rgba[..., 3] = aligned.frame_valid(index) * aligned.codes.dtype.type(aligned.peak)
+        png.write_png(folder / f"{index:03d}.png", rgba)
 
     return [pool.submit(write_aligned, index) for index in range(aligned.n_frames)]
 

@@ -179,6 +179,14 @@ class NoiseModel:
         """The variance of normalised values ``level`` (any shape, float32) of frames of this gain (broadcast)."""
         return np.maximum(level, 0.0) * (self.shot / gain) + self.floor / gain
 
+    def variance_plus(self, level: np.ndarray, gain: float, plus: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """``variance(level, gain) + plus`` written into ``out``, for ``level`` not negative (all (..., W) float32,
+        contiguous): two passes (OpenCV's scaled sum, then the floor) instead of variance's four."""
+        rows = (-1, level.shape[-1])
+        cv2.scaleAdd(level.reshape(rows), self.shot / gain, plus.reshape(rows), dst=out.reshape(rows))
+        out += np.float32(self.floor / gain)
+        return out
+
 
 def estimate_noise(normalised: np.ndarray, usable: np.ndarray, gains: np.ndarray, reference: int,
                    peak: int) -> NoiseModel:
@@ -255,14 +263,12 @@ def _consistent(normalised: np.ndarray, gains: np.ndarray, anchor: np.ndarray, a
     clamped_anchor = np.clip(anchor, low, high)
     scores = np.empty(normalised.shape[:1] + normalised.shape[2:], np.float32)
     window = (_CONSISTENCY_WINDOW, _CONSISTENCY_WINDOW)
-    difference = np.empty_like(anchor)
+    difference, variance = np.empty_like(anchor), np.empty_like(anchor)
     for i, frame in enumerate(normalised):
         np.clip(frame, low, high, out=difference)
         difference -= clamped_anchor
         np.square(difference, out=difference)
-        variance = noise.variance(frame, float(gains[i]))
-        variance += anchor_variance
-        difference /= variance
+        difference /= noise.variance_plus(frame, float(gains[i]), anchor_variance, out=variance)
         np.mean(difference, axis=0, out=scores[i])
         cv2.blur(scores[i], window, dst=scores[i], borderType=cv2.BORDER_REPLICATE)
     return scores <= _CONSISTENT
