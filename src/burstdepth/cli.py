@@ -30,11 +30,10 @@ from .motion.track import EQUALIZATIONS, TrackConfig
 from .output_folder import add_to_result, check_output_folder, read_manifest, staged_output
 from .outputs import (
     depth_from_inverse_depth,
-    encode_image,
     submit_aligned_frames,
     write_depth,
+    write_image,
     write_photographs,
-    write_png,
     write_point_cloud,
 )
 from .photo import MERGE_METHODS
@@ -158,8 +157,7 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
                                 on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, writer)))
         merged = made.merged
         writes.append(writer.submit(write_photographs, out, merged.denoised, merged.fused, burst.bit_depth))
-        writes.append(writer.submit(lambda: write_png(out / "refocus.png",
-                                                      encode_image(made.refocused, burst.bit_depth))))
+        writes.append(writer.submit(lambda: write_image(out / "refocus.png", made.refocused, burst.bit_depth)))
         if merged.radiance is not None:
             cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
         depth_written.result()  # (report.html shows depth_preview.png)
@@ -360,7 +358,7 @@ def _refocus(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise BurstInputError(f"--aperture: {error}") from None
     result = refocus(image, inverse_depth, focus, config)
-    path = add_to_result(args.out, "refocus.png", lambda partial: write_png(partial, encode_image(result, bit_depth)))
+    path = add_to_result(args.out, "refocus.png", lambda partial: write_image(partial, result, bit_depth))
     _say(args.quiet, f"focused at {where}, aperture {args.aperture:g} px: wrote {path}")
     return 0
 
@@ -373,7 +371,7 @@ def _stylize(args: argparse.Namespace) -> int:
         result = stylize(image, depth, args.near, args.far, args.effect, outside=args.outside)
     except ValueError as error:
         raise BurstInputError(str(error)) from None
-    path = add_to_result(args.out, "stylized.png", lambda partial: write_png(partial, encode_image(result, bit_depth)))
+    path = add_to_result(args.out, "stylized.png", lambda partial: write_image(partial, result, bit_depth))
     where = "outside" if args.outside else "inside"
     _say(args.quiet, f"{args.effect} {where} depths {args.near:g} to {args.far:g}: wrote {path}")
     return 0

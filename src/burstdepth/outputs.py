@@ -28,6 +28,11 @@ def write_png(path: Path, image: np.ndarray) -> None:
     png.write_png(path, image)
 
 
+def write_image(path: Path, image: np.ndarray, bit_depth: int) -> None:
+    """Write a float RGB(A) image (H, W, C) in [0, 1] as a PNG of the input's bit depth (8 or 16)."""
+    png.write_png(path, to_codes(image, bit_depth))
+
+
 def depth_from_inverse_depth(inverse_depth: np.ndarray) -> np.ndarray:
     """z-depth (H, W) float32 from inverse depth; 0 where the inverse depth is not positive and finite."""
     known = np.isfinite(inverse_depth) & (inverse_depth > 0)
@@ -142,5 +147,5 @@ def submit_aligned_frames(out: Path, aligned: AlignedBurst, pool: Executor) -> l
 
 def write_photographs(out: Path, denoised: np.ndarray, fused: np.ndarray, bit_depth: int) -> None:
     """Write denoised.png and fused.png, (H, W, 3) in [0, 1], at the input's bit depth (8 or 16)."""
-    write_png(out / "denoised.png", encode_image(denoised, bit_depth))
-    write_png(out / "fused.png", encode_image(fused, bit_depth))
+    write_image(out / "denoised.png", denoised, bit_depth)
+    write_image(out / "fused.png", fused, bit_depth)
