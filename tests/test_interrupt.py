@@ -117,8 +117,9 @@ def test_a_stopped_run_leaves_the_earlier_result_or_a_complete_one(burst, tmp_pa
 
 
 def test_ctrl_c_while_an_import_swallows_it_stops_the_command(tmp_path, monkeypatch):
-    """torch's import can swallow the KeyboardInterrupt of a Ctrl-C that lands inside it; the command imports it
-    holding the signal back and raises it once the import is done."""
+    """torch's import can swallow the KeyboardInterrupt of a Ctrl-C that lands inside it (scipy.fft's turns it into
+    an ImportError); the command imports such modules holding the signal back and raises it once the import is
+    done."""
     (tmp_path / "swallowing.py").write_text(
         "import os, signal\n"
         "try:\n"
@@ -127,7 +128,7 @@ def test_ctrl_c_while_an_import_swallows_it_stops_the_command(tmp_path, monkeypa
         "    pass\n"
     )
     monkeypatch.syspath_prepend(str(tmp_path))
-    from burstdepth.torch_loading import imported_holding_signals
+    from burstdepth.held_signals import imported_holding_signals
 
     with pytest.raises(KeyboardInterrupt):
         imported_holding_signals("swallowing")

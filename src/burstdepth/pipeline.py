@@ -22,6 +22,7 @@ from .errors import ReconstructionError, TooLittleParallaxError
 from .geometry.camera import pixel_rays, project, scaled_intrinsics
 from .geometry.distortion import NO_DISTORTION, Distortion, undistort_frames
 from .geometry.flow_depth import derotated_translation, flow_basis_at
+from .held_signals import imported_holding_signals
 from .io import MIN_FRAMES
 from .motion.bundle_adjust import BundleAdjustConfig, bundle_adjust, bundle_adjust_lens
 from .motion.calibrate import FocalCalibration, calibrate_focal, undistorted_tracks
@@ -600,8 +601,11 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
             They are aligned with the intrinsics the depth was computed with (self-calibrated or not).
         on_aligned: called with the aligned frames as soon as they are made (e.g. to start writing them).
     """
-    from .photo.effects import focus_at, refocus
-    from .photo.merge import merge
+    # imported where the photographs are made (--depth-only never needs scipy.fft), with SIGINT and SIGTERM held
+    # back: scipy.fft's import turns a signal that lands inside it into an ImportError (held_signals)
+    effects = imported_holding_signals("burstdepth.photo.effects")
+    merge = imported_holding_signals("burstdepth.photo.merge").merge
+    focus_at, refocus = effects.focus_at, effects.refocus
 
     burst = replace(burst, K=depth.motion.K)
     timings_s: dict[str, float] = {}
