@@ -24,6 +24,7 @@ from .depth.refine import RefineConfig
 from .errors import BurstDepthError, BurstInputError
 from .evaluation import depth_errors, motion_errors, psnr_db
 from .exports import write_colmap_model, write_float_depth
+from .held_signals import signals_held
 from .io import DEFAULT_VIDEO_FRAMES, VIDEO_SUFFIXES, cameras_json, load_burst, read_intrinsics, write_json
 from .motion.bundle_adjust import ROTATION_MODELS, BundleAdjustConfig
 from .motion.track import EQUALIZATIONS, TrackConfig
@@ -148,7 +149,10 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
     from .report import write_run_report
 
     with ThreadPoolExecutor(max_workers=1) as writer:
-        depth_written = writer.submit(_write_results, out, burst, result)
+        # the writer's thread starts with its first task: a signal between the thread's start and its pool taking
+        # note of it would leave it unjoined, writing into OUT's staging folder after that folder is removed
+        with signals_held():
+            depth_written = writer.submit(_write_results, out, burst, result)
         if not photographs:
             depth_written.result()
             return {}

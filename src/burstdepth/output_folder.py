@@ -13,15 +13,14 @@ import json
 import os
 import re
 import shutil
-import signal
 import tempfile
-import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
 from . import __version__
 from .errors import BurstInputError
+from .held_signals import signals_held
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "burstdepth.output/1"
@@ -90,20 +89,6 @@ def _remove_stale_staging(parent: Path) -> None:
 
 
 @contextmanager
-def _signals_held() -> Iterator[None]:
-    """Hold Ctrl-C and SIGTERM back (delivered when the block ends) where the process's main thread runs it."""
-    held = {signal.SIGINT, signal.SIGTERM}
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    signal.pthread_sigmask(signal.SIG_BLOCK, held)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
-
-
-@contextmanager
 def staged_output(out: Path, command: str, inputs: Sequence[Path] = (), options: dict | None = None
                   ) -> Iterator[Path]:
     """Give a staging folder to write a result into; move it into place as OUT when the block ends normally.
@@ -133,7 +118,7 @@ def staged_output(out: Path, command: str, inputs: Sequence[Path] = (), options:
         yield staging
         manifest = _manifest(staging, command, inputs, options or {})
         (staging / MANIFEST).write_text(json.dumps(manifest, indent=2))
-        with _signals_held():  # OUT is never left half replaced
+        with signals_held():  # OUT is never left half replaced
             _move_into_place(staging, target)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
