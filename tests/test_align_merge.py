@@ -2,19 +2,22 @@
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
 from burstdepth.evaluation import psnr_db
-from burstdepth.photo.align import AlignConfig, align
+from burstdepth.photo.align import AlignConfig, AlignedBurst, align
 from burstdepth.photo.merge import (
     _TILE,
     NoiseModel,
+    _level_image,
     _overlap_added,
     _tile_window,
     _tiles,
     exposure_levels,
     merge,
+    mertens_fusion,
 )
 from burstdepth.synth import generate_burst
 
@@ -56,10 +59,33 @@ def test_gains_denoising_and_fusion(bracketed_burst, truly_aligned):
     assert not np.allclose(merged.fused, merged.denoised, atol=0.01)
 
 
+def test_the_packed_masks_read_back_as_they_were_given():
+    rng = np.random.default_rng(3)
+    seen = rng.random((3, 7, 13)) > 0.3  # a width that is not a whole number of bytes
+    trusted = rng.random((7, 13)) > 0.5
+    aligned = AlignedBurst.of(np.zeros((3, 7, 13, 3), np.uint8), seen, 1, trusted)
+    assert aligned.packed_seen.shape == (3, 7, 2)
+    assert np.array_equal(aligned.seen, seen)
+    assert np.array_equal(aligned.seen_rows(np.array([6, 0, 0])), seen[:, [6, 0, 0]])
+    assert np.array_equal(aligned.frame_seen(2), seen[2])
+    assert np.array_equal(aligned.frame_valid(0), seen[0] & trusted)
+    assert np.array_equal(aligned.frame_valid(1), seen[1])  # the reference: every pixel it saw
+
+
+@pytest.mark.parametrize("size", [(160, 120), (97, 64), (64, 64)])
+def test_the_exposure_fusion_is_opencvs_mertens(bracketed_burst, size):
+    encoded = cv2.resize(bracketed_burst.clean[0], size, interpolation=cv2.INTER_AREA) * np.float32(0.9)
+    scales = [2.0 ** (level / 2.2) for level in (-1.5, -0.5, 0.0, 1.0, 2.0)]
+    opencv = cv2.createMergeMertens(1.0, 1.0, 1.0).process([_level_image(encoded, s) for s in scales])
+    fused = mertens_fusion(encoded, scales)
+    assert fused.shape == encoded.shape and fused.dtype == np.float32
+    assert np.abs(fused - np.clip(opencv, 0.0, 1.0)).max() < 1e-5
+
+
 def test_occluding_garbage_in_one_frame_is_rejected(bracketed_burst, truly_aligned):
     codes = truly_aligned.codes.copy()
     codes[3, 50:100, 50:100] = 255 - codes[3, 50:100, 50:100]  # a wrong patch in frame 3
-    spoiled = type(truly_aligned)(codes, truly_aligned.valid, truly_aligned.reference)
+    spoiled = type(truly_aligned).of(codes, truly_aligned.valid, truly_aligned.reference)
     clean = bracketed_burst.reference_at_exposure[0]
     patch = np.zeros(clean.shape[:2], bool)
     patch[50:100, 50:100] = True
@@ -71,7 +97,7 @@ def test_an_object_in_most_frames_but_not_the_reference_leaves_no_ghost(brackete
     # something else there; a majority vote would paint it in, the merge keeps the reference
     codes = truly_aligned.codes.copy()
     codes[1:, 60:120, 80:160] = codes[1:, 60:120, 80:160] // 3
-    moved = type(truly_aligned)(codes, truly_aligned.seen, truly_aligned.reference)
+    moved = type(truly_aligned).of(codes, truly_aligned.seen, truly_aligned.reference)
     clean = bracketed_burst.reference_at_exposure[0]
     patch = np.zeros(clean.shape[:2], bool)
     patch[60:120, 80:160] = True
@@ -90,7 +116,7 @@ def test_the_tile_merge_denoises_and_leaves_no_ghost(bracketed_burst, truly_alig
     assert psnr_db(merge(truly_aligned, method="tiles").denoised, clean) > psnr_db(reference, clean) + 4.0
     codes = truly_aligned.codes.copy()
     codes[1:, 60:120, 80:160] = codes[1:, 60:120, 80:160] // 3
-    moved = type(truly_aligned)(codes, truly_aligned.seen, truly_aligned.reference)
+    moved = type(truly_aligned).of(codes, truly_aligned.seen, truly_aligned.reference)
     patch = np.zeros(clean.shape[:2], bool)
     patch[60:120, 80:160] = True
     assert psnr_db(merge(moved, method="tiles").denoised, clean, patch) > psnr_db(reference, clean, patch) - 0.05

@@ -33,7 +33,8 @@ Large images are matched at a reduced resolution (_FLOW_MAX_PIXELS).
 
 Aligned frames are stored as the input's integer codes (8 or 16 bit): what is
 merged is exactly what is written to aligned/NNN.png, and a 12-megapixel burst
-of 28 frames takes 1 GB instead of 4.
+of 28 frames takes 1 GB instead of 4. Where each frame is seen is stored packed,
+a bit a pixel (42 MB instead of 336 at that size).
 """
 
 import math
@@ -74,15 +75,35 @@ class AlignedBurst:
     Attributes:
         codes: (F, H, W, 3) uint8 or uint16 RGB codes, gamma-encoded as the input (``code / peak`` in [0, 1]);
             the reference is the input frame itself.
-        seen: (F, H, W) bool, True where frame i saw the reference pixel at its depth; the reference all True.
+        packed_seen: (F, H, ceil(W / 8)) uint8, where frame i saw the reference pixel at its depth, a bit a
+            pixel (``np.packbits(seen, axis=-1)``); the reference all seen. Read it by seen_rows or frame_seen.
         reference: index of the reference frame.
         trusted: (H, W) bool, where the depth is trusted, or None: everywhere.
     """
 
     codes: np.ndarray
-    seen: np.ndarray
+    packed_seen: np.ndarray
     reference: int
     trusted: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, codes: np.ndarray, seen: np.ndarray, reference: int,
+           trusted: np.ndarray | None = None) -> "AlignedBurst":
+        """The aligned burst of these codes and (F, H, W) bool masks of where each frame is seen."""
+        return cls(codes, np.packbits(seen, axis=-1), reference, trusted)
+
+    @property
+    def seen(self) -> np.ndarray:
+        """(F, H, W) bool: where each frame is seen (unpacked: 8 times the memory of packed_seen)."""
+        return self.seen_rows(slice(None))
+
+    def seen_rows(self, rows: slice | np.ndarray) -> np.ndarray:
+        """(F, h, W) bool: where each frame is seen, in these image rows (a slice or indices)."""
+        return np.unpackbits(self.packed_seen[:, rows], axis=-1, count=self.codes.shape[2]).view(bool)
+
+    def frame_seen(self, i: int) -> np.ndarray:
+        """(H, W) bool: where frame i is seen."""
+        return np.unpackbits(self.packed_seen[i], axis=-1, count=self.codes.shape[2]).view(bool)
 
     @property
     def valid(self) -> np.ndarray:
@@ -91,9 +112,10 @@ class AlignedBurst:
 
     def frame_valid(self, i: int) -> np.ndarray:
         """(H, W) bool: where frame i saw the reference pixel at a trusted depth."""
+        seen = self.frame_seen(i)
         if self.trusted is None or i == self.reference:
-            return self.seen[i]
-        return self.seen[i] & self.trusted
+            return seen
+        return seen & self.trusted
 
     @property
     def n_frames(self) -> int:
@@ -142,8 +164,11 @@ class _WarpBuffers:
 
     def __init__(self, height: int, width: int):
         self.map_x, self.map_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
+        self.seen = np.empty((height, width), bool)  # where the frame is seen, before it is packed
         self.z = np.empty((height, width), np.float32)
-        self.cells = np.empty((height, width), np.int32)  # the rounded landing pixel; height * width where not tested
+        # the rounded landing pixel, height * width where not tested (intp: NumPy's scatter and gather of it are
+        # faster than of int32, which they convert)
+        self.cells = np.empty((height, width), np.intp)
         self.nearest = np.empty(height * width + 1, np.float32)
         # the residual flow's: the warped frame's grey, where it is seen (255, else 0), p + r, whether all pixels
         # around p + r are seen (255), and the composed warp
@@ -172,7 +197,7 @@ def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.nd
         u, v = map_x[rows], map_y[rows]
         with np.errstate(divide="ignore", invalid="ignore"):  # points at or behind the camera plane: not candidates
             d = _landing(homography, epipole, w, top, u, v)
-            landing = np.rint(v).astype(np.int32) * width + np.rint(u).astype(np.int32)
+            landing = np.rint(v).astype(np.intp) * width + np.rint(u).astype(np.intp)
         inside = (u >= m) & (u <= width - 1 - m) & (v >= m) & (v <= height - 1 - m)
         seen[rows] = candidates = known[rows] & inside & (d > 0)
         z[rows] = np.divide(d, w, out=np.full_like(d, np.inf), where=candidates)
@@ -181,7 +206,7 @@ def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.nd
     np.minimum.at(nearest, cells.ravel(), z.ravel())
     for top in range(0, height, rows_per_band):
         rows = slice(top, top + rows_per_band)
-        seen[rows] &= z[rows] <= nearest[cells[rows]] * np.float32(1.0 + config.occlusion_tolerance)
+        seen[rows] &= z[rows] <= np.take(nearest, cells[rows]) * np.float32(1.0 + config.occlusion_tolerance)
     return map_x, map_y
 
 
@@ -327,10 +352,10 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         clipped = np.any((reference <= CLIP_LEVEL) | (reference >= 1.0 - CLIP_LEVEL), axis=-1)
         trusted = (confidence >= _MIN_CONFIDENCE) | clipped
     codes = np.empty(burst.images.shape, np.uint8 if burst.bit_depth == 8 else np.uint16)
-    seen = np.empty((n_frames, height, width), bool)
+    packed_seen = np.empty((n_frames, height, (width + 7) // 8), np.uint8)
     warp_codes = burst.images.dtype == codes.dtype  # else float frames, warped and then quantised
     codes[burst.reference] = burst.images[burst.reference] if warp_codes else to_codes(reference, burst.bit_depth)
-    seen[burst.reference] = True
+    packed_seen[burst.reference] = np.packbits(np.ones((height, width), bool), axis=-1)
     K_inverse = np.linalg.inv(burst.K)
     target = _flow_target(reference) if config.residual_flow else None
     local = threading.local()
@@ -339,10 +364,12 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         if not hasattr(local, "buffers"):
             local.buffers = _WarpBuffers(height, width)
         homography = burst.K @ reconstruction.cam_from_world_R[i] @ K_inverse
+        seen = local.buffers.seen
         map_x, map_y = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i], inverse_depth, known,
-                                  config, local.buffers, seen[i])
+                                  config, local.buffers, seen)
         if target is not None:
-            map_x, map_y = _refined_warp(_grey(burst.images[i]), target, local.buffers, seen[i])
+            map_x, map_y = _refined_warp(_grey(burst.images[i]), target, local.buffers, seen)
+        packed_seen[i] = np.packbits(seen, axis=-1)
         if warp_codes:  # OpenCV saturates the bicubic overshoot of integer images
             cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, dst=codes[i], borderMode=cv2.BORDER_REPLICATE)
         else:
@@ -352,7 +379,7 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     # two frames at a time: NumPy works on one core per call and releases the interpreter meanwhile
     with ThreadPoolExecutor(max_workers=2) as pool:
         list(pool.map(align_frame, [i for i in range(n_frames) if i != burst.reference]))
-    return AlignedBurst(codes, seen, burst.reference, trusted)
+    return AlignedBurst(codes, packed_seen, burst.reference, trusted)
 
 
 def valid_mean(images: np.ndarray, valid: np.ndarray) -> np.ndarray:

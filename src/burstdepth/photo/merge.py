@@ -37,8 +37,8 @@ sparser for large images) before the bands are merged.
 Exposure fusion: the merged linear image shown at every exposure level of the burst (frames whose gains
 are close form one level), fused by Mertens et al.'s method (noise-free exposure fusion, as the paper's
 Fig. 10); as the levels come from one merge, the fusion is as free of noise and ghosts as the merge.
-OpenCV's MergeMertens wants 8-bit input and has the
-well-exposedness weight off by default (see ../shared/NOTES.md); both are set here.
+mertens_fusion computes what OpenCV's MergeMertens does with all three weights on (its default leaves
+well-exposedness off: ../shared/NOTES.md) from 8-bit levels, holding one level's pyramids at a time.
 """
 
 import math
@@ -326,8 +326,7 @@ def _band(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: No
     """The band of the aligned frames at these image rows and columns (indices, replicated at the edges)."""
     codes = np.take(np.take(aligned.codes, rows, axis=1), columns, axis=2)  # C-contiguous, as cv2 wants
     normalised = _normalised_codes(codes, table, gains)
-    unclipped = _usable(codes, np.take(np.take(aligned.seen, rows, axis=1), columns, axis=2), CLIP_LEVEL,
-                        aligned.peak)
+    unclipped = _usable(codes, np.take(aligned.seen_rows(rows), columns, axis=2), CLIP_LEVEL, aligned.peak)
     reference = normalised[aligned.reference]
     consistent = _consistent(normalised, gains, reference, 1.0, noise)
     consistent[aligned.reference] = True
@@ -344,7 +343,7 @@ def _pixel_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, no
     noise from misalignment better); the reference is always in where usable. A band of rows at a time
     (_THREADS bands at once), each with _MARGIN_ROWS rows around it for the consistency windows.
     """
-    n_frames, height, width = aligned.seen.shape
+    n_frames, height, width = aligned.codes.shape[:3]
     columns = np.arange(width)
     merged = np.empty((3, height, width), np.float32)
     share = 1.0 / float(np.sum(gains))
@@ -434,7 +433,7 @@ def _tile_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noi
     time, each band with half a tile of the image around it (replicated beyond the image's edges); a band's
     second pass waits for the next band's first (the first merge of its rows is complete only then).
     """
-    n_frames, height, width = aligned.seen.shape
+    n_frames, height, width = aligned.codes.shape[:3]
     half = _TILE // 2
     tile_rows, tile_columns = (height - 1) // half + 2, (width - 1) // half + 2  # every pixel in two tiles
     padded_shape = ((tile_rows + 1) * half, (tile_columns + 1) * half)
@@ -470,6 +469,85 @@ def _tile_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noi
     return second[:, half: half + height, half: half + width]
 
 
+def _level_image(encoded: np.ndarray, scale: float) -> np.ndarray:
+    """The 8-bit codes (H, W, 3) of a gamma-encoded image (not negative) scaled by ``scale``: OpenCV scales,
+    rounds and saturates at 255 in one pass."""
+    return cv2.convertScaleAbs(encoded, alpha=255.0 * scale)
+
+
+def _mertens_weight(codes: np.ndarray) -> np.ndarray:
+    """Mertens et al.'s weight (H, W) float32 of an exposure's (H, W, 3) RGB 8-bit codes: contrast (the grey's
+    absolute Laplacian) times saturation (the channels' deviation from their mean) times well-exposedness
+    (a Gaussian of sigma 0.2 about mid-grey, per channel), each to the power 1, as OpenCV's MergeMertens."""
+    image = codes.astype(np.float32)
+    image *= np.float32(1.0 / 255.0)
+    weight = np.abs(cv2.Laplacian(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), cv2.CV_32F))
+    channels = cv2.split(image)
+    del image
+    mean = channels[0] + channels[1]
+    mean += channels[2]
+    mean *= np.float32(1.0 / 3.0)
+    saturation, exposedness, term = np.zeros_like(mean), np.zeros_like(mean), np.empty_like(mean)
+    for channel in channels:  # (the same operations as OpenCV's, in its order: a grey pixel's weights tie)
+        np.subtract(channel, mean, out=term)
+        saturation += np.square(term, out=term)
+        np.subtract(channel, np.float32(0.5), out=term)
+        exposedness += np.square(term, out=term)
+    weight *= np.sqrt(saturation, out=saturation)
+    exposedness *= np.float32(-1.0 / 0.08)
+    weight *= cv2.exp(exposedness, dst=exposedness)
+    weight += np.float32(1e-12)
+    return weight
+
+
+def _gaussian_pyramid(image: np.ndarray, top: int) -> list[np.ndarray]:
+    """The image and its ``top`` halvings by OpenCV's pyrDown (its buildPyramid; the first is the image itself)."""
+    levels = [image]
+    for _ in range(top):
+        levels.append(cv2.pyrDown(levels[-1]))
+    return levels
+
+
+def mertens_fusion(encoded: np.ndarray, scales: list[float]) -> np.ndarray:
+    """Mertens et al.'s exposure fusion (H, W, 3) float32 in [0, 1] of a gamma-encoded image (H, W, 3) float32,
+    not negative, shown at several exposures (its values times each of ``scales``, as 8-bit codes).
+
+    OpenCV's MergeMertens (weights 1, 1, 1), one exposure at a time: that holds every exposure's pyramids at
+    once (docs/findings.md, "The exposure fusion's memory"). The 8-bit exposures are made from ``encoded`` when
+    needed. The weights are normalised over the exposures; the exposures' Laplacian pyramids, times their
+    weights' Gaussian pyramids, are summed level by level and the sum collapsed.
+    """
+    height, width = encoded.shape[:2]
+    weights = [_mertens_weight(_level_image(encoded, scale)) for scale in scales]
+    weight_sum = weights[0].copy()
+    for weight in weights[1:]:
+        weight_sum += weight
+    top = int(math.log2(min(width, height)))  # the pyramids' coarsest level
+    fused = None
+    for scale, weight in zip(scales, weights):
+        image = _level_image(encoded, scale).astype(np.float32)
+        image *= np.float32(1.0 / 255.0)
+        laplacian = _gaussian_pyramid(image, top)
+        del image
+        weight /= weight_sum
+        weight_levels = _gaussian_pyramid(weight, top)
+        for level in range(top + 1):
+            if level < top:  # the level above is still Gaussian
+                laplacian[level] -= cv2.pyrUp(laplacian[level + 1], dstsize=laplacian[level].shape[1::-1])
+            cv2.multiply(laplacian[level], cv2.merge([weight_levels[level]] * 3), dst=laplacian[level])
+        if fused is None:
+            fused = laplacian
+        else:
+            for level in range(top + 1):
+                fused[level] += laplacian[level]
+        del laplacian, weight_levels
+    for level in range(top, 0, -1):
+        fused[level - 1] += cv2.pyrUp(fused[level], dstsize=fused[level - 1].shape[1::-1])
+    image = fused[0]
+    np.clip(image, 0.0, 1.0, out=image)
+    return image
+
+
 def exposure_levels(gains: np.ndarray, gap_ev: float) -> np.ndarray:
     """(F,) exposure level of every frame, stops: the mean log2 gain of its cluster.
 
@@ -503,13 +581,14 @@ def merge(aligned: AlignedBurst, exposure_times_s: tuple[float, ...] | None = No
     """
     if method not in MERGE_METHODS:
         raise ValueError(f"unknown merge method {method!r}: use one of {', '.join(MERGE_METHODS)}")
-    n_frames, height, width = aligned.seen.shape
+    n_frames, height, width = aligned.codes.shape[:3]
     peak, reference = aligned.peak, aligned.reference
     table = _linear_table(peak)
 
     stride = max(_SAMPLE_STRIDE, int(np.ceil(np.sqrt(height * width / _SAMPLE_PIXELS))))
     sample = (slice(None), slice(None, None, stride), slice(None, None, stride))
-    sample_codes, sample_seen = np.ascontiguousarray(aligned.codes[sample]), aligned.seen[sample]
+    sample_codes = np.ascontiguousarray(aligned.codes[sample])
+    sample_seen = aligned.seen_rows(sample[1])[..., sample[2]]
     sample_linear = _linear(sample_codes, table)
     sample_usable = _usable(sample_codes, sample_seen, CLIP_LEVEL, peak)
     if exposure_times_s is not None:
@@ -519,8 +598,9 @@ def merge(aligned: AlignedBurst, exposure_times_s: tuple[float, ...] | None = No
         gains, gain_source = exposure_gains(np.moveaxis(sample_linear, -1, 1), sample_usable, reference), "estimated"
     noise = estimate_noise(_normalised(sample_linear, gains), sample_usable, gains, reference, peak)
 
-    merged = (_pixel_merge if method == "pixels" else _tile_merge)(aligned, table, gains, noise)
-    linear = np.ascontiguousarray(np.moveaxis(merged, 0, -1))  # (H, W, 3)
+    # (H, W, 3); the merge's (3, H, W) image is freed at once (12 megapixels: 144 MB less under the fusion)
+    linear = np.ascontiguousarray(np.moveaxis((_pixel_merge if method == "pixels" else _tile_merge)(
+        aligned, table, gains, noise), 0, -1))
     radiance = None if exposure_times_s is None else linear / np.float32(exposure_times_s[reference])
     # gamma-encoded and not clipped above (in place: the linear image is not needed again): every exposure level
     # is this image scaled, (2**level * x) ** (1 / GAMMA) = 2**(level / GAMMA) * x ** (1 / GAMMA)
@@ -531,8 +611,5 @@ def merge(aligned: AlignedBurst, exposure_times_s: tuple[float, ...] | None = No
     if len(levels) == 1:  # one exposure level: the fusion is the denoised image
         return MergedBurst(gains, denoised, denoised, levels, gain_source, radiance, noise)
     # the merged radiance shown at every level's exposure: as noise-free as the merge, and ghost-free with it
-    # 8-bit codes in one pass each: OpenCV scales, rounds and saturates at 255 (the encoded values are not negative)
-    level_images = [cv2.convertScaleAbs(encoded, alpha=255.0 * 2.0 ** (level / GAMMA)) for level in levels]
-    mertens = cv2.createMergeMertens(contrast_weight=1.0, saturation_weight=1.0, exposure_weight=1.0)
-    fused = np.clip(mertens.process(level_images), 0.0, 1.0).astype(np.float32)
+    fused = mertens_fusion(encoded, [2.0 ** (level / GAMMA) for level in levels])
     return MergedBurst(gains, denoised, fused, levels, gain_source, radiance, noise)
