@@ -18,6 +18,8 @@ is only copied (that layer hides the rest of it), so that a 12-megapixel
 refocus costs seconds, not minutes.
 """
 
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
 
@@ -43,6 +45,7 @@ class RefocusConfig:
 _MAX_RADIUS_PX = 40.0  # blur radii are capped at this
 _COARSE_BLUR_RADIUS_PX = 4.0  # discs of at least twice this radius are blurred at a coarser scale
 _SHARP_RADIUS_PX = 0.5  # layers blurred less than this are not blurred
+_THREADS = 2  # layers rendered at once
 
 
 def _disc(radius_px: float) -> np.ndarray:
@@ -112,15 +115,13 @@ def _layer(image: np.ndarray, own: np.ndarray, covers: np.ndarray, radius: float
 
     ``covers`` (H, W), bool or float32 in [0, 1], is the layer's coverage before the blur. Discs wider than
     2 * _COARSE_BLUR_RADIUS_PX are blurred at a coarser scale (by an integer factor that brings the radius
-    to about that size) and upsampled: what they blur has no fine detail left. ``scaled`` caches the image
-    at each coarser scale.
+    to about that size) and upsampled: what they blur has no fine detail left. ``scaled`` holds the image
+    at each coarser scale the layers need.
     """
     height, width = own.shape
     factor = max(1, int(radius // _COARSE_BLUR_RADIUS_PX))
     if factor > 1:
         size = _coarse_size(width, height, factor)
-        if factor not in scaled:
-            scaled[factor] = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         small_own = cv2.resize(own.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
         small_covers = cv2.resize(covers.astype(np.float32), size, interpolation=cv2.INTER_AREA)
         small_alpha = np.empty(small_own.shape, np.float32)
@@ -139,6 +140,21 @@ def _layer(image: np.ndarray, own: np.ndarray, covers: np.ndarray, radius: float
         kernel = _disc(radius)
         cv2.filter2D(alpha, -1, kernel, dst=alpha, borderType=cv2.BORDER_REPLICATE)
         cv2.filter2D(premultiplied, -1, kernel, dst=premultiplied, borderType=cv2.BORDER_REPLICATE)
+
+
+@dataclass
+class _LayerBuffers:
+    """One layer's full-size work arrays: its own pixels and its coverage (H, W) bool, its alpha (H, W) and
+    premultiplied colour (H, W, 3) float32."""
+
+    own: np.ndarray
+    covers: np.ndarray
+    alpha: np.ndarray
+    premultiplied: np.ndarray
+
+    def __init__(self, shape: tuple[int, int]):
+        self.own, self.covers = np.empty(shape, bool), np.empty(shape, bool)
+        self.alpha, self.premultiplied = np.empty(shape, np.float32), np.empty((*shape, 3), np.float32)
 
 
 def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: float,
@@ -160,29 +176,50 @@ def refocus(image: np.ndarray, inverse_depth: np.ndarray, focus_inverse_depth: f
     layer = np.clip(np.searchsorted(edges, w, side="right") - 1, 0, config.layers - 1).astype(np.uint16)
     image = np.asarray(image, np.float32)
     result = np.zeros_like(image)
-    # one set of full-size buffers for every layer: a fresh 12-megapixel array costs more than filling it
-    own, covers = np.empty(w.shape, bool), np.empty(w.shape, bool)
-    alpha, premultiplied = np.empty(w.shape, np.float32), np.empty_like(image)
-    scaled: dict[int, np.ndarray] = {}
     radii = {}  # blur radius of every layer that has pixels, far (small w) to near
+    own = np.empty(w.shape, bool)
     for k in range(config.layers):
         np.equal(layer, k, out=own)
         if own.any():
             radii[k] = min(config.aperture_px * abs(float(np.median(w[own])) - focus_inverse_depth) / typical,
                            _MAX_RADIUS_PX)
     present = list(radii)
-    for k, nearer in zip(present, present[1:] + [None]):
-        np.equal(layer, k, out=own)
-        if radii[k] < _SHARP_RADIUS_PX and nearer is not None and radii[nearer] < _SHARP_RADIUS_PX:
-            # sharp, and so is the next layer, which then hides all of this one's silhouette but its own
-            # pixels: those show as they are (the fill and the composite would give exactly this)
-            cv2.copyTo(image, own.view(np.uint8), result)
-            continue
-        np.greater_equal(layer, k, out=covers)  # the layer and the silhouette of everything in front of it
-        _layer(image, own, covers, radii[k], scaled, alpha, premultiplied)
-        np.subtract(1.0, alpha, out=alpha)  # what the layer lets through of the layers behind it
-        _weigh(result, alpha, result)  # result * (1 - alpha) + premultiplied
-        result += premultiplied
+    # sharp layers in front of a sharp layer: that one hides all of their silhouettes but their own pixels, which
+    # show as they are (the fill and the composite would give exactly this)
+    copied = {k for k, nearer in zip(present, present[1:]) if max(radii[k], radii[nearer]) < _SHARP_RADIUS_PX}
+    factors = {max(1, int(radii[k] // _COARSE_BLUR_RADIUS_PX)) for k in present if k not in copied}
+    height, width = w.shape
+    scaled = {factor: cv2.resize(image, _coarse_size(width, height, factor), interpolation=cv2.INTER_AREA)
+              for factor in factors if factor > 1}
+    # _THREADS layers are rendered at once, each into its own set of full-size buffers (a fresh 12-megapixel
+    # array costs more than filling one), and composited back to front, the farthest layer rendered first
+
+    def rendered(k: int, buffers: _LayerBuffers) -> _LayerBuffers:
+        np.equal(layer, k, out=buffers.own)
+        if k not in copied:
+            np.greater_equal(layer, k, out=buffers.covers)  # the layer and the silhouette of all in front of it
+            _layer(image, buffers.own, buffers.covers, radii[k], scaled, buffers.alpha, buffers.premultiplied)
+            np.subtract(1.0, buffers.alpha, out=buffers.alpha)  # what the layer lets through of those behind it
+        return buffers
+
+    def composite(k: int, buffers: _LayerBuffers) -> None:
+        if k in copied:
+            cv2.copyTo(image, buffers.own.view(np.uint8), result)
+        else:
+            _weigh(result, buffers.alpha, result)  # result * (1 - alpha) + premultiplied
+            np.add(result, buffers.premultiplied, out=result)
+
+    spare = [_LayerBuffers(w.shape) for _ in range(min(_THREADS, len(present)))]
+    rendering: deque[tuple[int, Future]] = deque()
+    with ThreadPoolExecutor(max_workers=_THREADS) as pool:
+        for k in present:
+            if not spare:  # the farthest layer in progress is composited first, which frees its buffers
+                done, future = rendering.popleft()
+                composite(done, future.result())
+                spare.append(future.result())
+            rendering.append((k, pool.submit(rendered, k, spare.pop())))
+        for done, future in rendering:
+            composite(done, future.result())
     return np.clip(result, 0.0, 1.0, out=result)
 
 
