@@ -70,6 +70,8 @@ def test_the_packed_masks_read_back_as_they_were_given():
     assert np.array_equal(aligned.frame_seen(2), seen[2])
     assert np.array_equal(aligned.frame_valid(0), seen[0] & trusted)
     assert np.array_equal(aligned.frame_valid(1), seen[1])  # the reference: every pixel it saw
+    with pytest.raises(ValueError, match="AlignedBurst.of packs"):
+        AlignedBurst(aligned.codes, seen, 1)  # unpacked masks
 
 
 @pytest.mark.parametrize("size", [(160, 120), (97, 64), (64, 64)])

@@ -34,7 +34,7 @@ Large images are matched at a reduced resolution (_FLOW_MAX_PIXELS).
 Aligned frames are stored as the input's integer codes (8 or 16 bit): what is
 merged is exactly what is written to aligned/NNN.png, and a 12-megapixel burst
 of 28 frames takes 1 GB instead of 4. Where each frame is seen is stored packed,
-a bit a pixel (42 MB instead of 336 at that size).
+a bit a pixel (an eighth of a boolean mask's memory).
 """
 
 import math
@@ -85,6 +85,13 @@ class AlignedBurst:
     packed_seen: np.ndarray
     reference: int
     trusted: np.ndarray | None = None
+
+    def __post_init__(self):
+        n_frames, height, width = self.codes.shape[:3]
+        if self.packed_seen.dtype != np.uint8 or self.packed_seen.shape != (n_frames, height, (width + 7) // 8):
+            raise ValueError(f"packed_seen must be ({n_frames}, {height}, {(width + 7) // 8}) uint8 for codes of "
+                             f"shape {self.codes.shape}, got {self.packed_seen.shape} {self.packed_seen.dtype} "
+                             "(AlignedBurst.of packs boolean masks)")
 
     @classmethod
     def of(cls, codes: np.ndarray, seen: np.ndarray, reference: int,

@@ -142,15 +142,9 @@ def _layer(image: np.ndarray, own: np.ndarray, covers: np.ndarray, radius: float
         cv2.filter2D(premultiplied, -1, kernel, dst=premultiplied, borderType=cv2.BORDER_REPLICATE)
 
 
-@dataclass
 class _LayerBuffers:
     """One layer's full-size work arrays: its own pixels and its coverage (H, W) bool, its alpha (H, W) and
     premultiplied colour (H, W, 3) float32."""
-
-    own: np.ndarray
-    covers: np.ndarray
-    alpha: np.ndarray
-    premultiplied: np.ndarray
 
     def __init__(self, shape: tuple[int, int]):
         self.own, self.covers = np.empty(shape, bool), np.empty(shape, bool)
