@@ -26,7 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from burstdepth.outputs import write_png
+from burstdepth.png import write_png
 
 from . import report
 from .bench_resolution import SEED as RESOLUTION_SEED
@@ -195,11 +195,11 @@ def network_work(width: int, height: int) -> dict:
 
 def png_work(folder: Path) -> dict:
     """Seconds (median of 3, one core) to read one of the burst's PNG frames and to write it as an aligned frame is
-    written (RGBA, outputs.write_png): what reading the frames and writing aligned/ cost per frame, whatever else
-    the run does."""
+    written (RGBA, png.write_png, as outputs.submit_aligned_frames): what reading the frames and writing aligned/
+    cost per frame, whatever else the run does."""
     path = sorted((folder / "frames").glob("*.png"))[0]
     read_s = median_time(lambda: cv2.imread(str(path), cv2.IMREAD_UNCHANGED), 3)[1]
-    rgba = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2BGRA)
+    rgba = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGBA)
     with tempfile.TemporaryDirectory() as out:
         write_s = median_time(lambda: write_png(Path(out) / "aligned.png", rgba), 3)[1]
     height, width = rgba.shape[:2]
