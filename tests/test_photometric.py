@@ -18,7 +18,7 @@ from burstdepth.depth.photometric import (
 )
 from burstdepth.evaluation import depth_errors
 from burstdepth.outputs import depth_from_inverse_depth
-from burstdepth.pipeline import estimate_depth
+from burstdepth.pipeline import PipelineConfig, estimate_depth
 from burstdepth.synth import generate_burst
 
 
@@ -32,9 +32,11 @@ def true_geometry():
 
 @pytest.fixture(scope="module")
 def far_wall_run():
-    """A weakly textured wall behind near objects (where the propagation fails) through the pipeline."""
+    """A weakly textured wall behind near objects (where the propagation fails) through the pipeline, the depth
+    the cost volume reads (the plane where the tracks miss the wall: tests/test_plane_fill.py)."""
     synthetic = generate_burst(seed=106, n_frames=16, width=320, height=240, sigma=0.02, scene_kind="far_wall")
-    return synthetic, estimate_depth(synthetic.to_burst(), method="photometric")
+    config = replace(PipelineConfig(), photometric=PhotometricConfig(plane_fill=False))
+    return synthetic, estimate_depth(synthetic.to_burst(), config=config, method="photometric")
 
 
 def _bad_pixels(inverse_depth, truth) -> float:

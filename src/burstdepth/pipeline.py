@@ -13,8 +13,9 @@ from .depth.baselines.plane_sweep import PlaneSweepConfig, refine_sweep, sweep, 
 from .depth.derotate import derotate
 from .depth.initial import InitialDepth, InitialDepthConfig, sparse_points
 from .depth.median_filter import weighted_median
-from .depth.photometric import PhotometricConfig, photometric_depth
+from .depth.photometric import Frames, PhotometricConfig, photometric_depth, with_cameras
 from .depth.photometric_cameras import CameraRefineConfig, refine_cameras
+from .depth.plane_fill import fit_plane, plane_inverse_depth
 from .depth.propagation import propagate
 from .depth.refine import Predictor, RefineConfig, refine
 from .depth.upsample import downscaled_burst, guided_upsample, rescaled_reconstruction, rescaled_tracks, working_size
@@ -419,7 +420,14 @@ def _propagated_or_refined_depth(burst: Burst, motion: MotionResult, config: Pip
             progress("refining the cameras on every confident pixel")
             with _timed(timings_s, "photometric_cameras"):
                 motion = _photometrically_posed(burst, motion, refined, config.photometric_cameras)
-        return DepthResult(motion, initial, refined.inverse_depth, refined.confidence, method, timings_s, kept)
+        inverse_depth = refined.inverse_depth
+        untracked = untracked_mask(points.xy, inverse_depth.shape)
+        if config.photometric.plane_fill and refined.confidence is not None and untracked.mean() > _MAX_UNTRACKED_SHARE:
+            progress("fitting one plane to the frames where the tracks miss the scene")
+            with _timed(timings_s, "plane_fill"):
+                inverse_depth, note = _plane_filled(inverse_depth, untracked, refined.frames, motion.reconstruction)
+            kept += (note,)
+        return DepthResult(motion, initial, inverse_depth, refined.confidence, method, timings_s, kept)
 
     if predictor is None:
         progress("loading the residual-flow network")
@@ -455,6 +463,23 @@ def _photometrically_posed(burst: Burst, motion: MotionResult, depth, config: Ca
     return replace(motion, reconstruction=refined.reconstruction, bundle_adjusted=motion.reconstruction)
 
 
+def _plane_filled(inverse_depth: np.ndarray, untracked: np.ndarray, frames: Frames,
+                  reconstruction: Reconstruction) -> tuple[np.ndarray, str]:
+    """The (H, W) inverse depth with its (H, W) untracked pixels on the one plane the working frames (through the
+    reconstruction's cameras) show there (depth.plane_fill), and a note saying so, or why it is kept as it was."""
+    frames = with_cameras(frames, reconstruction)
+    region = cv2.resize(untracked.astype(np.uint8), frames.size, interpolation=cv2.INTER_NEAREST) > 0
+    working = cv2.resize(inverse_depth, frames.size, interpolation=cv2.INTER_AREA)
+    share = f"{100 * untracked.mean():.0f} %"
+    plane = fit_plane(frames, region, float(np.median(working[region])))
+    if plane is None:
+        return inverse_depth, (f"no plane fits the frames over the {share} of the image the tracks miss, so the "
+                               "frames' depth is kept there")
+    filled = plane_inverse_depth(plane, untracked.shape, frames.size[0] / untracked.shape[1])
+    return (np.where(untracked, filled, inverse_depth).astype(np.float32),
+            f"the {share} of the image the tracks miss is taken as one plane, the one the frames show there")
+
+
 def untracked_pixels(depth: DepthResult) -> np.ndarray:
     """(H, W) bool at the depth's resolution, the pixels farther than _UNTRACKED_RADIUS of the long side from every
     sparse point (tracks and grid samples, which ``depth.initial`` gives at the working resolution); none where the
@@ -463,8 +488,15 @@ def untracked_pixels(depth: DepthResult) -> np.ndarray:
     if depth.initial is None:
         return np.zeros((height, width), bool)
     working_height, working_width = depth.initial.inverse_depth.shape
+    return untracked_mask(depth.initial.points.xy * (width / working_width, height / working_height), (height, width))
+
+
+def untracked_mask(points_xy: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool of an image of ``shape``, the pixels farther than _UNTRACKED_RADIUS of its long side from every
+    one of the (P, 2) points (pixels of that image); all of them where no point lies inside."""
+    height, width = shape
     untracked = np.ones((height, width), np.uint8)
-    columns, rows = np.round(depth.initial.points.xy * (width / working_width, height / working_height)).astype(int).T
+    columns, rows = np.round(points_xy).astype(int).T
     inside = (columns >= 0) & (columns < width) & (rows >= 0) & (rows < height)
     untracked[rows[inside], columns[inside]] = 0
     if untracked.all():

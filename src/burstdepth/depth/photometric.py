@@ -67,6 +67,7 @@ class PhotometricConfig:
     edge_contrast: float = 0.04  # colour difference (RGB in [0, 1]) across which P2 is halved
     dense_weight: float = 1.0  # weight of the semi-global depth per pixel in the fused energy (a sparse point: c1)
     cost_cap: float = 1.0  # a sample's cost at most this (the Huber cost of sqrt(2) noise sigmas)
+    plane_fill: bool = True  # where the tracks miss much of the image, its depth there is one plane (depth.plane_fill)
 
     def __post_init__(self):
         if not 0.0 < self.scale <= 1.0:
@@ -128,11 +129,8 @@ def working_frames(burst: Burst, reconstruction: Reconstruction, scale: float) -
 
     with ThreadPoolExecutor(max_workers=_THREADS) as pool:  # NumPy and OpenCV release the GIL
         linear, usable, sample_mask = (np.stack(arrays) for arrays in zip(*pool.map(reduced, range(burst.n_frames))))
-    derotations = np.stack([derotation_homography(K, R) for R in reconstruction.cam_from_world_R])
-    translations = np.stack([R.T @ t for R, t in zip(reconstruction.cam_from_world_R,
-                                                      reconstruction.cam_from_world_t)])
-    frames = Frames(linear, usable, sample_mask, derotations, translations, K, burst.reference,
-                    np.ones(burst.n_frames))
+    frames = with_cameras(Frames(linear, usable, sample_mask, np.empty((0, 3, 3)), np.empty((0, 3)), K,
+                                 burst.reference, np.ones(burst.n_frames)), reconstruction)
     at_infinity = np.float32(0.0)  # de-rotated: near enough for a gain
     reference = linear[burst.reference][::_GAIN_STRIDE, ::_GAIN_STRIDE]
 
@@ -148,6 +146,14 @@ def working_frames(burst: Burst, reconstruction: Reconstruction, scale: float) -
 
     with ThreadPoolExecutor(max_workers=_THREADS) as pool:
         return replace(frames, encoded=np.stack(list(pool.map(encoded, range(burst.n_frames)))))
+
+
+def with_cameras(frames: Frames, reconstruction: Reconstruction) -> Frames:
+    """The frames with the de-rotations and de-rotated translations of the reconstruction's cameras."""
+    derotations = np.stack([derotation_homography(frames.K, R) for R in reconstruction.cam_from_world_R])
+    translations = np.stack([R.T @ t for R, t in zip(reconstruction.cam_from_world_R,
+                                                      reconstruction.cam_from_world_t)])
+    return replace(frames, derotations=derotations, translations=translations)
 
 
 def others_of(frames: Frames) -> list[int]:
