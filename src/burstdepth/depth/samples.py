@@ -340,7 +340,15 @@ def _identity_metrics(n_samples: int) -> np.ndarray:
 
 def _metric_norm(vectors: np.ndarray, metric: np.ndarray) -> np.ndarray:
     """``sqrt(v^T M v)`` of (..., P, 2) vectors in the (P, 2, 2) metrics M of their samples, shape (..., P)."""
-    return np.sqrt(np.maximum(np.einsum("...pi,pij,...pj->...p", vectors, metric, vectors), 0.0))
+    return np.sqrt(np.maximum(_metric_dot(vectors, metric, vectors), 0.0))
+
+
+def _metric_dot(a: np.ndarray, metric: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a^T M b`` of (..., P, 2) vectors a and b in the (P, 2, 2) metrics M of their samples, shape (..., P)
+    (written out: NumPy's einsum of these shapes is 6x slower)."""
+    metric_b_x = metric[:, 0, 0] * b[..., 0] + metric[:, 0, 1] * b[..., 1]
+    metric_b_y = metric[:, 1, 0] * b[..., 0] + metric[:, 1, 1] * b[..., 1]
+    return a[..., 0] * metric_b_x + a[..., 1] * metric_b_y
 
 
 def _fit_samples(g: np.ndarray, flow: np.ndarray, used: np.ndarray, with_offset: bool,
@@ -370,8 +378,8 @@ def _fit_samples(g: np.ndarray, flow: np.ndarray, used: np.ndarray, with_offset:
         count = np.maximum(used.sum(axis=0), 1)[:, None]  # (P, 1)
         g_mean, flow_mean = np.sum(weight * g, axis=0) / count, np.sum(weight * flow, axis=0) / count
         g, flow = g - g_mean, flow - flow_mean  # centred: the offset drops out
-    numerator = np.sum(used * np.einsum("fpi,pij,fpj->fp", g, metric, flow), axis=0)
-    denominator = np.sum(used * np.einsum("fpi,pij,fpj->fp", g, metric, g), axis=0)
+    numerator = np.sum(used * _metric_dot(g, metric, flow), axis=0)
+    denominator = np.sum(used * _metric_dot(g, metric, g), axis=0)
     w = numerator / np.maximum(denominator, 1e-12)
     offset = flow_mean - w[:, None] * g_mean if with_offset else np.zeros((len(w), 2))
     return w, offset, denominator
