@@ -11,7 +11,8 @@ residual ``r_i(p) = I_i(x_i(p; w)) - I_ref(p)`` of frame i sampled where the pla
 de-rotated warp), in units of its noise, Huber-weighted, and ``J_i(p) = grad I_ref(p) . dx_i/dw (x, y, 1)`` from
 the reference's gradients, held fixed. The least-squares cost's minimum moves with the frames' noise (the
 interpolation smooths it by an amount that depends on the sub-pixel position); this equation's root does not,
-to first order, because the reference's gradients are uncorrelated with the samples' noise.
+to first order, because the reference's gradients are uncorrelated with the samples' noise (measured: docs/findings.md,
+"The weakly textured far wall"; the fill on the far walls: docs/plane_fill.md).
 """
 
 import numpy as np
