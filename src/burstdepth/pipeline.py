@@ -50,6 +50,9 @@ _MAX_DISAGREEING_SHARE = 0.4
 # and a depth map with more than _MAX_UNTRACKED_SHARE of them is reported as unreliable: the tracks do not measure it
 _UNTRACKED_RADIUS = 0.075
 _MAX_UNTRACKED_SHARE = 0.25
+# there the photometric depth takes the pixels farther than this share of the long side from every sparse point as
+# one plane (depth.plane_fill): closer to the near objects than the check's radius (docs/plane_fill.md)
+PLANE_FILL_RADIUS = 0.05
 # the nearest and farthest sparse points (2nd and 98th percentile of w) must move against each other by this
 # much in some frame for the depth to be seen; below it, the depth is unreliable and its confidence kept low
 MIN_DEPTH_PARALLAX_PX = 0.5
@@ -420,14 +423,17 @@ def _propagated_or_refined_depth(burst: Burst, motion: MotionResult, config: Pip
             progress("refining the cameras on every confident pixel")
             with _timed(timings_s, "photometric_cameras"):
                 motion = _photometrically_posed(burst, motion, refined, config.photometric_cameras)
-        inverse_depth = refined.inverse_depth
-        untracked = untracked_mask(points.xy, inverse_depth.shape)
-        if config.photometric.plane_fill and refined.confidence is not None and untracked.mean() > _MAX_UNTRACKED_SHARE:
+        inverse_depth, confidence = refined.inverse_depth, refined.confidence
+        if (config.photometric.plane_fill and confidence is not None
+                and untracked_mask(points.xy, inverse_depth.shape).mean() > _MAX_UNTRACKED_SHARE):
             progress("fitting one plane to the frames where the tracks miss the scene")
             with _timed(timings_s, "plane_fill"):
-                inverse_depth, note = _plane_filled(inverse_depth, untracked, refined.frames, motion.reconstruction)
+                filled = untracked_mask(points.xy, inverse_depth.shape, PLANE_FILL_RADIUS)
+                inverse_depth, note = _plane_filled(inverse_depth, filled, refined.frames, motion.reconstruction)
+            if inverse_depth is not refined.inverse_depth:  # the plane is a guess the tracks do not confirm
+                confidence = np.where(filled, np.minimum(confidence, _UNRELIABLE_CONFIDENCE), confidence)
             kept += (note,)
-        return DepthResult(motion, initial, inverse_depth, refined.confidence, method, timings_s, kept)
+        return DepthResult(motion, initial, inverse_depth, confidence, method, timings_s, kept)
 
     if predictor is None:
         progress("loading the residual-flow network")
@@ -463,21 +469,22 @@ def _photometrically_posed(burst: Burst, motion: MotionResult, depth, config: Ca
     return replace(motion, reconstruction=refined.reconstruction, bundle_adjusted=motion.reconstruction)
 
 
-def _plane_filled(inverse_depth: np.ndarray, untracked: np.ndarray, frames: Frames,
+def _plane_filled(inverse_depth: np.ndarray, region: np.ndarray, frames: Frames,
                   reconstruction: Reconstruction) -> tuple[np.ndarray, str]:
-    """The (H, W) inverse depth with its (H, W) untracked pixels on the one plane the working frames (through the
-    reconstruction's cameras) show there (depth.plane_fill), and a note saying so, or why it is kept as it was."""
+    """The (H, W) inverse depth with its (H, W) region on the one plane the working frames (through the
+    reconstruction's cameras) show there (depth.plane_fill), and a note saying so, or why it is kept as it was (the
+    same array then)."""
     frames = with_cameras(frames, reconstruction)
-    region = cv2.resize(untracked.astype(np.uint8), frames.size, interpolation=cv2.INTER_NEAREST) > 0
+    working_region = cv2.resize(region.astype(np.uint8), frames.size, interpolation=cv2.INTER_NEAREST) > 0
     working = cv2.resize(inverse_depth, frames.size, interpolation=cv2.INTER_AREA)
-    share = f"{100 * untracked.mean():.0f} %"
-    plane = fit_plane(frames, region, float(np.median(working[region])))
+    where = (f"the {100 * region.mean():.0f} % of the image farther than "
+             f"{PLANE_FILL_RADIUS * max(region.shape):.0f} px from every tracked point")
+    plane = fit_plane(frames, working_region, float(np.median(working[working_region])))
     if plane is None:
-        return inverse_depth, (f"no plane fits the frames over the {share} of the image the tracks miss, so the "
-                               "frames' depth is kept there")
-    filled = plane_inverse_depth(plane, untracked.shape, frames.size[0] / untracked.shape[1])
-    return (np.where(untracked, filled, inverse_depth).astype(np.float32),
-            f"the {share} of the image the tracks miss is taken as one plane, the one the frames show there")
+        return inverse_depth, f"no plane fits the frames over {where}, so the frames' depth is kept there"
+    filled = plane_inverse_depth(plane, region.shape, frames.size[0] / region.shape[1])
+    return (np.where(region, filled, inverse_depth).astype(np.float32),
+            f"{where} is taken as one plane, the one the frames show there")
 
 
 def untracked_pixels(depth: DepthResult) -> np.ndarray:
@@ -491,9 +498,9 @@ def untracked_pixels(depth: DepthResult) -> np.ndarray:
     return untracked_mask(depth.initial.points.xy * (width / working_width, height / working_height), (height, width))
 
 
-def untracked_mask(points_xy: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W) bool of an image of ``shape``, the pixels farther than _UNTRACKED_RADIUS of its long side from every
-    one of the (P, 2) points (pixels of that image); all of them where no point lies inside."""
+def untracked_mask(points_xy: np.ndarray, shape: tuple[int, int], radius: float = _UNTRACKED_RADIUS) -> np.ndarray:
+    """(H, W) bool of an image of ``shape``, the pixels farther than ``radius`` of its long side from every one of
+    the (P, 2) points (pixels of that image); all of them where no point lies inside."""
     height, width = shape
     untracked = np.ones((height, width), np.uint8)
     columns, rows = np.round(points_xy).astype(int).T
@@ -501,7 +508,7 @@ def untracked_mask(points_xy: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     untracked[rows[inside], columns[inside]] = 0
     if untracked.all():
         return np.ones((height, width), bool)
-    return cv2.distanceTransform(untracked, cv2.DIST_L2, 3) > _UNTRACKED_RADIUS * max(height, width)
+    return cv2.distanceTransform(untracked, cv2.DIST_L2, 3) > radius * max(height, width)
 
 
 def disagreeing_share(depth: DepthResult) -> float:
