@@ -1,6 +1,6 @@
 """One inverse-depth plane for the part of the image the tracks miss: a weakly textured wall, read as a whole.
 
-Beyond the paper. Where no tracked point lies near (depth.pipeline's untracked pixels, a large weakly textured
+Beyond the paper. Where no tracked point lies near (burstdepth.pipeline's untracked pixels, a large weakly textured
 surface behind near objects, issue 35's failure mode 1), the propagation spreads the near objects' depth and the
 photometric cost volume, pixel by pixel, fits the frames' noise: on such a wall its depth costs less than the
 true one (docs/findings.md). Pooled over the whole region, the frames still tell one plane
@@ -25,8 +25,8 @@ _MIN_PIXELS = 500  # fewer region pixels at the working scale: no plane is fitte
 
 
 def plane_coordinates(shape: tuple[int, int], scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """The plane's coordinates (x (1, W), y (H, 1)) of the pixels of an (H, W) image that is 1 / ``scale`` of the
-    working frames' size (scale 1: the working frames themselves), float64."""
+    """The plane's coordinates (x (1, W), y (H, 1)) of the pixels of an (H, W) image whose size times ``scale`` is
+    the working frames' (scale 1: the working frames themselves), float64."""
     height, width = shape
     working_width, working_height = width * scale, height * scale
     x = ((np.arange(width) + 0.5) * scale - 0.5 - (working_width - 1) / 2) / working_width
