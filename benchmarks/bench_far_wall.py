@@ -30,7 +30,7 @@ from burstdepth.depth.photometric import (
 from burstdepth.pipeline import estimate_depth
 
 from . import report
-from .common import argument_parser, run_info
+from .common import argument_parser, run_info, truth_gauge
 from .photo_textures import PHOTO_BURSTS
 
 WALL_DEPTH_M = 2.5  # the far_wall scenes' near layer ends at 2 m, the wall starts at 3.3 m
@@ -71,10 +71,7 @@ def measure(burst_spec) -> dict:
     ours = estimate_depth(burst, method="photometric")
     assert ours.motion.frames is None or len(ours.motion.frames) == burst.n_frames, "a frame was left out"
     reconstruction = ours.motion.bundle_adjusted
-    xy = np.round(reconstruction.reference_xy).astype(int)
-    in_front = reconstruction.inverse_depth > 0
-    gauge = float(np.median(truth[xy[in_front, 1].clip(0, truth.shape[0] - 1), xy[in_front, 0].clip(0, truth.shape[1] - 1)]
-                            / reconstruction.inverse_depth[in_front]))
+    gauge = truth_gauge(reconstruction, truth)
     labels = np.linspace(0.0, 1.15 * float(truth.max()), LABELS)  # truth's units
     noise_free = replace(burst, images=synthetic.clean.astype(np.float32))
     inputs = {"our cameras, noisy frames": (burst, reconstruction, ours.inverse_depth, gauge),

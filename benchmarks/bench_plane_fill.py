@@ -2,11 +2,11 @@
 
 Bursts: the far_wall family of benchmarks/photo_textures.py (photo-textured, 28 frames of 640x480, lens blur
 0.6 px) and the same scenes with procedural textures (the test suite's far wall, at full size). Each runs
-``estimate_depth(method="photometric")`` with the plane fill and without it (PhotometricConfig.plane_fill); a third
+``estimate_depth(method="photometric")`` with the plane fill and without it (PhotometricConfig.plane_fill_radius 0); a third
 column fits the plane over the same untracked pixels through the generator's cameras instead of ours (an oracle:
 how much of what is left the cameras cost), pasted into the depth without the fill. Bad pixels and RMSE as
 docs/depth.md, over the image and over the wall's filled pixels (the wall: truth beyond WALL_DEPTH_M); the
-fill's seconds from the pipeline's timings. Then the fill's radius (pipeline.PLANE_FILL_RADIUS: the pixels farther
+fill's seconds from the pipeline's timings. Then the fill's radius (PhotometricConfig.plane_fill_radius: the pixels farther
 than this share of the long side from every sparse point are filled) against none, on far walls of seeds
 HELD_OUT_SEEDS, apart from the family's: where the radius was chosen.
 
@@ -18,35 +18,35 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from burstdepth import pipeline
 from burstdepth.depth.photometric import PhotometricConfig, with_noise_levels, working_frames
 from burstdepth.depth.plane_fill import fit_plane, plane_inverse_depth
 from burstdepth.evaluation import bad_pixel_mask, depth_errors
 from burstdepth.outputs import depth_from_inverse_depth
-from burstdepth.pipeline import PLANE_FILL_RADIUS, PipelineConfig, estimate_depth, untracked_mask, untracked_pixels
+from burstdepth.pipeline import PipelineConfig, estimate_depth, untracked_mask, untracked_pixels
 
 from . import report
-from .common import argument_parser, run_info
+from .common import argument_parser, run_info, truth_gauge
 from .photo_textures import PHOTO_BURSTS, PhotoBurst
 
 WALL_DEPTH_M = 2.5  # the far_wall scenes' near objects end at 2 m, the wall starts beyond 3 m
-WORKING_SCALE = PhotometricConfig().scale
+SHIPPED = PhotometricConfig()
 HELD_OUT_SEEDS = (130, 131, 132)
 RADII = (0.0375, 0.05, 0.075)  # shares of the long side: 24, 32 and 48 px at 640x480
-UNFILLED = replace(PipelineConfig(), photometric=PhotometricConfig(plane_fill=False))
+
+
+def with_fill_radius(radius: float) -> PipelineConfig:
+    """The pipeline's settings with the plane fill's radius (0: no fill)."""
+    return replace(PipelineConfig(), photometric=replace(SHIPPED, plane_fill_radius=radius))
+
+
+UNFILLED = with_fill_radius(0.0)
 
 
 def true_camera_fill(synthetic, unfilled, untracked: np.ndarray) -> np.ndarray:
     """The unfilled inverse depth with its (H, W) ``untracked`` pixels on the plane fitted through the generator's
     cameras, in our depth's gauge (the bundle-adjusted points' median ratio to the truth)."""
-    truth = 1.0 / synthetic.depth
-    points = unfilled.motion.reconstruction
-    xy = np.round(points.reference_xy).astype(int)
-    in_front = points.inverse_depth > 0
-    rows = xy[in_front, 1].clip(0, truth.shape[0] - 1)
-    columns = xy[in_front, 0].clip(0, truth.shape[1] - 1)
-    gauge = float(np.median(truth[rows, columns] / points.inverse_depth[in_front]))
-    frames = working_frames(synthetic.to_burst().as_float(), synthetic.true_reconstruction(), WORKING_SCALE)
+    gauge = truth_gauge(unfilled.motion.reconstruction, 1.0 / synthetic.depth)
+    frames = working_frames(synthetic.to_burst().as_float(), synthetic.true_reconstruction(), SHIPPED.scale)
     frames = with_noise_levels(frames, cv2.resize(unfilled.inverse_depth * np.float32(gauge), frames.size,
                                                   interpolation=cv2.INTER_AREA))
     region = cv2.resize(untracked.astype(np.uint8), frames.size, interpolation=cv2.INTER_NEAREST) > 0
@@ -71,7 +71,7 @@ def measure(burst_spec: PhotoBurst) -> dict:
     burst = synthetic.to_burst()
     unfilled = estimate_depth(burst, config=UNFILLED, method="photometric")
     filled = estimate_depth(burst, method="photometric")
-    region = untracked_mask(filled.initial.points.xy, synthetic.depth.shape, PLANE_FILL_RADIUS)
+    region = untracked_mask(filled.initial.points.xy, synthetic.depth.shape, SHIPPED.plane_fill_radius)
     wall_filled = region & (synthetic.depth > WALL_DEPTH_M)
     return {"burst": burst_spec.name, "untracked_share": float(untracked_pixels(filled).mean()),
             "filled_share": float(region.mean()), "wall_share": float((synthetic.depth > WALL_DEPTH_M).mean()),
@@ -90,13 +90,9 @@ def radius_row(burst_spec: PhotoBurst) -> dict:
     row = {"burst": burst_spec.name, "none": depth_errors(depth_from_inverse_depth(
         estimate_depth(burst, config=UNFILLED, method="photometric").inverse_depth), synthetic.depth).bad_pixel_rate,
            "by_radius": []}
-    try:
-        for radius in RADII:
-            pipeline.PLANE_FILL_RADIUS = radius
-            depth = estimate_depth(burst, method="photometric").inverse_depth
-            row["by_radius"].append(depth_errors(depth_from_inverse_depth(depth), synthetic.depth).bad_pixel_rate)
-    finally:
-        pipeline.PLANE_FILL_RADIUS = PLANE_FILL_RADIUS
+    for radius in RADII:
+        depth = estimate_depth(burst, config=with_fill_radius(radius), method="photometric").inverse_depth
+        row["by_radius"].append(depth_errors(depth_from_inverse_depth(depth), synthetic.depth).bad_pixel_rate)
     return row
 
 
@@ -114,7 +110,7 @@ def main() -> None:
         radius_rows.append(radius_row(burst_spec))
         print(radius_rows[-1], flush=True)
     report.write("plane_fill", {"run": run_info(__name__), "rows": rows, "wall_depth_m": WALL_DEPTH_M,
-                                "radius": PLANE_FILL_RADIUS, "radii": list(RADII), "radius_rows": radius_rows,
+                                "radius": SHIPPED.plane_fill_radius, "radii": list(RADII), "radius_rows": radius_rows,
                                 "radius_medians": {"none": float(np.median([row["none"] for row in radius_rows])),
                                                    "by_radius": np.median([row["by_radius"] for row in radius_rows],
                                                                           axis=0).tolist()}}, args.docs)

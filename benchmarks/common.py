@@ -103,6 +103,16 @@ def shown_path(path: Path) -> str:
     return str(path)
 
 
+def truth_gauge(reconstruction, truth_inverse_depth: np.ndarray) -> float:
+    """The median ratio of the (H, W) true inverse depth at a reconstruction's points in front of the camera to
+    their inverse depths: what takes its gauge to the truth's."""
+    xy = np.round(reconstruction.reference_xy).astype(int)
+    in_front = reconstruction.inverse_depth > 0
+    rows = xy[in_front, 1].clip(0, truth_inverse_depth.shape[0] - 1)
+    columns = xy[in_front, 0].clip(0, truth_inverse_depth.shape[1] - 1)
+    return float(np.median(truth_inverse_depth[rows, columns] / reconstruction.inverse_depth[in_front]))
+
+
 def error_row(inverse_depth: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> dict:
     """Bad-pixel rate and RMSE of an (H, W) inverse depth against an (H, W) z-depth truth (w <= 0: unknown)."""
     errors = depth_errors(depth_from_inverse_depth(inverse_depth), truth, valid)

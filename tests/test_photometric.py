@@ -35,7 +35,7 @@ def far_wall_run():
     """A weakly textured wall behind near objects (where the propagation fails) through the pipeline, the depth
     the cost volume reads (the plane where the tracks miss the wall: tests/test_plane_fill.py)."""
     synthetic = generate_burst(seed=106, n_frames=16, width=320, height=240, sigma=0.02, scene_kind="far_wall")
-    config = replace(PipelineConfig(), photometric=PhotometricConfig(plane_fill=False))
+    config = replace(PipelineConfig(), photometric=PhotometricConfig(plane_fill_radius=0.0))
     return synthetic, estimate_depth(synthetic.to_burst(), config=config, method="photometric")
 
 
@@ -124,7 +124,8 @@ def test_a_result_that_fits_the_frames_worse_than_the_start_is_not_returned(true
 
 def test_photometric_settings_are_checked():
     for bad in ({"scale": 0.0}, {"scale": 1.5}, {"labels": 2}, {"small_step": 1.0, "large_step": 0.5},
-                {"edge_contrast": 0.0}, {"dense_weight": -1.0}, {"cost_cap": 0.0}):
+                {"edge_contrast": 0.0}, {"dense_weight": -1.0}, {"cost_cap": 0.0}, {"plane_fill_radius": -0.1},
+                {"plane_fill_radius": 1.0}):
         with pytest.raises(ValueError, match="photometric"):
             replace(PhotometricConfig(), **bad)
 

@@ -10,7 +10,7 @@ from burstdepth.depth.photometric import PhotometricConfig, with_noise_levels, w
 from burstdepth.depth.plane_fill import fit_plane, plane_inverse_depth
 from burstdepth.evaluation import bad_pixel_mask
 from burstdepth.outputs import depth_from_inverse_depth
-from burstdepth.pipeline import PLANE_FILL_RADIUS, PipelineConfig, estimate_depth, untracked_mask, untracked_pixels
+from burstdepth.pipeline import PipelineConfig, estimate_depth, untracked_mask, untracked_pixels
 from burstdepth.synth import generate_burst
 
 WALL_DEPTH_M = 2.5  # the far_wall scenes' near objects end at 2 m, the wall starts beyond 3 m
@@ -52,12 +52,12 @@ def test_no_plane_from_a_featureless_region_or_too_few_pixels(far_wall):
 def test_where_the_tracks_miss_the_wall_the_pipeline_takes_it_as_one_plane(far_wall):
     synthetic, wall = far_wall
     burst = synthetic.to_burst()
-    unfilled_config = replace(PipelineConfig(), photometric=PhotometricConfig(plane_fill=False))
+    unfilled_config = replace(PipelineConfig(), photometric=PhotometricConfig(plane_fill_radius=0.0))
     unfilled = estimate_depth(burst, config=unfilled_config, method="photometric")
     filled = estimate_depth(burst, method="photometric")
     assert untracked_pixels(filled).mean() > 0.25 and any("taken as one plane" in warning for warning in filled.warnings)
     assert not any("taken as one plane" in warning for warning in unfilled.warnings)
-    region = untracked_mask(filled.initial.points.xy, wall.shape, PLANE_FILL_RADIUS)
+    region = untracked_mask(filled.initial.points.xy, wall.shape, PhotometricConfig().plane_fill_radius)
     assert np.array_equal(filled.inverse_depth[~region], unfilled.inverse_depth[~region])
     bad = {name: bad_pixel_mask(depth_from_inverse_depth(result.inverse_depth), synthetic.depth)
            for name, result in (("unfilled", unfilled), ("filled", filled))}

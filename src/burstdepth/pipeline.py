@@ -50,9 +50,6 @@ _MAX_DISAGREEING_SHARE = 0.4
 # and a depth map with more than _MAX_UNTRACKED_SHARE of them is reported as unreliable: the tracks do not measure it
 _UNTRACKED_RADIUS = 0.075
 _MAX_UNTRACKED_SHARE = 0.25
-# there the photometric depth takes the pixels farther than this share of the long side from every sparse point as
-# one plane (depth.plane_fill): closer to the near objects than the check's radius (docs/plane_fill.md)
-PLANE_FILL_RADIUS = 0.05
 # the nearest and farthest sparse points (2nd and 98th percentile of w) must move against each other by this
 # much in some frame for the depth to be seen; below it, the depth is unreliable and its confidence kept low
 MIN_DEPTH_PARALLAX_PX = 0.5
@@ -424,15 +421,17 @@ def _propagated_or_refined_depth(burst: Burst, motion: MotionResult, config: Pip
             with _timed(timings_s, "photometric_cameras"):
                 motion = _photometrically_posed(burst, motion, refined, config.photometric_cameras)
         inverse_depth, confidence = refined.inverse_depth, refined.confidence
-        if (config.photometric.plane_fill and confidence is not None
-                and untracked_mask(points.xy, inverse_depth.shape).mean() > _MAX_UNTRACKED_SHARE):
-            progress("fitting one plane to the frames where the tracks miss the scene")
-            with _timed(timings_s, "plane_fill"):
-                filled = untracked_mask(points.xy, inverse_depth.shape, PLANE_FILL_RADIUS)
-                inverse_depth, note = _plane_filled(inverse_depth, filled, refined.frames, motion.reconstruction)
-            if inverse_depth is not refined.inverse_depth:  # the plane is a guess the tracks do not confirm
-                confidence = np.where(filled, np.minimum(confidence, _UNRELIABLE_CONFIDENCE), confidence)
-            kept += (note,)
+        radius = config.photometric.plane_fill_radius
+        if radius > 0 and confidence is not None:
+            distance_px = point_distance_px(points.xy, inverse_depth.shape)
+            long_side = max(inverse_depth.shape)
+            if np.mean(distance_px > _UNTRACKED_RADIUS * long_side) > _MAX_UNTRACKED_SHARE:
+                progress("fitting one plane to the frames where the tracks miss the scene")
+                with _timed(timings_s, "plane_fill"):
+                    inverse_depth, confidence, note = _plane_filled(
+                        inverse_depth, confidence, distance_px > radius * long_side, radius, refined.frames,
+                        motion.reconstruction)
+                kept += (note,)
         return DepthResult(motion, initial, inverse_depth, confidence, method, timings_s, kept)
 
     if predictor is None:
@@ -469,21 +468,23 @@ def _photometrically_posed(burst: Burst, motion: MotionResult, depth, config: Ca
     return replace(motion, reconstruction=refined.reconstruction, bundle_adjusted=motion.reconstruction)
 
 
-def _plane_filled(inverse_depth: np.ndarray, region: np.ndarray, frames: Frames,
-                  reconstruction: Reconstruction) -> tuple[np.ndarray, str]:
-    """The (H, W) inverse depth with its (H, W) region on the one plane the working frames (through the
-    reconstruction's cameras) show there (depth.plane_fill), and a note saying so, or why it is kept as it was (the
-    same array then)."""
+def _plane_filled(inverse_depth: np.ndarray, confidence: np.ndarray, region: np.ndarray, radius: float,
+                  frames: Frames, reconstruction: Reconstruction) -> tuple[np.ndarray, np.ndarray, str]:
+    """The (H, W) inverse depth and confidence with the (H, W) region, the pixels farther than ``radius`` of the
+    long side from every sparse point, on the one plane the working frames (through the reconstruction's cameras)
+    show there (depth.plane_fill), its confidence at most _UNRELIABLE_CONFIDENCE (a guess the tracks do not
+    confirm); and a note saying so, or why both are kept as they were."""
     frames = with_cameras(frames, reconstruction)
     working_region = cv2.resize(region.astype(np.uint8), frames.size, interpolation=cv2.INTER_NEAREST) > 0
     working = cv2.resize(inverse_depth, frames.size, interpolation=cv2.INTER_AREA)
     where = (f"the {100 * region.mean():.0f} % of the image farther than "
-             f"{PLANE_FILL_RADIUS * max(region.shape):.0f} px from every tracked point")
+             f"{radius * max(region.shape):.0f} px from every tracked point")
     plane = fit_plane(frames, working_region, float(np.median(working[working_region])))
     if plane is None:
-        return inverse_depth, f"no plane fits the frames over {where}, so the frames' depth is kept there"
+        return inverse_depth, confidence, f"no plane fits the frames over {where}, so the frames' depth is kept there"
     filled = plane_inverse_depth(plane, region.shape, frames.size[0] / region.shape[1])
     return (np.where(region, filled, inverse_depth).astype(np.float32),
+            np.where(region, np.minimum(confidence, _UNRELIABLE_CONFIDENCE), confidence),
             f"{where} is taken as one plane, the one the frames show there")
 
 
@@ -501,14 +502,20 @@ def untracked_pixels(depth: DepthResult) -> np.ndarray:
 def untracked_mask(points_xy: np.ndarray, shape: tuple[int, int], radius: float = _UNTRACKED_RADIUS) -> np.ndarray:
     """(H, W) bool of an image of ``shape``, the pixels farther than ``radius`` of its long side from every one of
     the (P, 2) points (pixels of that image); all of them where no point lies inside."""
+    return point_distance_px(points_xy, shape) > radius * max(shape)
+
+
+def point_distance_px(points_xy: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) float32, each pixel of an image of ``shape`` its distance to the nearest of the (P, 2) points (pixels
+    of that image; OpenCV's 3x3 distance transform), px; inf everywhere where no point lies inside."""
     height, width = shape
     untracked = np.ones((height, width), np.uint8)
     columns, rows = np.round(points_xy).astype(int).T
     inside = (columns >= 0) & (columns < width) & (rows >= 0) & (rows < height)
     untracked[rows[inside], columns[inside]] = 0
     if untracked.all():
-        return np.ones((height, width), bool)
-    return cv2.distanceTransform(untracked, cv2.DIST_L2, 3) > radius * max(height, width)
+        return np.full((height, width), np.inf, np.float32)
+    return cv2.distanceTransform(untracked, cv2.DIST_L2, 3)
 
 
 def disagreeing_share(depth: DepthResult) -> float:

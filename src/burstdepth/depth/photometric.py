@@ -67,7 +67,9 @@ class PhotometricConfig:
     edge_contrast: float = 0.04  # colour difference (RGB in [0, 1]) across which P2 is halved
     dense_weight: float = 1.0  # weight of the semi-global depth per pixel in the fused energy (a sparse point: c1)
     cost_cap: float = 1.0  # a sample's cost at most this (the Huber cost of sqrt(2) noise sigmas)
-    plane_fill: bool = True  # where the tracks miss much of the image, its depth there is one plane (depth.plane_fill)
+    # where the tracks miss much of the image, the pixels farther than this share of the long side from every sparse
+    # point are taken as one plane (depth.plane_fill, docs/plane_fill.md); 0: no fill
+    plane_fill_radius: float = 0.05
 
     def __post_init__(self):
         if not 0.0 < self.scale <= 1.0:
@@ -79,6 +81,8 @@ class PhotometricConfig:
             raise ValueError("the photometric penalties need 0 <= P1 <= P2, and a positive edge contrast, dense "
                              f"weight and cost cap, got {self.small_step}, {self.large_step}, {self.edge_contrast}, "
                              f"{self.dense_weight}, {self.cost_cap}")
+        if not 0.0 <= self.plane_fill_radius < 1.0:
+            raise ValueError(f"the photometric plane fill's radius must be in [0, 1) of the long side, got {self.plane_fill_radius}")
 
 
 @dataclass(frozen=True)
@@ -129,8 +133,8 @@ def working_frames(burst: Burst, reconstruction: Reconstruction, scale: float) -
 
     with ThreadPoolExecutor(max_workers=_THREADS) as pool:  # NumPy and OpenCV release the GIL
         linear, usable, sample_mask = (np.stack(arrays) for arrays in zip(*pool.map(reduced, range(burst.n_frames))))
-    frames = with_cameras(Frames(linear, usable, sample_mask, np.empty((0, 3, 3)), np.empty((0, 3)), K,
-                                 burst.reference, np.ones(burst.n_frames)), reconstruction)
+    frames = Frames(linear, usable, sample_mask, *_camera_geometry(K, reconstruction), K, burst.reference,
+                    np.ones(burst.n_frames))
     at_infinity = np.float32(0.0)  # de-rotated: near enough for a gain
     reference = linear[burst.reference][::_GAIN_STRIDE, ::_GAIN_STRIDE]
 
@@ -148,11 +152,18 @@ def working_frames(burst: Burst, reconstruction: Reconstruction, scale: float) -
         return replace(frames, encoded=np.stack(list(pool.map(encoded, range(burst.n_frames)))))
 
 
-def with_cameras(frames: Frames, reconstruction: Reconstruction) -> Frames:
-    """The frames with the de-rotations and de-rotated translations of the reconstruction's cameras."""
-    derotations = np.stack([derotation_homography(frames.K, R) for R in reconstruction.cam_from_world_R])
+def _camera_geometry(K: np.ndarray, reconstruction: Reconstruction) -> tuple[np.ndarray, np.ndarray]:
+    """(F, 3, 3) de-rotations K R_i K^-1 and (F, 3) de-rotated translations R_i^T t_i of the reconstruction's
+    cameras, for intrinsics K."""
+    derotations = np.stack([derotation_homography(K, R) for R in reconstruction.cam_from_world_R])
     translations = np.stack([R.T @ t for R, t in zip(reconstruction.cam_from_world_R,
                                                       reconstruction.cam_from_world_t)])
+    return derotations, translations
+
+
+def with_cameras(frames: Frames, reconstruction: Reconstruction) -> Frames:
+    """The frames with the de-rotations and de-rotated translations of the reconstruction's cameras."""
+    derotations, translations = _camera_geometry(frames.K, reconstruction)
     return replace(frames, derotations=derotations, translations=translations)
 
 

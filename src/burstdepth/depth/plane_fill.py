@@ -61,17 +61,20 @@ def fit_plane(frames: Frames, region: np.ndarray, start_inverse_depth: float) ->
     gradient_y, gradient_x = np.gradient(reference)
     gradient_x, gradient_y = gradient_x[region], gradient_y[region]
     target = reference[region]
+    # per frame, what the steps do not change: the flow's numerator along the gradient, its tz and the noise
+    constants = {}
+    for i in others_of(frames):
+        ax, ay, tz = flow_coefficients(frames, i, shape)
+        along_numerator = np.broadcast_to(ax, shape)[region] * gradient_x + np.broadcast_to(ay, shape)[region] * gradient_y
+        constants[i] = along_numerator, tz, float(np.hypot(frames.noise[i], frames.noise[frames.reference]))
     plane = np.array([0.0, 0.0, start_inverse_depth])
     for _ in range(_ITERATIONS):
         w = plane_inverse_depth(plane, shape)
         normal, gradient = np.zeros((3, 3)), np.zeros(3)
-        for i in others_of(frames):
+        for i, (along_numerator, tz, noise) in constants.items():
             value, usable = sample_frame(frames, i, w)
-            ax, ay, tz = flow_coefficients(frames, i, shape)
             used = usable[region] > 0
-            along = (np.broadcast_to(ax, shape)[region] * gradient_x + np.broadcast_to(ay, shape)[region] * gradient_y
-                     ) / (1.0 + tz * w[region]) ** 2  # d value / d w: the flow per unit w along the gradient
-            noise = float(np.hypot(frames.noise[i], frames.noise[frames.reference]))
+            along = along_numerator / (1.0 + tz * w[region]) ** 2  # d value / d w: the flow per unit w along the gradient
             residual = (value[region] - target)[used] / noise
             jacobian = (along[used] / noise)[:, None] * basis[used]
             weight = HUBER / np.maximum(np.abs(residual), HUBER)
