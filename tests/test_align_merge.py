@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from burstdepth.evaluation import psnr_db
+from burstdepth.photo import merge as merge_module
 from burstdepth.photo.align import AlignConfig, AlignedBurst, align
 from burstdepth.photo.merge import (
     _TILE,
@@ -57,6 +58,16 @@ def test_gains_denoising_and_fusion(bracketed_burst, truly_aligned):
     # a fusion of the 7 exposure levels, tone-mapped by Mertens' weights: close to the scene, not to any one frame
     assert psnr_db(merged.fused, clean) > 25.0
     assert not np.allclose(merged.fused, merged.denoised, atol=0.01)
+
+
+def test_the_pixel_merge_in_bands_of_rows_is_the_merge_of_the_whole_image(bracketed_burst, truly_aligned,
+                                                                           monkeypatch):
+    n_frames, height, width = truly_aligned.codes.shape[:3]
+    monkeypatch.setattr(merge_module, "_BAND_VALUES", n_frames * 3 * width * height)  # one band
+    whole = merge(truly_aligned)
+    monkeypatch.setattr(merge_module, "_BAND_VALUES", n_frames * 3 * width * 3)  # bands of 3 rows
+    banded = merge(truly_aligned)
+    np.testing.assert_array_equal(banded.denoised, whole.denoised)
 
 
 def test_the_packed_masks_read_back_as_they_were_given():

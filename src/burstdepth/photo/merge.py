@@ -66,7 +66,9 @@ _WIENER = 32.0  # a frequency's difference to the anchor weighs a frame down fro
 _EMPTY_WEIGHT = 1e-6  # the anchor's own weight in a tile: what is kept where every frame is left out
 _BAND_VALUES = 2**23  # values merged at a time (frames x channels x pixels, or x tile pixels: 32 MB of float32)
 _BLACK = 1e-6  # linear light below which a colour has no hue to keep
-_MARGIN_ROWS = 2 * _CONSISTENCY_WINDOW  # rows around a band of the pixel merge: its two consistency windows
+# rows around a band of the pixel merge: each of its two consistency windows reaches half a window beyond
+# the rows it scores
+_MARGIN_ROWS = 2 * (_CONSISTENCY_WINDOW // 2)
 _LEVEL_GAP_EV = 0.25  # sorted gains further apart than this (stops) start a new exposure level
 _THREADS = 2  # bands of the pixel merge, or chunks of the tile merge's tiles, at once (NumPy releases the GIL)
 
