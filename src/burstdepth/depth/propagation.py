@@ -155,7 +155,9 @@ def solve_coarse_to_fine(reference: np.ndarray, level_data: Callable[[tuple[int,
         count, mean = level_data(shape)
         A, b = _system(image, count, mean, config)
         if solution is None:
-            solution = spla.spsolve(A.tocsc(), b)
+            # the minimum-degree ordering of A + A^T (A is symmetric): less fill-in than the default COLAMD on
+            # this grid's system, the same solution to rounding
+            solution = spla.spsolve(A.tocsc(), b, permc_spec="MMD_AT_PLUS_A")
         else:
             start = cv2.resize(solution.reshape(solution_shape), shape[::-1], interpolation=cv2.INTER_LINEAR)
             jacobi = sp.diags(1.0 / A.diagonal())
