@@ -166,8 +166,9 @@ def _landing(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndar
 
 
 class _WarpBuffers:
-    """One thread's full-frame work arrays for _warp_maps, reused from frame to frame (a fresh 12-megapixel
-    array costs page faults; five of them per frame add up to seconds)."""
+    """One thread's full-frame work arrays for _warp_maps and _refined_warp, reused from frame to frame (a fresh
+    12-megapixel array costs page faults; five of them per frame add up to seconds). The residual flow's grid and
+    composed warp live in the arrays of the z-buffer and of the warped grey, which are done with by then."""
 
     def __init__(self, height: int, width: int):
         self.map_x, self.map_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
@@ -181,9 +182,10 @@ class _WarpBuffers:
         # around p + r are seen (255), and the composed warp
         self.grey = np.empty((height, width), np.float32)
         self.seen_codes = np.empty((height, width), np.uint8)
-        self.grid_x, self.grid_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
+        self.grid_x, self.grid_y = self.z, self.nearest[:-1].reshape(height, width)
         self.seen_around = np.empty((height, width), np.uint8)
-        self.composed_x, self.composed_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
+        self.composed_x = self.grey
+        self.composed_y = self.cells.view(np.float32).reshape(-1)[: height * width].reshape(height, width)
 
 
 def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.ndarray, known: np.ndarray,
