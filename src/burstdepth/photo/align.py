@@ -358,8 +358,8 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     if confidence is not None:
         # where the reference clips, the confidence is 0 for lack of evidence, not for evidence against the
         # depth; the other exposures are all there is to see there, so the depth is used as it is
-        clipped = np.any((reference <= CLIP_LEVEL) | (reference >= 1.0 - CLIP_LEVEL), axis=-1)
-        trusted = (confidence >= _MIN_CONFIDENCE) | clipped
+        trusted = (confidence >= _MIN_CONFIDENCE) | np.any((reference <= CLIP_LEVEL) | (reference >= 1.0 - CLIP_LEVEL),
+                                                           axis=-1)
     codes = np.empty(burst.images.shape, np.uint8 if burst.bit_depth == 8 else np.uint16)
     packed_seen = np.empty((n_frames, height, (width + 7) // 8), np.uint8)
     warp_codes = burst.images.dtype == codes.dtype  # else float frames, warped and then quantised
@@ -367,6 +367,7 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     packed_seen[burst.reference] = np.packbits(np.ones((height, width), bool), axis=-1)
     K_inverse = np.linalg.inv(burst.K)
     target = _flow_target(reference) if config.residual_flow else None
+    del reference  # the float copy of the reference (144 MB at 12 MP): the frames' work arrays reuse its memory
     local = threading.local()
 
     def align_frame(i: int) -> None:
