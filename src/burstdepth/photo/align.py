@@ -178,9 +178,9 @@ class _WarpBuffers:
         # faster than of int32, which they convert)
         self.cells = np.empty((height, width), np.intp)
         self.nearest = np.empty(height * width + 1, np.float32)
-        # the residual flow's: the warped frame's grey, where it is seen (255, else 0), p + r, whether all pixels
+        # the residual flow's: the frame's grey and the warped frame's grey, where it is seen (255, else 0), p + r, whether all pixels
         # around p + r are seen (255), and the composed warp
-        self.grey = np.empty((height, width), np.float32)
+        self.source_grey, self.grey = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
         self.seen_codes = np.empty((height, width), np.uint8)
         self.grid_x, self.grid_y = self.z, self.nearest[:-1].reshape(height, width)
         self.seen_around = np.empty((height, width), np.uint8)
@@ -219,9 +219,10 @@ def _warp_maps(homography: np.ndarray, epipole: np.ndarray, inverse_depth: np.nd
     return map_x, map_y
 
 
-def _grey(image: np.ndarray) -> np.ndarray:
-    """(H, W) float32 grey in [0, 1] of an (H, W, 3) RGB image (integer codes or float32 in [0, 1])."""
-    return to_unit(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY))
+def _grey(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) float32 grey in [0, 1] of an (H, W, 3) RGB image (integer codes or float32 in [0, 1]), into ``out``
+    where given."""
+    return to_unit(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), out=out)
 
 
 def _downsampled(image: np.ndarray, scale: int) -> np.ndarray:
@@ -323,10 +324,12 @@ def _refined_warp(source_grey: np.ndarray, target: _FlowTarget, buffers: _WarpBu
         return buffers.map_x, buffers.map_y
     pixels = (np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32)[:, None])
     for part, pixel, grid in zip(flow, pixels, (buffers.grid_x, buffers.grid_y)):
-        if scale > 1:
-            part = cv2.resize(part, (width, height), interpolation=cv2.INTER_LINEAR)
-            part *= np.float32(scale)
-        np.add(part, pixel, out=grid)
+        if scale > 1:  # the flow at the input's resolution, in its pixels
+            cv2.resize(part, (width, height), dst=grid, interpolation=cv2.INTER_LINEAR)
+            grid *= np.float32(scale)
+            grid += pixel
+        else:
+            np.add(part, pixel, out=grid)
     for warp, composed in ((buffers.map_x, buffers.composed_x), (buffers.map_y, buffers.composed_y)):
         cv2.remap(warp, buffers.grid_x, buffers.grid_y, cv2.INTER_LINEAR, dst=composed,
                   borderMode=cv2.BORDER_REPLICATE)
@@ -378,7 +381,7 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         map_x, map_y = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i], inverse_depth, known,
                                   config, local.buffers, seen)
         if target is not None:
-            map_x, map_y = _refined_warp(_grey(burst.images[i]), target, local.buffers, seen)
+            map_x, map_y = _refined_warp(_grey(burst.images[i], local.buffers.source_grey), target, local.buffers, seen)
         packed_seen[i] = np.packbits(seen, axis=-1)
         if warp_codes:  # OpenCV saturates the bicubic overshoot of integer images
             cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, dst=codes[i], borderMode=cv2.BORDER_REPLICATE)
