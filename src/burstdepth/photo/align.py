@@ -178,8 +178,8 @@ class _WarpBuffers:
         # faster than of int32, which they convert)
         self.cells = np.empty((height, width), np.intp)
         self.nearest = np.empty(height * width + 1, np.float32)
-        # the residual flow's: the frame's grey and the warped frame's grey, where it is seen (255, else 0), p + r, whether all pixels
-        # around p + r are seen (255), and the composed warp
+        # the residual flow's: the frame's grey, the warped frame's grey, where it is seen (255, else 0), p + r,
+        # whether all pixels around p + r are seen (255), and the composed warp
         self.source_grey, self.grey = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
         self.seen_codes = np.empty((height, width), np.uint8)
         self.grid_x, self.grid_y = self.z, self.nearest[:-1].reshape(height, width)
@@ -361,8 +361,8 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
     if confidence is not None:
         # where the reference clips, the confidence is 0 for lack of evidence, not for evidence against the
         # depth; the other exposures are all there is to see there, so the depth is used as it is
-        trusted = (confidence >= _MIN_CONFIDENCE) | np.any((reference <= CLIP_LEVEL) | (reference >= 1.0 - CLIP_LEVEL),
-                                                           axis=-1)
+        clipped = np.any((reference <= CLIP_LEVEL) | (reference >= 1.0 - CLIP_LEVEL), axis=-1)
+        trusted = (confidence >= _MIN_CONFIDENCE) | clipped
     codes = np.empty(burst.images.shape, np.uint8 if burst.bit_depth == 8 else np.uint16)
     packed_seen = np.empty((n_frames, height, (width + 7) // 8), np.uint8)
     warp_codes = burst.images.dtype == codes.dtype  # else float frames, warped and then quantised
