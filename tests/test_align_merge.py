@@ -47,6 +47,18 @@ def test_unknown_depth_is_invalid_in_every_other_frame(bracketed_burst):
     assert not aligned.valid[1:, :, :100].any() and aligned.valid[0].all()
 
 
+def test_frames_aligned_over_themselves_are_the_frames_aligned_apart(bracketed_burst):
+    truth = bracketed_burst.true_reconstruction()
+    burst = dataclasses.replace(bracketed_burst.to_burst(), images=bracketed_burst.frames.copy())  # 8-bit codes
+    apart = align(burst, truth, bracketed_burst.depth)
+    over = align(burst, truth, bracketed_burst.depth, overwrite_frames=True)
+    assert over.codes is burst.images
+    np.testing.assert_array_equal(over.codes, apart.codes)
+    np.testing.assert_array_equal(over.packed_seen, apart.packed_seen)
+    np.testing.assert_array_equal(burst.images[burst.reference], bracketed_burst.frames[burst.reference])
+    assert not np.array_equal(burst.images[1], bracketed_burst.frames[1])
+
+
 def test_gains_denoising_and_fusion(bracketed_burst, truly_aligned):
     merged = merge(truly_aligned)
     np.testing.assert_allclose(np.log2(merged.gains), bracketed_burst.ev, atol=0.02)

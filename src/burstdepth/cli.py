@@ -141,12 +141,13 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
 
     One writer thread writes the depth's files while the frames are aligned, the aligned frames while they are
     merged (a second writer only takes cores from the merge: docs/findings.md), then the denoised and fused
-    images while the refocus finishes and this thread makes the report.
+    images while the refocus finishes and this thread makes the report. The aligned frames are written over the
+    burst's own (their memory serves them): afterwards ``burst.images`` holds them, the reference unchanged.
 
     Returns:
         Seconds per photographic stage (none without ``photographs``).
     """
-    from .report import write_run_report
+    from .report import frame_thumbnails, write_run_report
 
     with ThreadPoolExecutor(max_workers=1) as writer:
         # the writer's thread starts with its first task: a signal between the thread's start and its pool taking
@@ -157,15 +158,17 @@ def _write_outputs(out: Path, burst: Burst, result: DepthResult, config: Pipelin
             depth_written.result()
             return {}
         writes: list[Future] = []
+        thumbnails = frame_thumbnails(burst.images)  # (the report's; the aligned frames are written over them)
         made = make_photographs(burst, result, config, progress=_stage,
-                                on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, writer)))
+                                on_aligned=lambda aligned: writes.extend(submit_aligned_frames(out, aligned, writer)),
+                                overwrite_frames=True)
         merged = made.merged
         writes.append(writer.submit(write_photographs, out, merged.denoised, merged.fused, burst.bit_depth))
         writes.append(writer.submit(lambda: write_image(out / "refocus.png", made.refocused, burst.bit_depth)))
         if merged.radiance is not None:
             cv2.imwrite(str(out / "radiance.hdr"), cv2.cvtColor(merged.radiance, cv2.COLOR_RGB2BGR))
         depth_written.result()  # (report.html shows depth_preview.png)
-        write_run_report(out, burst, result, made)
+        write_run_report(out, burst, result, made, thumbnails)
         for write in writes:
             write.result()
     levels = ", ".join(f"{level:+.2f}" for level in merged.levels_ev)

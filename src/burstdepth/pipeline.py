@@ -637,7 +637,8 @@ class Photographs:
 
 def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = PipelineConfig(),
                      progress: Callable[[str], None] = lambda stage: None,
-                     on_aligned: Callable[[AlignedBurst], None] = lambda aligned: None) -> Photographs:
+                     on_aligned: Callable[[AlignedBurst], None] = lambda aligned: None,
+                     overwrite_frames: bool = False) -> Photographs:
     """Align every frame to the reference with the depth, denoise, fuse (paper Sec. 2.3) and refocus at the centre;
     returns once the fusion is done, the refocus perhaps still running (Photographs.refocused waits for it).
 
@@ -646,6 +647,8 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
             estimate_depth (without the frames left out; undistorted where radial distortion was calibrated).
             They are aligned with the intrinsics the depth was computed with (self-calibrated or not).
         on_aligned: called with the aligned frames as soon as they are made (e.g. to start writing them).
+        overwrite_frames: the aligned frames are written over the burst's own (photo.align.align's
+            ``overwrite_frames``): the frames are lost, and their memory serves the aligned ones.
     """
     # imported where the photographs are made (--depth-only never needs scipy.fft), with SIGINT and SIGTERM held
     # back: scipy.fft's import turns a signal that lands inside it into an ImportError (held_signals)
@@ -658,7 +661,7 @@ def make_photographs(burst: Burst, depth: DepthResult, config: PipelineConfig = 
     progress("aligning the frames with the depth")
     with _timed(timings_s, "align"):
         aligned = align(burst, depth.motion.reconstruction, depth_from_inverse_depth(depth.inverse_depth),
-                        depth.confidence, config.align)
+                        depth.confidence, config.align, overwrite_frames)
     on_aligned(aligned)
     progress("normalising exposures, denoising and fusing")
     height, width = depth.inverse_depth.shape

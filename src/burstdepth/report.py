@@ -2,6 +2,7 @@
 
 import base64
 import html
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
@@ -80,7 +81,12 @@ def _aligned_mean(aligned) -> np.ndarray:
     return total / np.maximum(weights, 1e-6) / aligned.peak
 
 
-def write_run_report(out: Path, burst, depth, photographs) -> Path:
+def frame_thumbnails(images: np.ndarray) -> list[np.ndarray]:
+    """Each frame of ``images`` (F, H, W, 3) as it stands (codes or float32), downscaled to the report's figures."""
+    return [_small(frame) for frame in images]
+
+
+def write_run_report(out: Path, burst, depth, photographs, thumbnails: Sequence[np.ndarray]) -> Path:
     """report.html of a ``burstdepth run``: the reference, depth preview (out/depth_preview.png), confidence,
     raw and aligned averages, denoised, fused and refocused images, and what the run found.
 
@@ -89,13 +95,14 @@ def write_run_report(out: Path, burst, depth, photographs) -> Path:
 
     Args:
         burst: the Burst; depth: its pipeline.DepthResult; photographs: its pipeline.Photographs.
+        thumbnails: frame_thumbnails of the burst's frames, made before anything overwrote them.
     """
     from .outputs import encode_image
 
     aligned, merged = photographs.aligned, photographs.merged
     height, width = depth.inverse_depth.shape
     confidence = np.zeros((height, width), np.float32) if depth.confidence is None else depth.confidence
-    small_frames = [to_unit(_small(frame)) for frame in burst.images]  # (codes downscaled first: cheaper)
+    small_frames = [to_unit(frame) for frame in thumbnails]
     raw_mean = np.mean(small_frames, axis=0)
     figures = [
         ("reference frame " + burst.files[burst.reference], encode_image(small_frames[burst.reference], 8)),

@@ -170,8 +170,10 @@ class _WarpBuffers:
     12-megapixel array costs page faults; five of them per frame add up to seconds). The residual flow's grid and
     composed warp live in the arrays of the z-buffer and of the warped grey, which are done with by then."""
 
-    def __init__(self, height: int, width: int):
+    def __init__(self, height: int, width: int, warped_dtype: np.dtype | None):
         self.map_x, self.map_y = np.empty((height, width), np.float32), np.empty((height, width), np.float32)
+        # the warped frame's codes before they are copied over the frame itself (align's overwrite_frames)
+        self.warped = None if warped_dtype is None else np.empty((height, width, 3), warped_dtype)
         self.seen = np.empty((height, width), bool)  # where the frame is seen, before it is packed
         self.z = np.empty((height, width), np.float32)
         # the rounded landing pixel, height * width where not tested (intp: NumPy's scatter and gather of it are
@@ -342,7 +344,7 @@ def _refined_warp(source_grey: np.ndarray, target: _FlowTarget, buffers: _WarpBu
 
 
 def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confidence: np.ndarray | None = None,
-          config: AlignConfig = AlignConfig()) -> AlignedBurst:
+          config: AlignConfig = AlignConfig(), overwrite_frames: bool = False) -> AlignedBurst:
     """Warp every frame into the reference view with the depth and the full poses.
 
     Args:
@@ -351,6 +353,9 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         reconstruction: cam_from_world of every frame (gauge of ``depth``).
         depth: (H, W) z-depth of the reference view, 0 where unknown.
         confidence: (H, W) in [0, 1], or None (all trusted).
+        overwrite_frames: where the frames are codes of that bit depth, write each aligned frame over its input
+            frame: ``burst.images`` becomes the aligned codes (the reference's unchanged) and the burst's other
+            frames are lost; no second frames' worth of memory (about 1 GB at 12 megapixels).
     """
     n_frames, height, width, _ = burst.images.shape
     known = depth > 0
@@ -363,9 +368,11 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         # depth; the other exposures are all there is to see there, so the depth is used as it is
         clipped = np.any((reference <= CLIP_LEVEL) | (reference >= 1.0 - CLIP_LEVEL), axis=-1)
         trusted = (confidence >= _MIN_CONFIDENCE) | clipped
-    codes = np.empty(burst.images.shape, np.uint8 if burst.bit_depth == 8 else np.uint16)
+    codes_dtype = np.dtype(np.uint8 if burst.bit_depth == 8 else np.uint16)
+    warp_codes = burst.images.dtype == codes_dtype  # else float frames, warped and then quantised
+    in_place = overwrite_frames and warp_codes
+    codes = burst.images if in_place else np.empty(burst.images.shape, codes_dtype)
     packed_seen = np.empty((n_frames, height, (width + 7) // 8), np.uint8)
-    warp_codes = burst.images.dtype == codes.dtype  # else float frames, warped and then quantised
     codes[burst.reference] = burst.images[burst.reference] if warp_codes else to_codes(reference, burst.bit_depth)
     packed_seen[burst.reference] = np.packbits(np.ones((height, width), bool), axis=-1)
     K_inverse = np.linalg.inv(burst.K)
@@ -375,7 +382,7 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
 
     def align_frame(i: int) -> None:
         if not hasattr(local, "buffers"):
-            local.buffers = _WarpBuffers(height, width)
+            local.buffers = _WarpBuffers(height, width, codes_dtype if in_place else None)
         homography = burst.K @ reconstruction.cam_from_world_R[i] @ K_inverse
         seen = local.buffers.seen
         map_x, map_y = _warp_maps(homography, burst.K @ reconstruction.cam_from_world_t[i], inverse_depth, known,
@@ -383,8 +390,11 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         if target is not None:
             map_x, map_y = _refined_warp(_grey(burst.images[i], local.buffers.source_grey), target, local.buffers, seen)
         packed_seen[i] = np.packbits(seen, axis=-1)
-        if warp_codes:  # OpenCV saturates the bicubic overshoot of integer images
-            cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, dst=codes[i], borderMode=cv2.BORDER_REPLICATE)
+        if warp_codes:  # OpenCV saturates the bicubic overshoot of integer images; it cannot remap in place
+            warped = local.buffers.warped if in_place else codes[i]
+            cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, dst=warped, borderMode=cv2.BORDER_REPLICATE)
+            if in_place:
+                codes[i] = warped
         else:
             warped = cv2.remap(burst.images[i], map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
             codes[i] = to_codes(warped, burst.bit_depth)  # clipped: bicubic overshoots
