@@ -15,6 +15,7 @@ import re
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -64,9 +65,11 @@ def file_entry(path: Path) -> dict:
 
 def _manifest(folder: Path, command: str, inputs: Sequence[Path], options: dict) -> dict:
     files = sorted(p for p in folder.rglob("*") if p.is_file())
+    with ThreadPoolExecutor(max_workers=2) as pool:  # hashlib releases the interpreter while it hashes
+        entries = list(pool.map(file_entry, files))
     return {"format": MANIFEST_FORMAT, "version": __version__, "command": command,
             "inputs": [str(Path(p).resolve()) for p in inputs], "options": options,
-            "files": {str(p.relative_to(folder)): file_entry(p) for p in files}}
+            "files": {str(p.relative_to(folder)): entry for p, entry in zip(files, entries)}}
 
 
 def _remove_stale_staging(parent: Path) -> None:
