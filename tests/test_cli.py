@@ -1,5 +1,6 @@
 """The command line, end to end, on generated bursts and on bad input."""
 
+import base64
 import json
 import re
 import shutil
@@ -123,7 +124,14 @@ def test_dmvs_writes_depth_confidence_and_a_point_cloud(burst_dir, bracketed_bur
     assert cv2.imread(str(out / "fused.png")).shape == (240, 320, 3)
     assert {"align", "merge", "refocus"} <= set(json.loads((out / "timings.json").read_text())["seconds"])
     assert cv2.imread(str(out / "refocus.png")).shape == (240, 320, 3)
-    assert (out / "report.html").read_text().count('src="data:image/png;base64,') == 8
+    report = (out / "report.html").read_text()
+    assert report.count('src="data:image/png;base64,') == 8
+    # the raw frames' average, though the aligned frames are written over the frames in the run
+    source = re.search(r'<img alt="average of the raw frames" src="data:image/png;base64,([^"]+)"', report).group(1)
+    raw_mean = cv2.cvtColor(cv2.imdecode(np.frombuffer(base64.b64decode(source), np.uint8), cv2.IMREAD_COLOR),
+                            cv2.COLOR_BGR2RGB)
+    expected = np.round(bracketed_burst.frames.astype(np.float32).mean(axis=0))
+    assert np.abs(raw_mean - expected).max() <= 1
 
 
 def test_refine_frames_reaches_the_refinement():

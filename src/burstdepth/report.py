@@ -82,8 +82,9 @@ def _aligned_mean(aligned) -> np.ndarray:
 
 
 def frame_thumbnails(images: np.ndarray) -> list[np.ndarray]:
-    """Each frame of ``images`` (F, H, W, 3) as it stands (codes or float32), downscaled to the report's figures."""
-    return [_small(frame) for frame in images]
+    """Each frame of ``images`` (F, H, W, 3) as it stands (codes or float32), downscaled to the report's figures;
+    copies, whatever is later written over the frames (a frame no wider than a figure is its own thumbnail)."""
+    return [_small(frame).copy() for frame in images]
 
 
 def write_run_report(out: Path, burst, depth, photographs, thumbnails: Sequence[np.ndarray]) -> Path:
