@@ -102,7 +102,7 @@ def _write_results(out: Path, burst: Burst, result: DepthResult) -> None:
     write_colmap_model(out / "colmap", burst, result.motion.tracks, result.motion.reconstruction,
                        result.motion.distortion)
     keep = np.ones(depth.shape, bool) if result.confidence is None else result.confidence >= PLY_MIN_CONFIDENCE
-    write_point_cloud(out / "points.ply", depth, burst.K, burst.frame(burst.reference), keep)
+    write_point_cloud(out / "points.ply", depth, burst.K, burst.images[burst.reference], keep)
     write_json(out / "cameras.json", cameras_json(burst, result.motion.reconstruction, result.motion.distortion,
                                                  result.motion.notes, result.motion.cameras_refined))
 

@@ -20,7 +20,7 @@ import numpy as np
 from .geometry.camera import pixel_rays, project
 from .geometry.distortion import NO_DISTORTION, Distortion, distort_pixels
 from .geometry.rotation import rotation_to_quaternion
-from .types import Burst, Reconstruction, Tracks, to_codes
+from .types import Burst, Reconstruction, Tracks, to_codes, to_unit
 
 _FIT_SAMPLES = 64  # radii sampled (centre to corner) to fit COLMAP's radial model to ours
 
@@ -131,10 +131,9 @@ def write_colmap_model(folder: Path, burst: Burst, tracks: Tracks, reconstructio
         f"# Number of images: {len(image_lines) // 2}\n" + "\n".join(image_lines) + "\n")
 
     world = pixel_rays(K, reconstruction.reference_xy) / reconstruction.inverse_depth[:, None]
-    reference = burst.frame(burst.reference)
     cols = np.clip(np.round(reconstruction.reference_xy[:, 0]).astype(int), 0, width - 1)
     rows = np.clip(np.round(reconstruction.reference_xy[:, 1]).astype(int), 0, height - 1)
-    colours = to_codes(reference[rows, cols], 8)
+    colours = to_codes(to_unit(burst.images[burst.reference][rows, cols]), 8)
     errors = _reprojection_errors(tracks, reconstruction, K, world)
     point_lines = [
         f"{p + 1} {_numbers(*X)} {r} {g} {b} {_numbers(error)} {' '.join(track_of_point[p])}"

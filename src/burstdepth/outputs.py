@@ -15,7 +15,7 @@ import numpy as np
 from . import png
 from .io import write_json
 from .photo.align import AlignedBurst
-from .types import to_codes
+from .types import to_codes, to_unit
 
 PNG_MAX = 65535  # 16-bit depth.png: depth = value * scale
 
@@ -95,7 +95,7 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.
     Args:
         depth: (H, W) z-depth, 0 = unknown (skipped).
         K: (3, 3) intrinsics.
-        colours: (H, W, 3) float RGB in [0, 1].
+        colours: (H, W, 3) RGB, integer codes or float32 in [0, 1].
         keep: (H, W) bool, the pixels to write (with depth > 0).
 
     Returns:
@@ -110,7 +110,7 @@ def write_point_cloud(path: Path, depth: np.ndarray, K: np.ndarray, colours: np.
     for name, (a, b, c) in zip("xy", np.linalg.inv(K).astype(np.float32)):  # z K^-1 [x, y, 1], in float32
         vertex[name] = (a * x + (b * y + c))[written] * z
     vertex["z"] = z  # K's last row is (0, 0, 1)
-    rgb = to_codes(colours[written], 8)
+    rgb = to_codes(to_unit(colours[written]), 8)
     vertex["red"], vertex["green"], vertex["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
     header = (
         "ply\nformat binary_little_endian 1.0\ncomment burstdepth: reference camera frame, gauge of cameras.json\n"
