@@ -3,7 +3,8 @@
 bench_speed runs the large bursts once, and one run of them wanders by more than a round of changes. Here each
 large burst's default ``burstdepth run`` is timed ``--repeats`` times, each of our runs followed by the
 baseline's (the burstdepth package in ``--baseline``, e.g. the src/ of a ``git worktree`` of an earlier
-commit); every run is a fresh process, timed from start to exit.
+commit); every run is a fresh process, timed from start to exit, with its CPU seconds (user and system, all its
+threads): a measure of the work done that the machine's other load moves less than the wall time.
 
     python -m benchmarks.bench_speed_ab --baseline WORKTREE/src   # docs/speed_ab.md and docs/speed_ab_results.json
 """
@@ -21,10 +22,14 @@ LARGE_BURSTS = [burst for burst in BURSTS if not burst[5]]  # the ones bench_spe
 
 
 def summary(runs: list[dict]) -> dict:
-    """Every run's wall seconds and peak GiB, and their medians."""
+    """Every run's wall seconds, peak GiB and user and system CPU seconds, and their medians."""
     walls, peaks = [run["wall_s"] for run in runs], [run["peak_gb"] for run in runs]
-    return {"walls_s": walls, "peaks_gb": peaks, "median_s": float(np.median(walls)),
-            "median_peak_gb": float(np.median(peaks))}
+    users, systems = [run["user_s"] for run in runs], [run["system_s"] for run in runs]
+    cpus = [user + system for user, system in zip(users, systems)]
+    return {"walls_s": walls, "peaks_gb": peaks, "users_s": users, "systems_s": systems, "cpus_s": cpus,
+            "median_s": float(np.median(walls)), "median_peak_gb": float(np.median(peaks)),
+            "median_user_s": float(np.median(users)), "median_system_s": float(np.median(systems)),
+            "median_cpu_s": float(np.median(cpus))}
 
 
 def main() -> None:

@@ -128,22 +128,24 @@ def propagated_depth(reference: np.ndarray, xy: np.ndarray, inverse_depth: np.nd
 
 
 # runs the command as users run it (burstdepth.__main__: its process options, then the command line from sys.argv)
-# in a fresh interpreter and prints its peak resident memory (kB) last: VmHWM, the high-water mark of the
+# in a fresh interpreter and prints last its peak resident memory (kB), VmHWM, the high-water mark of the
 # interpreter's own address space. Not ru_maxrss: Linux carries that over fork and exec from this process, so
-# after generating a 12 MP burst here it reported 12.1 GiB for a run that peaks at 5.8 GiB
-_RUNNER = ("import sys; from burstdepth.__main__ import main; code = main(); "
-           "print(next(line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM:'))); "
-           "sys.exit(code)")
+# after generating a 12 MP burst here it reported 12.1 GiB for a run that peaks at 5.8 GiB; then its user and
+# system CPU seconds (os.times: every thread of the process)
+_RUNNER = ("import os, sys; from burstdepth.__main__ import main; code = main(); times = os.times(); "
+           "print(next(line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM:')), "
+           "times.user, times.system); sys.exit(code)")
 
 
 def run_command_line(frames: Path, out: Path, options: Sequence[str] = ()) -> list[str]:
     """The command line of ``burstdepth run FRAMES --out OUT --quiet OPTIONS`` in a fresh interpreter, printing its
-    peak resident memory (kB) last."""
+    peak resident memory (kB) and its user and system CPU seconds (all its threads) last."""
     return [sys.executable, "-c", _RUNNER, "run", str(frames), "--out", str(out), "--quiet", *options]
 
 
 def run_cli(frames: Path, out: Path, options: Sequence[str] = (), source: Path | None = None) -> dict:
-    """Wall seconds, peak resident memory (GiB, 2**30 bytes) and stage seconds (timings.json) of one
+    """Wall seconds, peak resident memory (GiB, 2**30 bytes), user and system CPU seconds and stage seconds
+    (timings.json) of one
     ``burstdepth run FRAMES --out OUT --quiet OPTIONS``, in a fresh interpreter; with ``source`` (a folder holding
     a ``burstdepth`` package, e.g. an older checkout's src/), that package's instead of the installed one."""
     command = run_command_line(frames, out, options)
@@ -151,8 +153,8 @@ def run_cli(frames: Path, out: Path, options: Sequence[str] = (), source: Path |
     start = time.perf_counter()
     completed = subprocess.run(command, capture_output=True, text=True, check=True, env=environment)
     wall = time.perf_counter() - start
-    peak_kb = int(completed.stdout.strip().splitlines()[-1])
-    return {"wall_s": wall, "peak_gb": peak_kb / 1024**2,
+    peak_kb, user_s, system_s = completed.stdout.strip().splitlines()[-1].split()
+    return {"wall_s": wall, "peak_gb": int(peak_kb) / 1024**2, "user_s": float(user_s), "system_s": float(system_s),
             "stages_s": json.loads((out / "timings.json").read_text())["seconds"]}
 
 
