@@ -195,20 +195,28 @@ def _refuse_corrupt(messages: list[str], files: Sequence[Path]) -> None:
     raise BurstInputError(f"a frame is corrupt: {next(line for line in messages if line.startswith(_CORRUPTION_MESSAGES))}")
 
 
-def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, int]:
-    """All frames as they are stored, in one preallocated (F, H, W, 3) uint8 or uint16 array, and their bit depth.
+def _read_pixels_and_exif(path: Path) -> tuple[np.ndarray, int, dict[str, float]]:
+    """_read_pixels and _exif_numbers of one file."""
+    return *_read_pixels(path), _exif_numbers(path)
 
-    Two files are decoded at a time (OpenCV releases the interpreter while it decodes).
+
+def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, int, list[dict[str, float]]]:
+    """All frames as they are stored, in one preallocated (F, H, W, 3) uint8 or uint16 array, their bit depth and
+    each file's EXIF numbers (_exif_numbers).
+
+    Two files are read at a time: OpenCV releases the interpreter while it decodes one, and the EXIF of the other
+    is parsed meanwhile (in Python: it walks a PNG's chunks, 13 ms for a 12-megapixel file).
 
     Raises:
         BurstInputError: a file cannot be read, or it differs in size or bit depth from the first.
     """
     with _decoder_messages() as messages, ThreadPoolExecutor(max_workers=2) as pool:
-        decoded = pool.map(_read_pixels, files)
-        first, bit_depth = next(decoded)
+        decoded = pool.map(_read_pixels_and_exif, files)
+        first, bit_depth, first_exif = next(decoded)
         images = np.empty((len(files), *first.shape), first.dtype)
         images[0] = first
-        for i, (path, (pixels, _)) in enumerate(zip(files[1:], decoded), start=1):
+        exif = [first_exif]
+        for i, (path, (pixels, _, numbers)) in enumerate(zip(files[1:], decoded), start=1):
             if pixels.shape != first.shape:
                 turned = " (turned by its EXIF orientation?)" if pixels.shape[:2] == first.shape[1::-1] else ""
                 raise BurstInputError(f"frames differ in size: {files[0].name} is {first.shape[1]}x{first.shape[0]}, "
@@ -216,8 +224,9 @@ def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, int]:
             if pixels.dtype != first.dtype:
                 raise BurstInputError(f"frames mix 8-bit and 16-bit files: {files[0].name} and {path.name}")
             images[i] = pixels
+            exif.append(numbers)
     _refuse_corrupt(messages, files)
-    return images, bit_depth
+    return images, bit_depth, exif
 
 
 def read_intrinsics(path: str | Path) -> tuple[np.ndarray, tuple[int, int] | None]:
@@ -405,19 +414,18 @@ def load_burst(
         video = Path(frames[0])
         decoded = read_video(video, video_frames, video_every)
         names = [f"{video.name}#{i * video_every}" for i in range(len(decoded))]
-        images, bit_depth, first_file = np.stack(decoded), 8, video
+        images, bit_depth, first_file, exif = np.stack(decoded), 8, video, [{}]
         files, notes = [Path(name) for name in names], []
     else:
         files, notes = list_frame_files(frames)
-        images, bit_depth, first_file = None, None, files[0]
+        images, bit_depth, first_file, exif = None, None, files[0], None
     if len(files) < MIN_FRAMES:
         raise BurstInputError(f"a burst needs at least {MIN_FRAMES} frames, got {len(files)}")
     if not -len(files) <= reference < len(files):
         raise BurstInputError(f"reference frame {reference} is out of range: the burst has {len(files)} frames")
     if images is None:
-        images, bit_depth = _read_frames(files)
+        images, bit_depth, exif = _read_frames(files)
     first_shape = images[0].shape  # every frame's (_read_frames checks; a video's frames share one size)
-    exif = [{}] if first_file.suffix.lower() in VIDEO_SUFFIXES else [_exif_numbers(path) for path in files]
     source = "given"
     if K is None:
         K, source = guess_intrinsics(first_shape[1], first_shape[0], exif[0].get("focal_35mm"), first_file.name)
