@@ -272,8 +272,10 @@ def _consistent(normalised: np.ndarray, gains: np.ndarray, anchor: np.ndarray, a
         difference -= clamped_anchor
         np.square(difference, out=difference)
         difference /= noise.variance_plus(frame, float(gains[i]), anchor_variance, out=variance)
-        np.mean(difference, axis=0, out=scores[i])
-        cv2.blur(scores[i], window, dst=scores[i], borderType=cv2.BORDER_REPLICATE)
+        score = np.add(difference[0], difference[1], out=scores[i])  # the channels' mean, as np.mean sums it
+        score += difference[2]
+        score /= np.float32(3.0)
+        cv2.blur(score, window, dst=score, borderType=cv2.BORDER_REPLICATE)
     return scores <= _CONSISTENT
 
 
@@ -325,11 +327,15 @@ def _overlap_added(tiles: np.ndarray) -> np.ndarray:
 
 
 def _band(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, noise: NoiseModel, rows: np.ndarray,
-          columns: np.ndarray) -> _Band:
-    """The band of the aligned frames at these image rows and columns (indices, replicated at the edges)."""
-    codes = np.take(np.take(aligned.codes, rows, axis=1), columns, axis=2)  # C-contiguous, as cv2 wants
+          columns: np.ndarray | None = None) -> _Band:
+    """The band of the aligned frames at these image rows and columns (indices, replicated at the edges; None:
+    every column as it is)."""
+    codes = np.take(aligned.codes, rows, axis=1)  # C-contiguous, as cv2 wants
+    seen = aligned.seen_rows(rows)
+    if columns is not None:
+        codes, seen = np.take(codes, columns, axis=2), np.take(seen, columns, axis=2)
     normalised = _normalised_codes(codes, table, gains)
-    unclipped = _usable(codes, np.take(aligned.seen_rows(rows), columns, axis=2), CLIP_LEVEL, aligned.peak)
+    unclipped = _usable(codes, seen, CLIP_LEVEL, aligned.peak)
     reference = normalised[aligned.reference]
     consistent = _consistent(normalised, gains, reference, 1.0, noise)
     consistent[aligned.reference] = True
@@ -347,7 +353,6 @@ def _pixel_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, no
     (_THREADS bands at once), each with _MARGIN_ROWS rows around it for the consistency windows.
     """
     n_frames, height, width = aligned.codes.shape[:3]
-    columns = np.arange(width)
     merged = np.empty((3, height, width), np.float32)
     share = 1.0 / float(np.sum(gains))
     rows_per_band = max(1, _BAND_VALUES // (n_frames * 3 * width))
@@ -355,7 +360,7 @@ def _pixel_merge(aligned: AlignedBurst, table: np.ndarray, gains: np.ndarray, no
     def merge_band(top: int) -> None:
         bottom = min(height, top + rows_per_band)
         rows = np.clip(np.arange(top - _MARGIN_ROWS, bottom + _MARGIN_ROWS), 0, height - 1)
-        band = _band(aligned, table, gains, noise, rows, columns)
+        band = _band(aligned, table, gains, noise, rows)
         agree = band.unclipped & _consistent(band.normalised, gains, band.mean, share, noise)
         agree[aligned.reference] = band.unclipped[aligned.reference]
         mean, total = _weighted_mean(agree * _per_frame(gains, 3), band.normalised)
