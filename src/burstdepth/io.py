@@ -205,7 +205,7 @@ def _read_frames(files: Sequence[Path]) -> tuple[np.ndarray, int, list[dict[str,
     each file's EXIF numbers (_exif_numbers).
 
     Two files are read at a time: OpenCV releases the interpreter while it decodes one, and the EXIF of the other
-    is parsed meanwhile (in Python: it walks a PNG's chunks, 13 ms for a 12-megapixel file).
+    is parsed meanwhile (exifread, in Python, walks every chunk of a PNG).
 
     Raises:
         BurstInputError: a file cannot be read, or it differs in size or bit depth from the first.

@@ -355,7 +355,7 @@ def align(burst: Burst, reconstruction: Reconstruction, depth: np.ndarray, confi
         confidence: (H, W) in [0, 1], or None (all trusted).
         overwrite_frames: where the frames are codes of that bit depth, write each aligned frame over its input
             frame: ``burst.images`` becomes the aligned codes (the reference's unchanged) and the burst's other
-            frames are lost; no second frames' worth of memory (about 1 GB at 12 megapixels).
+            frames are lost, and their memory serves the aligned ones.
     """
     n_frames, height, width, _ = burst.images.shape
     known = depth > 0

@@ -489,7 +489,7 @@ def _mertens_weight(codes: np.ndarray) -> np.ndarray:
     (a Gaussian of sigma 0.2 about mid-grey, per channel), each to the power 1, as OpenCV's MergeMertens.
 
     Computed in bands of _WEIGHT_BAND_ROWS rows, each with the row on either side that its Laplacian reads: the
-    same values as of the whole image, in half the time at 12 megapixels.
+    same values as of the whole image, with every array of a band in cache (docs/findings.md).
     """
     height = codes.shape[0]
     weight = np.empty(codes.shape[:2], np.float32)
