@@ -145,9 +145,9 @@ def run_command_line(frames: Path, out: Path, options: Sequence[str] = ()) -> li
 
 def run_cli(frames: Path, out: Path, options: Sequence[str] = (), source: Path | None = None) -> dict:
     """Wall seconds, peak resident memory (GiB, 2**30 bytes), user and system CPU seconds and stage seconds
-    (timings.json) of one
-    ``burstdepth run FRAMES --out OUT --quiet OPTIONS``, in a fresh interpreter; with ``source`` (a folder holding
-    a ``burstdepth`` package, e.g. an older checkout's src/), that package's instead of the installed one."""
+    (timings.json) of one ``burstdepth run FRAMES --out OUT --quiet OPTIONS``, in a fresh interpreter; with
+    ``source`` (a folder holding a ``burstdepth`` package, e.g. an older checkout's src/), that package's instead of
+    the installed one."""
     command = run_command_line(frames, out, options)
     environment = None if source is None else {**os.environ, "PYTHONPATH": str(source)}
     start = time.perf_counter()
